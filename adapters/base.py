@@ -1,0 +1,93 @@
+"""The ``VehicleAdapter`` protocol the robot agent drives, and the values it exchanges.
+
+Positions are in the mission's local frame (east/north metres, ``protocol.geo.LocalFrame``);
+an adapter that talks WGS84 to its vehicle converts at its edge. Times are seconds on the
+adapter's clock (``time.monotonic()`` for hardware, the simulated clock for the sim adapter).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+
+class AdapterError(RuntimeError):
+    """The vehicle cannot be reached or refused what was asked; the message says which."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PositionFix:
+    """One position estimate.
+
+    :param x_m: east of the mission origin, metres.
+    :param y_m: north of the mission origin, metres.
+    :param depth_m: depth below the surface, metres (0 for a USV).
+    :param accuracy_m: one-sigma horizontal error the source claims, metres.
+    :param time_s: when the fix was valid, seconds on the adapter's clock.
+    :param source: ``"gps"``, ``"trn"`` or ``"sim"``.
+    """
+
+    x_m: float
+    y_m: float
+    depth_m: float
+    accuracy_m: float
+    time_s: float
+    source: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class Waypoint:
+    """Where the agent sends the vehicle next: a cell centre, reached within ``accept_radius_m``."""
+
+    x_m: float
+    y_m: float
+    depth_m: float
+    accept_radius_m: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class Detection:
+    """A static target the vehicle's sensor saw, at an estimated local position."""
+
+    target_id: str
+    x_m: float
+    y_m: float
+    time_s: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleStatus:
+    """Whether the agent may command the vehicle now, and why not.
+
+    ``commandable`` is False while the heartbeat is lost or an operator has taken the vehicle
+    out of the mode the agent commands in; ``reason`` says which, for the log.
+    """
+
+    commandable: bool
+    reason: str = ""
+
+
+@runtime_checkable
+class VehicleAdapter(Protocol):
+    """What the robot agent needs from a vehicle, real or simulated."""
+
+    def start(self) -> None:
+        """Connect and prepare (fence, mode, rates); raise :class:`AdapterError` on failure."""
+
+    def close(self) -> None:
+        """Release the link; safe to call twice."""
+
+    def now_s(self) -> float:
+        """The adapter's clock, seconds."""
+
+    def status(self) -> VehicleStatus:
+        """Service the link and say whether the vehicle can be commanded."""
+
+    def position(self) -> PositionFix | None:
+        """The latest fix, or None before the first one. The agent judges its age."""
+
+    def goto(self, waypoint: Waypoint) -> None:
+        """Command the vehicle toward ``waypoint``; raise :class:`AdapterError` if refused."""
+
+    def detections(self) -> list[Detection]:
+        """Targets detected since the last call (empty if the vehicle has no target sensor)."""

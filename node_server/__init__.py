@@ -1,0 +1,1 @@
+"""The communication-node process: exchange service, durable store, replication."""

@@ -1,0 +1,43 @@
+"""Mission metrics over the AOI cells: coverage (Section 5.2), MSE of pheromone density
+(Section 6.2, defined here), idleness and visits per cell."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def coverage(visited: np.ndarray, accessible: np.ndarray) -> float:
+    """``P_c = c_visited / c_total`` (Section 5.2): share of AOI cells visited at least once."""
+    return float(np.count_nonzero(visited & accessible)) / float(np.count_nonzero(accessible))
+
+
+def density_mse(pheromone: np.ndarray, accessible: np.ndarray) -> float:
+    """The "mean square error of the density of pheromone" of Section 6.2, which the paper does
+    not define: the mean over AOI cells of ``(p / mean(p) - 1) ** 2`` (0 for a uniform map,
+    DESIGN.md). Returns NaN for a map with no pheromone."""
+    p = pheromone[accessible].astype(np.float64)
+    mean = p.mean()
+    if mean <= 0:
+        return float("nan")
+    return float(np.mean((p / mean - 1.0) ** 2))
+
+
+def idleness(last_visit: np.ndarray, accessible: np.ndarray, now: float) -> tuple[float, float]:
+    """Average and worst time since each AOI cell's last visit at time ``now``.
+
+    ``last_visit`` holds the time of the last visit, or a negative value for never; a cell
+    never visited counts as idle since time 0.
+    """
+    last = last_visit[accessible].astype(np.float64)
+    idle = now - np.where(last < 0, 0.0, last)
+    return float(idle.mean()), float(idle.max())
+
+
+def visits_summary(visits: np.ndarray, accessible: np.ndarray) -> dict[str, float]:
+    """Visits per AOI cell: mean, max, and the share of cells visited more than once."""
+    v = visits[accessible]
+    return {
+        "mean": float(v.mean()),
+        "max": float(v.max()),
+        "revisited_share": float(np.count_nonzero(v > 1)) / float(v.size),
+    }

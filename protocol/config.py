@@ -1,0 +1,181 @@
+"""The mission every process of a swarm shares: AOI, grid, nodes, law and t_back.
+
+A frozen pydantic model that forbids unknown keys; loaded from TOML or JSON. The AOI is a
+polygon in local metres (east, north), or GeoJSON in WGS84 projected into the local frame
+about ``origin`` (default: the AOI's centroid).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from shapely.geometry import Polygon, shape
+from shapely.geometry.base import BaseGeometry
+
+from pheromone.errors import InvalidGrid
+from pheromone.grid import Grid, grid_from_polygon
+from pheromone.tback import TBackParams
+from protocol.geo import LocalFrame
+
+Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used; the message names the field and the value."""
+
+
+class Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Origin(Frozen):
+    lat_deg: float = Field(ge=-89.9, le=89.9)
+    lon_deg: float = Field(ge=-180.0, le=180.0)
+
+
+class NodeSpec(Frozen):
+    """A communication node (buoy or seafloor node) at a fixed position, local metres."""
+
+    id: Identifier
+    x_m: float
+    y_m: float
+
+
+class MissionConfig(Frozen):
+    """What every robot agent and node server of one mission agrees on."""
+
+    mission: Identifier = "default"
+    origin: Origin | None = None
+    aoi: list[tuple[float, float]] | None = None
+    """AOI outer ring in local metres (east, north)."""
+    aoi_holes: list[list[tuple[float, float]]] = []
+    """Inaccessible islands inside the AOI, local metres."""
+    aoi_geojson: dict[str, Any] | None = None
+    """AOI as a GeoJSON Polygon (or Feature of one) in WGS84 lon/lat; replaces ``aoi``."""
+    cell_m: float = Field(gt=0)
+    margin_m: float | None = None
+    nodes: list[NodeSpec] = Field(min_length=1)
+    gate_radius_m: float = Field(default=5.0, gt=0)
+    deposit_k: float = Field(default=1.0, gt=0)
+    law: Literal["local", "global", "random"] = "global"
+    t_back: float | Literal["dynamic"] = "dynamic"
+    """Re-visit time in steps (one step = one waypoint reached); ``inf`` never visits."""
+    t_back0: float = Field(default=50.0, gt=0)
+    delta_t: float = Field(default=50.0, gt=0)
+
+    @field_validator("t_back")
+    @classmethod
+    def _positive_t_back(cls, v: float | str) -> float | str:
+        if isinstance(v, float) and not (v > 0):
+            raise ValueError("must be a positive number of steps, inf, or 'dynamic'")
+        return v
+
+    @model_validator(mode="after")
+    def _one_aoi(self) -> MissionConfig:
+        if (self.aoi is None) == (self.aoi_geojson is None):
+            raise ValueError("give exactly one of aoi (local metres) and aoi_geojson (WGS84)")
+        ids = [n.id for n in self.nodes]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"node ids must be unique, got {ids}")
+        return self
+
+    @cached_property
+    def frame(self) -> LocalFrame | None:
+        """The local frame, where the mission is tied to WGS84."""
+        if self.origin is not None:
+            return LocalFrame(self.origin.lat_deg, self.origin.lon_deg)
+        if self.aoi_geojson is not None:
+            c = _geojson_polygon(self.aoi_geojson).centroid
+            return LocalFrame(c.y, c.x)
+        return None
+
+    @cached_property
+    def aoi_polygon(self) -> BaseGeometry:
+        """The AOI in local metres."""
+        if self.aoi is not None:
+            return Polygon(self.aoi, self.aoi_holes)
+        geo = _geojson_polygon(self.aoi_geojson)
+        frame = self.frame
+        assert frame is not None
+
+        def project(ring):
+            xs, ys = frame.to_local(*np.asarray(ring.coords).T[:2])
+            return list(zip(xs, ys, strict=True))
+
+        return Polygon(project(geo.exterior), [project(r) for r in geo.interiors])
+
+    @cached_property
+    def grid(self) -> Grid:
+        """Algorithm 1 on the AOI; raises :class:`InvalidGrid` naming the bad field."""
+        return grid_from_polygon(self.aoi_polygon, self.cell_m, self.margin_m)
+
+    @cached_property
+    def node_cells(self) -> np.ndarray:
+        """``(K, 2)`` grid cells of the nodes; raises if a node lies outside the AOI."""
+        return np.array(
+            [self.grid.require_accessible(f"nodes[{n.id}]", n.x_m, n.y_m) for n in self.nodes],
+            dtype=np.int64,
+        )
+
+    @property
+    def t_back_params(self) -> TBackParams:
+        return TBackParams(t_back0=self.t_back0, delta_t=self.delta_t)
+
+    def check(self) -> MissionConfig:
+        """Build the grid and place the nodes now, so that errors surface at load time."""
+        _ = self.node_cells
+        return self
+
+
+def _geojson_polygon(doc: dict[str, Any]) -> BaseGeometry:
+    geom = doc.get("geometry", doc) if doc.get("type") == "Feature" else doc
+    try:
+        poly = shape(geom)
+    except Exception as exc:  # shapely raises several types for malformed GeoJSON
+        raise InvalidGrid("aoi_geojson", str(doc)[:60], f"not GeoJSON geometry: {exc}") from None
+    if poly.geom_type != "Polygon":
+        raise InvalidGrid("aoi_geojson", poly.geom_type, "must be a Polygon")
+    return poly
+
+
+def describe_validation_error(exc: ValidationError) -> str:
+    """One line naming the first bad field and value, for CLIs."""
+    err = exc.errors()[0]
+    where = ".".join(str(p) for p in err["loc"]) or "config"
+    value = err.get("input")
+    shown = repr(value) if not isinstance(value, dict) else "{...}"
+    return f"{where}={shown[:80]}: {err['msg']}"
+
+
+def load_document(path: Path) -> dict[str, Any]:
+    """A TOML or JSON file as a dict; raises :class:`ConfigError` with the path on failure."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        if path.suffix == ".json":
+            return json.loads(text)
+        return tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not valid {path.suffix.lstrip('.') or 'TOML'}: {exc}") from None
+
+
+def load_mission(doc: dict[str, Any]) -> MissionConfig:
+    """Validate a mission document, build its grid and place its nodes, or raise ConfigError."""
+    try:
+        return MissionConfig.model_validate(doc).check()
+    except ValidationError as exc:
+        raise ConfigError(describe_validation_error(exc)) from None
+    except InvalidGrid as exc:
+        raise ConfigError(str(exc)) from None
+
+
+INF = math.inf

@@ -1,0 +1,1 @@
+"""MCAP log review after field trials (``swarm-review``)."""

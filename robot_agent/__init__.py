@@ -1,0 +1,1 @@
+"""The vehicle process: a thin shell around the paper's FSM and the pheromone core."""

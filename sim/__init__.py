@@ -1,0 +1,1 @@
+"""Batch simulator and sweeps, multiprocess mission runner, MAVLink vehicle simulator."""
