@@ -1,106 +1,128 @@
-"""Prefix sums of a batch of pheromone maps under point deposits, for Algorithm 3.
+"""Prefix sums of a pheromone map under point deposits, for Algorithm 3.
 
 Algorithm 3 averages P' over eight half-planes and quadrants anchored at the robot's cell.
-A 2-D Fenwick (binary indexed) tree answers each quadrant sum in O(log m * log n) and takes
-a deposit in the same time, so a decision never scans the map. Row and column band sums
-come from two 1-D Fenwick trees in O(log m) and O(log n).
+A 2-D Fenwick (binary indexed) tree answers a quadrant sum in O(log m * log n) and takes a
+deposit in the same time, so a decision never scans the map; row and column band sums come
+from two 1-D Fenwick trees in O(log m) and O(log n).
 
-The trees hold the finite part of the map only (P' of Algorithm 3, step 1): deposits are
-never made on +inf cells, so the trees start at zero.
+The trees hold the finite part of the map (P' of Algorithm 3, step 1): deposits are never
+made on +inf cells, so the trees start at zero. A tree is a ``(m + 1, n + 1)`` array with
+row and column 0 unused (1-based Fenwick indexing).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from pheromone._jit import kernel
 
-def _paths(size: int, pad: int, upward: bool) -> np.ndarray:
-    """For each 0-based position, the 1-based tree indices a query (or update) visits, padded."""
-    depth = max(1, int(size).bit_length())
-    out = np.full((size + 1, depth), pad, dtype=np.int64)
-    for p in range(size):
-        idx, k = p + 1, 0
-        while 0 < idx <= size:
-            out[p, k] = idx
-            k += 1
-            idx = idx + (idx & -idx) if upward else idx - (idx & -idx)
-    # Row ``size`` (position -1 by Python's negative indexing) visits nothing: prefix(-1) = 0.
-    return out
+
+@kernel
+def fen_add(tree, rows, cols, i, j, v):
+    """Add ``v`` at 0-based cell (i, j) of one map's trees."""
+    a = i + 1
+    while a < tree.shape[0]:
+        b = j + 1
+        while b < tree.shape[1]:
+            tree[a, b] += v
+            b += b & -b
+        rows[a] += v
+        a += a & -a
+    b = j + 1
+    while b < cols.shape[0]:
+        cols[b] += v
+        b += b & -b
+
+
+@kernel
+def fen_prefix(tree, i, j):
+    """Sum over rows 0..i and columns 0..j (0 where i or j is -1)."""
+    s = 0
+    a = i + 1
+    while a > 0:
+        b = j + 1
+        while b > 0:
+            s += tree[a, b]
+            b -= b & -b
+        a -= a & -a
+    return s
+
+
+@kernel
+def fen_band(band, i):
+    """Sum of a 1-D tree over positions 0..i: whole rows (``rows``) or columns (``cols``)."""
+    s = 0
+    a = i + 1
+    while a > 0:
+        s += band[a]
+        a -= a & -a
+    return s
+
+
+@kernel
+def fen_build(tree, rows, cols, finite_map):
+    """Rebuild one map's trees from a dense ``(m, n)`` map in O(m n)."""
+    m, n = finite_map.shape
+    tree[:, :] = 0
+    rows[:] = 0
+    cols[:] = 0
+    for a in range(m):
+        for b in range(n):
+            v = finite_map[a, b]
+            tree[a + 1, b + 1] += v
+            rows[a + 1] += v
+            cols[b + 1] += v
+    # Push each node's partial sum to its Fenwick parent: along rows, then along columns
+    # (row by row, so that memory is walked in order).
+    for a in range(1, m + 1):
+        p = a + (a & -a)
+        if p <= m:
+            rows[p] += rows[a]
+            for b in range(1, n + 1):
+                tree[p, b] += tree[a, b]
+    for b in range(1, n + 1):
+        p = b + (b & -b)
+        if p <= n:
+            cols[p] += cols[b]
+    for a in range(1, m + 1):
+        for b in range(1, n + 1):
+            p = b + (b & -b)
+            if p <= n:
+                tree[a, p] += tree[a, b]
 
 
 class Fenwick2D:
-    """``batch`` independent Fenwick trees over ``m x n`` maps, queried and updated in bulk.
+    """``batch`` independent maps' trees, for callers outside a compiled kernel (the agent).
 
-    The storage is ``(batch, m + 2, n + 2)``: index 0 on either axis is the empty prefix and
-    is never written; index ``m + 1`` / ``n + 1`` absorbs the padding of update paths.
+    :param dtype: value type; the simulator counts deposits in int32, the agent sums k's in
+        float64.
     """
 
     def __init__(self, batch: int, m: int, n: int, dtype: np.typing.DTypeLike = np.float64) -> None:
         self.batch, self.m, self.n = batch, m, n
-        self.dtype = np.dtype(dtype)
-        self._w = n + 2
-        self._stride = (m + 2) * (n + 2)
-        self.tree = np.zeros(batch * self._stride, dtype=self.dtype)
-        self.rows = np.zeros(batch * (m + 2), dtype=self.dtype)
-        self.cols = np.zeros(batch * (n + 2), dtype=self.dtype)
-        self.total = np.zeros(batch, dtype=self.dtype)
-        self._up_i, self._up_j = _paths(m, m + 1, True), _paths(n, n + 1, True)
-        self._dn_i, self._dn_j = _paths(m, 0, False), _paths(n, 0, False)
+        self.tree = np.zeros((batch, m + 1, n + 1), dtype=dtype)
+        self.rows = np.zeros((batch, m + 1), dtype=dtype)
+        self.cols = np.zeros((batch, n + 1), dtype=dtype)
+        self.total = np.zeros(batch, dtype=dtype)
 
-    def add(self, b: np.ndarray, i: np.ndarray, j: np.ndarray, v: np.ndarray | float = 1) -> None:
-        """Add ``v`` at cell ``(i, j)`` of map ``b`` (arrays of one length; repeats add up)."""
-        b, i, j = np.asarray(b), np.asarray(i), np.asarray(j)
-        v = np.broadcast_to(np.asarray(v, dtype=self.dtype), b.shape)
-        ui, uj = self._up_i[i], self._up_j[j]
-        idx = (b * self._stride)[:, None, None] + ui[:, :, None] * self._w + uj[:, None, :]
-        np.add.at(self.tree, idx, v[:, None, None])
-        np.add.at(self.rows, (b * (self.m + 2))[:, None] + ui, v[:, None])
-        np.add.at(self.cols, (b * (self.n + 2))[:, None] + uj, v[:, None])
-        np.add.at(self.total, b, v)
+    def add(self, b, i, j, v=1) -> None:
+        """Add ``v`` at cells ``(i, j)`` of maps ``b`` (arrays of one length; repeats add up)."""
+        b, i, j = np.atleast_1d(b), np.atleast_1d(i), np.atleast_1d(j)
+        v = np.broadcast_to(np.asarray(v, dtype=self.tree.dtype), b.shape)
+        for bb, ii, jj, vv in zip(b.tolist(), i.tolist(), j.tolist(), v.tolist(), strict=True):
+            fen_add(self.tree[bb], self.rows[bb], self.cols[bb], ii, jj, vv)
+            self.total[bb] += vv
 
-    def prefix(self, b: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Sum of map ``b`` over rows ``0..i`` and columns ``0..j`` (0 where i or j is -1).
+    def prefix(self, b: int, i: int, j: int):
+        return fen_prefix(self.tree[b], i, j)
 
-        ``b`` has shape ``(B,)``; ``i`` and ``j`` have shape ``(B,)`` or ``(B, q)``.
-        """
-        b = np.asarray(b)
-        di, dj = self._dn_i[i], self._dn_j[j]
-        base = (b * self._stride).reshape(b.shape + (1,) * (np.ndim(i) - 1))
-        idx = base[..., None, None] + di[..., :, None] * self._w + dj[..., None, :]
-        return self.tree[idx].sum(axis=(-2, -1))
+    def row_prefix(self, b: int, i: int):
+        return fen_band(self.rows[b], i)
 
-    def row_prefix(self, b: np.ndarray, i: np.ndarray) -> np.ndarray:
-        """Sum of map ``b`` over rows ``0..i``, all columns."""
-        b = np.asarray(b)
-        base = (b * (self.m + 2)).reshape(b.shape + (1,) * (np.ndim(i) - 1))
-        return self.rows[base[..., None] + self._dn_i[i]].sum(axis=-1)
-
-    def col_prefix(self, b: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Sum of map ``b`` over columns ``0..j``, all rows."""
-        b = np.asarray(b)
-        base = (b * (self.n + 2)).reshape(b.shape + (1,) * (np.ndim(j) - 1))
-        return self.cols[base[..., None] + self._dn_j[j]].sum(axis=-1)
+    def col_prefix(self, b: int, j: int):
+        return fen_band(self.cols[b], j)
 
     def reset(self, b: int, finite_map: np.ndarray) -> None:
-        """Rebuild tree ``b`` from a dense ``(m, n)`` map in O(m n) (cheaper than many adds)."""
-        m, n = self.m, self.n
-        sat = np.zeros((m + 1, n + 1), dtype=self.dtype)
-        sat[1:, 1:] = np.cumsum(np.cumsum(finite_map, axis=0), axis=1)
-        ii = np.arange(1, m + 1)
-        jj = np.arange(1, n + 1)
-        lo_i = ii - (ii & -ii)
-        lo_j = jj - (jj & -jj)
-        node = (
-            sat[ii][:, jj] - sat[lo_i][:, jj] - sat[ii][:, lo_j] + sat[lo_i][:, lo_j]
-        )
-        tree = self.tree[b * self._stride : (b + 1) * self._stride].reshape(m + 2, n + 2)
-        tree[:] = 0
-        tree[1 : m + 1, 1 : n + 1] = node
-        rows = self.rows[b * (m + 2) : (b + 1) * (m + 2)]
-        cols = self.cols[b * (n + 2) : (b + 1) * (n + 2)]
-        rows[:] = 0
-        cols[:] = 0
-        row_cum, col_cum = sat[:, n], sat[m, :]  # prefix sums over whole rows / columns
-        rows[1 : m + 1] = row_cum[ii] - row_cum[lo_i]
-        cols[1 : n + 1] = col_cum[jj] - col_cum[lo_j]
-        self.total[b] = sat[m, n]
+        """Rebuild map ``b``'s trees from a dense ``(m, n)`` map with +inf replaced by 0."""
+        fen_build(self.tree[b], self.rows[b], self.cols[b], finite_map.astype(self.tree.dtype))
+        self.total[b] = finite_map.sum()

@@ -1,61 +1,81 @@
 """Behaviour laws: pick the next cell among the 3x3 neighbourhood ``C_D`` (eq. 21-22, 34-35).
 
-Every law works on a batch of robots at once (the batch simulator steps hundreds together;
-the robot agent passes a batch of one) and takes the randomness it needs as uniform
-variates ``u`` in [0, 1), one per robot, so that it stays pure. A law returns, per robot,
-the index 0..8 of the chosen cell in ``P_local`` (offset ``(k // 3 - 1, k % 3 - 1)``).
+A law is a kernel ``choose(p_local, p_global, u) -> k``: ``p_local`` is ``P_local`` of
+eq. 36 flattened row-major to 9 values, ``p_global`` the 9 values of ``P_global``
+(Algorithm 3; ignored by laws that do not need it), ``u`` one uniform variate in [0, 1) for
+the random choice, passed in so the law stays pure. ``k`` indexes the chosen cell, offset
+``(k // 3 - 1, k % 3 - 1)``; 4 is the centre.
 
-A new law is one function with the signature of :data:`ChooseFn` plus an entry in
-:data:`LAWS`.
+A new law is one kernel plus a line in :func:`choose` and an entry in :data:`LAWS`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from pheromone._jit import kernel
+from pheromone.fenwick import Fenwick2D, fen_band, fen_prefix
 from pheromone.grid import CENTRE
 
-#: ``choose(p_local (B,3,3), p_global (B,3,3) or None, u (B,)) -> (B,) indices 0..8``
-ChooseFn = Callable[[np.ndarray, np.ndarray | None, np.ndarray], np.ndarray]
+
+@kernel
+def pick_uniform(candidates, u):
+    """The index of a True entry of ``candidates`` (9 bools) chosen uniformly by ``u``;
+    the centre if there is none."""
+    count = 0
+    for k in range(9):
+        if candidates[k]:
+            count += 1
+    if count == 0:
+        return CENTRE
+    kth = min(int(u * count), count - 1)
+    for k in range(9):
+        if candidates[k]:
+            if kth == 0:
+                return k
+            kth -= 1
+    return CENTRE
 
 
-def pick_uniform(candidates: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Per row, the index of a True entry of ``candidates (B, 9)`` chosen uniformly by ``u``.
-
-    Rows without a candidate stay in the centre.
-    """
-    count = candidates.sum(axis=1)
-    kth = np.minimum((u * count).astype(np.int64), np.maximum(count - 1, 0))
-    chosen = np.argmax(np.cumsum(candidates, axis=1) > kth[:, None], axis=1)
-    return np.where(count > 0, chosen, CENTRE)
-
-
-def f_local(p_local: np.ndarray, p_global: np.ndarray | None, u: np.ndarray) -> np.ndarray:
+@kernel
+def f_local(p_local, p_global, u):
     """Eq. 23-24: the neighbour (centre included) with the least pheromone; ties at random."""
-    flat = p_local.reshape(len(p_local), 9)
-    return pick_uniform(flat == flat.min(axis=1, keepdims=True), u)
+    least = p_local.min()
+    return pick_uniform(p_local == least, u)
 
 
-def f_global(p_local: np.ndarray, p_global: np.ndarray | None, u: np.ndarray) -> np.ndarray:
+@kernel
+def f_global(p_local, p_global, u):
     """Algorithm 4: a random neighbour with no pheromone if there is one (steps 4-10), else a
     random direction of least mean pheromone in ``P_global`` (steps 12-18)."""
-    assert p_global is not None, "f_global needs P_global (Algorithm 3)"
-    local = p_local.reshape(len(p_local), 9)
-    glob = p_global.reshape(len(p_global), 9)
-    zero = local == 0
-    has_zero = zero.any(axis=1)
-    least = (glob == glob.min(axis=1, keepdims=True)) & np.isfinite(glob)
-    return pick_uniform(np.where(has_zero[:, None], zero, least), u)
+    zero = p_local == 0.0
+    if zero.any():
+        return pick_uniform(zero, u)
+    least = p_global.min()
+    return pick_uniform((p_global == least) & np.isfinite(p_global), u)
 
 
-def f_random(p_local: np.ndarray, p_global: np.ndarray | None, u: np.ndarray) -> np.ndarray:
+@kernel
+def f_random(p_local, p_global, u):
     """The random baseline: uniform among the finite neighbours, never staying put."""
-    finite = np.isfinite(p_local.reshape(len(p_local), 9))
-    finite[:, CENTRE] = False
-    return pick_uniform(finite, u)
+    free = np.isfinite(p_local)
+    free[CENTRE] = False
+    return pick_uniform(free, u)
+
+
+LOCAL, GLOBAL, RANDOM = 0, 1, 2
+
+
+@kernel
+def choose(law, p_local, p_global, u):
+    """Dispatch on the law's code (compiled kernels cannot take a function table)."""
+    if law == LOCAL:
+        return f_local(p_local, p_global, u)
+    if law == GLOBAL:
+        return f_global(p_local, p_global, u)
+    return f_random(p_local, p_global, u)
 
 
 @dataclass(frozen=True)
@@ -63,74 +83,91 @@ class Law:
     """A behaviour law and what it needs: ``P_global`` or not, node visits or not."""
 
     name: str
-    choose: ChooseFn
+    code: int
     needs_global: bool
     visits_nodes: bool
 
+    def choose(self, p_local: np.ndarray, p_global: np.ndarray | None, u):
+        """Decisions from ``P_local`` / ``P_global`` and uniforms ``u``: one robot (3x3 or 9
+        values and a float, returns an int) or a batch (``(B, 3, 3)`` and ``(B,)``, returns
+        ``(B,)`` indices)."""
+        loc = np.asarray(p_local, dtype=np.float64).reshape(-1, 9)
+        glob = (np.full_like(loc, np.inf) if p_global is None
+                else np.asarray(p_global, dtype=np.float64).reshape(-1, 9))
+        uu = np.atleast_1d(np.asarray(u, dtype=np.float64))
+        out = np.array([choose(self.code, loc[r].copy(), glob[r].copy(), float(uu[r]))
+                        for r in range(loc.shape[0])], dtype=np.int64)
+        return int(out[0]) if np.ndim(u) == 0 else out
+
 
 LAWS: dict[str, Law] = {
-    "local": Law("local", f_local, needs_global=False, visits_nodes=True),
-    "global": Law("global", f_global, needs_global=True, visits_nodes=True),
-    "random": Law("random", f_random, needs_global=False, visits_nodes=False),
+    "local": Law("local", LOCAL, needs_global=False, visits_nodes=True),
+    "global": Law("global", GLOBAL, needs_global=True, visits_nodes=True),
+    "random": Law("random", RANDOM, needs_global=False, visits_nodes=False),
 }
 
 
-def global_from_sums(
-    q: np.ndarray, rows: np.ndarray, cols: np.ndarray, total: np.ndarray,
-    i: np.ndarray, j: np.ndarray, m: int, n: int, p_local: np.ndarray,
-) -> np.ndarray:
-    """Algorithm 3 from prefix sums of ``P'`` (+inf replaced by 0, step 1).
+@kernel
+def global_means(tree, rows, cols, total, i, j, p_local, out):
+    """Algorithm 3 into ``out`` (9 values) from one map's Fenwick trees, robot at (i, j).
 
-    :param q: ``(B, 4)`` quadrant prefix sums Q(i, j), Q(i, j-1), Q(i-1, j), Q(i-1, j-1), where
-        Q(a, b) is the sum over rows 0..a and columns 0..b.
-    :param rows: ``(B, 2)`` row-band prefix sums R(i), R(i-1).
-    :param cols: ``(B, 2)`` column-band prefix sums C(j), C(j-1).
-    :param total: ``(B,)`` sum of P'.
-    :param i, j: 0-based robot cell; ``m, n`` the map shape (border included).
-    :returns: ``P_global = P'_local + P'_global`` (steps 2-4), ``(B, 3, 3)``.
-
-    The regions overlap and include row i / column j, and the divisor is the region's number
-    of cells with +inf cells counted as zeros, exactly as printed (1-based ``i x j`` etc.).
+    Step 1 (+inf as 0) is how the trees are kept; step 2 averages the eight overlapping
+    regions that include row i / column j, dividing by the region's number of cells with
+    +inf cells counted as zeros, exactly as printed (1-based ``i x j`` etc.); the centre is
+    +inf; steps 3-4 add +inf where ``P_local`` is +inf.
     """
-    q_ij, q_ijm, q_imj, q_imjm = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    r_i, r_im = rows[:, 0], rows[:, 1]
-    c_j, c_jm = cols[:, 0], cols[:, 1]
-    top, bottom = r_i, total - r_im
-    left, right = c_j, total - c_jm
-    sums = np.stack(
-        [
-            q_ij, top, r_i - q_ijm,
-            left, np.zeros_like(total), right,
-            c_j - q_imj, bottom, total - r_im - c_jm + q_imjm,
-        ],
-        axis=1,
-    ).astype(np.float64)
-    a, b = i + 1, j + 1  # the paper's 1-based indices
+    m = tree.shape[0] - 1
+    n = tree.shape[1] - 1
+    q_ij = fen_prefix(tree, i, j)
+    q_ijm = fen_prefix(tree, i, j - 1)
+    q_imj = fen_prefix(tree, i - 1, j)
+    q_imjm = fen_prefix(tree, i - 1, j - 1)
+    r_i = fen_band(rows, i)
+    r_im = fen_band(rows, i - 1)
+    c_j = fen_band(cols, j)
+    c_jm = fen_band(cols, j - 1)
+    a = i + 1  # the paper's 1-based indices
+    b = j + 1
     up, down, west, east = a, m - a + 1, b, n - b + 1
-    counts = np.stack(
-        [up * west, up * n, up * east, m * west, np.ones_like(a), m * east,
-         down * west, down * n, down * east],
-        axis=1,
-    ).astype(np.float64)
-    means = sums / counts
-    means[:, CENTRE] = np.inf
-    local_inf = np.where(np.isinf(p_local.reshape(len(p_local), 9)), np.inf, 0.0)
-    return (means + local_inf).reshape(-1, 3, 3)
+    out[0] = q_ij / (up * west)
+    out[1] = r_i / (up * n)
+    out[2] = (r_i - q_ijm) / (up * east)
+    out[3] = c_j / (m * west)
+    out[4] = np.inf
+    out[5] = (total - c_jm) / (m * east)
+    out[6] = (c_j - q_imj) / (down * west)
+    out[7] = (total - r_im) / (down * n)
+    out[8] = (total - r_im - c_jm + q_imjm) / (down * east)
+    for k in range(9):
+        if np.isinf(p_local[k]):
+            out[k] = np.inf
+
+
+def global_from_fenwick(fen: Fenwick2D, b, i, j, p_local: np.ndarray) -> np.ndarray:
+    """Algorithm 3 for map ``b`` of ``fen`` with the robot at (i, j), in O(log m log n):
+    ``P_global`` as 3x3, or ``(B, 3, 3)`` when ``b``, ``i``, ``j`` are arrays of length B."""
+    bb, ii, jj = np.atleast_1d(b), np.atleast_1d(i), np.atleast_1d(j)
+    loc = np.asarray(p_local, dtype=np.float64).reshape(-1, 9)
+    out = np.empty((bb.size, 9))
+    for r in range(bb.size):
+        x = int(bb[r])
+        global_means(fen.tree[x], fen.rows[x], fen.cols[x], fen.total[x], int(ii[r]), int(jj[r]),
+                     loc[r].copy(), out[r])
+    return out.reshape(3, 3) if np.ndim(b) == 0 else out.reshape(-1, 3, 3)
 
 
 def global_bruteforce(p: np.ndarray, i: int, j: int) -> np.ndarray:
     """Algorithm 3 by direct summation over the map: the reference for tests, O(m n)."""
     m, n = p.shape
     pp = np.where(np.isinf(p), 0.0, p)
-    bands = {-1: slice(0, i + 1), 0: slice(0, m), 1: slice(i, m)}
+    bands_i = {-1: slice(0, i + 1), 0: slice(0, m), 1: slice(i, m)}
     bands_j = {-1: slice(0, j + 1), 0: slice(0, n), 1: slice(j, n)}
     out = np.empty((3, 3))
     for da in (-1, 0, 1):
         for db in (-1, 0, 1):
-            block = pp[bands[da], bands_j[db]]
+            block = pp[bands_i[da], bands_j[db]]
             out[da + 1, db + 1] = np.inf if da == db == 0 else block.sum() / block.size
-    local = neighbourhood(p, i, j)
-    return out + np.where(np.isinf(local), np.inf, 0.0)
+    return out + np.where(np.isinf(neighbourhood(p, i, j)), np.inf, 0.0)
 
 
 def neighbourhood(p: np.ndarray, i: int, j: int) -> np.ndarray:
@@ -143,12 +180,3 @@ def neighbourhood(p: np.ndarray, i: int, j: int) -> np.ndarray:
             if 0 <= a < m and 0 <= b < n:
                 out[da + 1, db + 1] = p[a, b]
     return out
-
-
-def global_from_fenwick(fen, b: np.ndarray, i: np.ndarray, j: np.ndarray, p_local: np.ndarray):
-    """Algorithm 3 for robots ``b`` at cells ``(i, j)`` from their :class:`Fenwick2D` trees,
-    in O(log m log n) per robot."""
-    q = fen.prefix(b, np.stack([i, i, i - 1, i - 1], 1), np.stack([j, j - 1, j, j - 1], 1))
-    rows = fen.row_prefix(b, np.stack([i, i - 1], 1))
-    cols = fen.col_prefix(b, np.stack([j, j - 1], 1))
-    return global_from_sums(q, rows, cols, fen.total[b], i, j, fen.m, fen.n, p_local)

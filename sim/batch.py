@@ -1,0 +1,180 @@
+"""The batch simulator: settings of Section 6.1, worlds, results, seeds.
+
+Semantics are exactly DESIGN.md "Simulation semantics (normative)", stepped by the compiled
+kernel :func:`sim.kernel.run_world` through the same core kernels the robot agent calls
+(``pheromone.laws.choose`` and ``global_means`` for decisions and Algorithm 3,
+``pheromone.fenwick`` for prefix sums, ``pheromone.tback`` for eq. 31-33).
+
+A *world* is one repetition of one setting: its own network map, robots and random stream,
+seeded from ``(seed, setting, rep)`` by :func:`world_seed`; so a world's result depends only
+on that, not on which process runs it or what else runs beside it.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from pheromone.errors import InvalidGrid
+from pheromone.grid import Grid, lattice_nodes, rectangle_grid
+from pheromone.laws import LAWS
+from pheromone.metrics import coverage, density_mse, idleness, visits_summary
+from sim.kernel import run_world
+
+
+@dataclass(frozen=True, kw_only=True)
+class Setting:
+    """One point of a sweep: ``(number, t_back, behaviour_law)`` of Section 6.1, and the world.
+
+    :param t_back: re-visit time in steps, ``math.inf`` to never visit, or ``"dynamic"`` for
+        the evolution scheme of eq. 31-33 (ignored by ``law="random"``, which never visits).
+    """
+
+    law: Literal["local", "global", "random"]
+    robots: int
+    t_back: float | Literal["dynamic"]
+    width: int = 200
+    height: int = 200
+    nodes: int = 16
+    steps: int = 2000
+    t_back0: float = 50.0
+    delta_t: float = 50.0
+
+    def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise InvalidGrid("law", self.law, f"must be one of {sorted(LAWS)}")
+        for name in ("robots", "width", "height", "steps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise InvalidGrid(name, v, "must be a positive whole number")
+        if self.t_back != "dynamic" and not (isinstance(self.t_back, int | float) and self.t_back > 0):
+            raise InvalidGrid("t_back", self.t_back, "must be a positive number of steps, inf or 'dynamic'")
+        for name in ("t_back0", "delta_t"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidGrid(name, v, "must be a positive number of steps")
+        lattice_nodes(self.width, self.height, self.nodes)  # validates the node count
+
+    @property
+    def label(self) -> str:
+        tb = "random" if self.law == "random" else _t_back_label(self.t_back)
+        return f"{self.law}/N={self.robots}/t_back={tb}"
+
+    def key(self) -> str:
+        """Stable text identity of the setting, for seeding and file rows."""
+        return (
+            f"{self.law}|{self.robots}|{_t_back_label(self.t_back)}|{self.width}x{self.height}|"
+            f"K={self.nodes}|T={self.steps}|{self.t_back0:g}|{self.delta_t:g}"
+        )
+
+    def world(self) -> World:
+        grid = rectangle_grid(self.width, self.height)
+        return World(
+            grid=grid,
+            node_cells=lattice_nodes(self.width, self.height, self.nodes),
+            start=(self.width // 2 + 1, self.height // 2 + 1),
+        )
+
+
+def _t_back_label(t_back: float | str) -> str:
+    if t_back == "dynamic":
+        return "dynamic"
+    return "inf" if math.isinf(float(t_back)) else f"{float(t_back):g}"
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """Where a batch runs: the grid, the node cells ``(K, 2)`` and the start cell."""
+
+    grid: Grid
+    node_cells: np.ndarray
+    start: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        if not self.grid.accessible[self.start]:
+            raise InvalidGrid("start", self.start, "outside the area of interest")
+        for c in self.node_cells:
+            if not self.grid.accessible[tuple(c)]:
+                raise InvalidGrid("nodes", tuple(int(x) for x in c), "outside the area of interest")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of one world after its last step."""
+
+    setting: Setting
+    rep: int
+    seed: int
+    coverage: float
+    mse: float
+    """Density MSE of the ground-truth deposits (every robot's, uploaded or not)."""
+    mse_network: float
+    """Density MSE of the network map (what reached the nodes); NaN if nothing did."""
+    idle_mean: float
+    idle_max: float
+    visits_mean: float
+    visits_max: float
+    reports: int
+    t_back_final_mean: float
+    visits: np.ndarray | None = field(default=None, repr=False, compare=False)
+    network: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def row(self) -> dict:
+        """A flat dict for CSV/JSON (no arrays)."""
+        d = {k: v for k, v in asdict(self).items() if k not in ("setting", "visits", "network")}
+        s = self.setting
+        return {
+            "law": s.law, "robots": s.robots, "t_back": _t_back_label(s.t_back),
+            "width": s.width, "height": s.height, "nodes": s.nodes, "steps": s.steps, **d,
+        }
+
+
+def world_seed(seed: int, setting_key: str, rep: int) -> int:
+    """The seed of one world, a stable function of the sweep seed, the setting and the rep."""
+    ss = np.random.SeedSequence([seed, zlib.crc32(setting_key.encode()), rep])
+    return int(ss.generate_state(1, dtype=np.uint64)[0] >> 1)
+
+
+def simulate(setting: Setting, reps: int = 1, seed: int = 0, keep_maps: bool = False,
+             deposit_k: float = 1.0, world: World | None = None) -> list[RunResult]:
+    """Run ``reps`` repetitions of one setting (on ``world``, default the setting's
+    rectangle); results in rep order."""
+    world = world or setting.world()
+    return [run_one(setting, world, rep, world_seed(seed, setting.key(), rep), keep_maps, deposit_k)
+            for rep in range(reps)]
+
+
+def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool = False,
+            deposit_k: float = 1.0) -> RunResult:
+    """One world of ``setting`` seeded with ``seed`` (see :func:`world_seed`)."""
+    law = LAWS[setting.law]
+    dynamic = setting.t_back == "dynamic"
+    visits, last_visit, network, reports, t_back = run_world(
+        world.grid.accessible, world.node_cells, world.start[0], world.start[1],
+        law.code, law.needs_global, law.visits_nodes, setting.robots, setting.steps,
+        np.inf if dynamic else float(setting.t_back), dynamic,
+        float(setting.t_back0), float(setting.delta_t), np.random.default_rng(seed),
+    )
+    acc = world.grid.accessible
+    idle_mean, idle_max = idleness(last_visit, acc, setting.steps)
+    vs = visits_summary(visits, acc)
+    return RunResult(
+        setting=setting,
+        rep=rep,
+        seed=seed,
+        coverage=coverage(last_visit >= 0, acc),
+        mse=density_mse(visits * deposit_k, acc),
+        mse_network=density_mse(network * deposit_k, acc),
+        idle_mean=idle_mean,
+        idle_max=idle_max,
+        visits_mean=vs["mean"],
+        visits_max=vs["max"],
+        reports=int(reports.sum()),
+        t_back_final_mean=float(np.mean(t_back)),
+        visits=visits * deposit_k if keep_maps else None,
+        network=network * deposit_k if keep_maps else None,
+    )

@@ -1,0 +1,195 @@
+"""One world of the batch simulator, compiled: DESIGN.md "Simulation semantics (normative)".
+
+Robots act in index order within a step; one uniform variate per robot per step is drawn
+from the world's generator whatever the robot does, so a world's result depends only on its
+seed. A robot's map is kept as counts of deposits (``k > 0`` scales every value alike, and
+no decision or MSE depends on the scale). It equals the network map at the robot's last
+sync plus its own deposits since; at a report it adds what others uploaded in between (the
+field protocol's download), so a step costs the same whatever the size of the map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pheromone._jit import kernel
+from pheromone.fenwick import fen_add, fen_build
+from pheromone.laws import choose, global_means
+from pheromone.tback import evolve_one, p_back_from_counts
+
+SEARCH, VISIT, REPORT = 0, 1, 2
+
+
+@kernel
+def _nearest_node(i, j, nodes):
+    """The node nearest (i, j) in Euclidean distance; ties go to the lower index."""
+    best, best_d2 = 0, -1
+    for k in range(nodes.shape[0]):
+        d2 = (nodes[k, 0] - i) ** 2 + (nodes[k, 1] - j) ** 2
+        if best_d2 < 0 or d2 < best_d2:
+            best, best_d2 = k, d2
+    return best
+
+
+@kernel
+def _toward(i, j, ti, tj, accessible):
+    """One 8-connected step toward (ti, tj): (sign dx, sign dy). Where that cell is outside the
+    AOI (a concave AOI), the accessible neighbour nearest the target instead."""
+    ni = i + (1 if ti > i else (-1 if ti < i else 0))
+    nj = j + (1 if tj > j else (-1 if tj < j else 0))
+    if accessible[ni, nj]:
+        return ni, nj
+    best_i, best_j, best_d2 = i, j, (ti - i) ** 2 + (tj - j) ** 2
+    for da in range(-1, 2):
+        for db in range(-1, 2):
+            a, b = i + da, j + db
+            if accessible[a, b]:
+                d2 = (ti - a) ** 2 + (tj - b) ** 2
+                if d2 < best_d2:
+                    best_i, best_j, best_d2 = a, b, d2
+    return best_i, best_j
+
+
+@kernel
+def run_world(accessible, nodes, start_i, start_j, law, needs_global, visits_nodes,
+              n_robots, steps, t_back_fixed, dynamic, t_back0, delta_t, rng):
+    """Step one world; returns ``(visits, last_visit, network, reports, t_back)``.
+
+    :param accessible: ``(m, n)`` bool, the AOI cells (Algorithm 1).
+    :param nodes: ``(K, 2)`` node cells.
+    :param law: a code of :mod:`pheromone.laws` (LOCAL, GLOBAL, RANDOM).
+    :param t_back_fixed: re-visit time in steps (inf: never) unless ``dynamic``.
+    :returns: ground-truth visits per cell, the step of each cell's last visit (-1 never,
+        0 for the start cell), the network map in deposit counts, reports per robot, final
+        t_back per robot.
+    """
+    m, n = accessible.shape
+    keeps_map = visits_nodes or needs_global
+    maps = np.zeros((n_robots, m * n if keeps_map else 1), dtype=np.int32)  # flat cells
+    fm = m + 1 if needs_global else 1
+    fn = n + 1 if needs_global else 1
+    tree = np.zeros((n_robots, fm, fn), dtype=np.int32)
+    rows = np.zeros((n_robots, fm), dtype=np.int32)
+    cols = np.zeros((n_robots, fn), dtype=np.int32)
+    totals = np.zeros(n_robots, dtype=np.int64)
+    trace_cap = steps + 1 if visits_nodes else 1
+    trace = np.zeros((n_robots, trace_cap), dtype=np.int64)
+    trace_len = np.zeros(n_robots, dtype=np.int64)
+    log = np.zeros(n_robots * trace_cap, dtype=np.int64)  # every upload, in order
+    log_len = 0
+    synced = np.zeros(n_robots, dtype=np.int64)  # how much of the log each robot's map holds
+    others_mark = np.zeros(m * n, dtype=np.int64)
+    own_mark = np.zeros(m * n, dtype=np.int64)
+    stamp = 0
+    # A deposit costs ~log m * log n tree updates and a rebuild ~5 m n: past that many
+    # downloaded cells a robot's trees are marked stale and rebuilt when next needed.
+    rebuild_after = 5 * m * n // ((int(np.log2(m + 1)) + 1) * (int(np.log2(n + 1)) + 1))
+    stale = np.zeros(n_robots, dtype=np.bool_)
+
+    pos_i = np.full(n_robots, start_i, dtype=np.int64)
+    pos_j = np.full(n_robots, start_j, dtype=np.int64)
+    state = np.zeros(n_robots, dtype=np.int64)
+    count = np.zeros(n_robots, dtype=np.int64)
+    t_back = np.full(n_robots, t_back0 if dynamic else t_back_fixed)
+    if not visits_nodes:
+        t_back[:] = np.inf
+    k_dir = np.ones(n_robots)
+    p_prev = np.zeros(n_robots)
+    target = np.zeros(n_robots, dtype=np.int64)
+    reports = np.zeros(n_robots, dtype=np.int64)
+
+    visits = np.zeros((m, n), dtype=np.int32)
+    last_visit = np.full((m, n), -1, dtype=np.int64)
+    last_visit[start_i, start_j] = 0
+    network = np.zeros(m * n, dtype=np.int64)
+    p_local = np.empty(9)
+    p_global = np.full(9, np.inf)
+
+    for t in range(steps):
+        for r in range(n_robots):
+            u = rng.random()
+            i, j = pos_i[r], pos_j[r]
+            # Figure 4 / Table 1: (1) search for t_back steps, then visit the nearest node;
+            # (2) on reaching it, report for one step; (3) then search again.
+            if state[r] == SEARCH and count[r] >= t_back[r]:
+                state[r] = VISIT
+                target[r] = _nearest_node(i, j, nodes)
+            if state[r] == VISIT and i == nodes[target[r], 0] and j == nodes[target[r], 1]:
+                state[r] = REPORT
+
+            if state[r] == SEARCH:
+                has_zero = False
+                for k in range(9):
+                    a, b = i + k // 3 - 1, j + k % 3 - 1
+                    if not accessible[a, b]:
+                        p_local[k] = np.inf
+                    elif keeps_map:
+                        p_local[k] = maps[r, a * n + b]
+                    else:
+                        p_local[k] = 0.0
+                    has_zero = has_zero or p_local[k] == 0.0
+                if needs_global and not has_zero:  # Algorithm 4 needs P_global only then
+                    if stale[r]:
+                        fen_build(tree[r], rows[r], cols[r], maps[r].reshape(m, n))
+                        stale[r] = False
+                    global_means(tree[r], rows[r], cols[r], totals[r], i, j, p_local, p_global)
+                k = choose(law, p_local, p_global, u)
+                i, j = i + k // 3 - 1, j + k % 3 - 1
+                count[r] += 1
+            elif state[r] == VISIT:
+                i, j = _toward(i, j, nodes[target[r], 0], nodes[target[r], 1], accessible)
+            else:
+                # REPORT: upload the delta since the last sync, download what others
+                # uploaded meanwhile (Algorithm 2 with delta semantics); then P_r = P_net.
+                n_others = log_len - synced[r]
+                if dynamic:  # eq. 31-33
+                    stamp += 1
+                    for x in range(synced[r], log_len):
+                        others_mark[log[x]] = stamp
+                    own, overlap = 0, 0
+                    for x in range(trace_len[r]):
+                        c = trace[r, x]
+                        if own_mark[c] != stamp:
+                            own_mark[c] = stamp
+                            own += 1
+                            if others_mark[c] == stamp:
+                                overlap += 1
+                    p_now = p_back_from_counts(overlap, own)
+                    t_back[r], k_dir[r] = evolve_one(t_back[r], k_dir[r], p_prev[r], p_now, delta_t)
+                    p_prev[r] = p_now
+                for x in range(synced[r], log_len):
+                    maps[r, log[x]] += 1
+                if needs_global and n_others > 0:
+                    if n_others > rebuild_after:
+                        stale[r] = True
+                    elif not stale[r]:
+                        for x in range(synced[r], log_len):
+                            c = log[x]
+                            fen_add(tree[r], rows[r], cols[r], c // n, c % n, 1)
+                    totals[r] += n_others
+                for x in range(trace_len[r]):
+                    c = trace[r, x]
+                    log[log_len] = c
+                    log_len += 1
+                    network[c] += 1
+                synced[r] = log_len
+                trace_len[r] = 0
+                state[r] = SEARCH
+                count[r] = 0
+                reports[r] += 1
+
+            # Deposit (eq. 19-20) at the cell occupied after this step's move.
+            pos_i[r], pos_j[r] = i, j
+            if keeps_map:
+                maps[r, i * n + j] += 1
+            if needs_global:
+                if not stale[r]:
+                    fen_add(tree[r], rows[r], cols[r], i, j, 1)
+                totals[r] += 1
+            if visits_nodes:
+                trace[r, trace_len[r]] = i * n + j
+                trace_len[r] += 1
+            visits[i, j] += 1
+            last_visit[i, j] = t + 1
+    return visits, last_visit, network.reshape(m, n), reports, t_back
+
