@@ -118,16 +118,16 @@ def grid_from_polygon(aoi: BaseGeometry, cell_m: float, margin_m: float | None =
         raise InvalidGrid("aoi", aoi.wkt[:60], f"invalid polygon: {explain_validity(aoi)}")
     if aoi.area <= 0:
         raise InvalidGrid("aoi", aoi.wkt[:60], "the area of interest has no area")
-    margin = cell_m if margin_m is None else margin_m
-    if not math.isfinite(margin) or margin <= cell_m / 2:
-        raise InvalidGrid(
-            "margin_m", margin_m, f"must exceed half a cell ({cell_m / 2} m), eq. 17-18"
-        )
     x_min, y_min, x_max, y_max = aoi.bounds
     width, height = x_max - x_min, y_max - y_min
     if cell_m > min(width, height):
         raise InvalidGrid(
             "cell_m", cell_m, f"larger than the area of interest ({width:g} x {height:g} m)"
+        )
+    margin = cell_m if margin_m is None else margin_m
+    if not math.isfinite(margin) or margin <= cell_m / 2:
+        raise InvalidGrid(
+            "margin_m", margin_m, f"must exceed half a cell ({cell_m / 2} m), eq. 17-18"
         )
     m = math.ceil((width + 2 * margin) / cell_m - 1e-9)
     n = math.ceil((height + 2 * margin) / cell_m - 1e-9)

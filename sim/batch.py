@@ -153,11 +153,16 @@ def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool
     """One world of ``setting`` seeded with ``seed`` (see :func:`world_seed`)."""
     law = LAWS[setting.law]
     dynamic = setting.t_back == "dynamic"
+    m, n = world.grid.shape
+    trees = (m + 1, n + 1) if law.needs_global else (1, 1)
     visits, last_visit, network, reports, t_back = run_world(
         world.grid.accessible, world.node_cells, world.start[0], world.start[1],
         law.code, law.needs_global, law.visits_nodes, setting.robots, setting.steps,
         np.inf if dynamic else float(setting.t_back), dynamic,
         float(setting.t_back0), float(setting.delta_t), np.random.default_rng(seed),
+        np.zeros((setting.robots, *trees), dtype=np.int32),
+        np.zeros((setting.robots, trees[0]), dtype=np.int32),
+        np.zeros((setting.robots, trees[1]), dtype=np.int32),
     )
     acc = world.grid.accessible
     idle_mean, idle_max = idleness(last_visit, acc, setting.steps)

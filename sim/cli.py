@@ -83,12 +83,33 @@ def _progress(total: int, enabled: bool, desc: str):
     return tqdm(total=total, disable=None if enabled else True, desc=desc, unit="run", file=sys.stderr)
 
 
+def _mission_world(path: str, start: str | None):
+    """The world of a mission file: its AOI grid (Algorithm 1), its nodes, and a start cell
+    (``--start X,Y`` in local metres; default the first node)."""
+    from protocol.config import load_document, load_mission
+    from sim.batch import World
+
+    mission = load_mission(load_document(Path(path)))
+    if start is None:
+        start_cell = tuple(int(c) for c in mission.node_cells[0])
+    else:
+        try:
+            x, y = (float(v) for v in start.split(","))
+        except ValueError:
+            raise ConfigError(f"start={start!r}: expected X,Y in metres") from None
+        start_cell = mission.grid.require_accessible("start", x, y)
+    return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from sim.batch import Setting
     from sim.sweep import run_sweep
 
+    world = _mission_world(args.mission, args.start) if args.mission else None
+    if args.start and not args.mission:
+        raise ConfigError("start: --start needs --mission (the rectangle starts at its centre)")
     setting = Setting(law=args.law, robots=args.robots, t_back=args.t_back, **_world(args))
-    results = run_sweep([setting], args.reps, seed=args.seed, workers=args.workers)
+    results = run_sweep([setting], args.reps, seed=args.seed, workers=args.workers, world=world)
     rows = [r.row() for r in results]
     cov = [r.coverage for r in results]
     if args.json:
@@ -172,9 +193,16 @@ def cmd_lake(args: argparse.Namespace) -> int:
     return 0
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line (and exit code 2), not the whole usage block."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="swarm-sim", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = OneLineParser(prog="swarm-sim", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("run", help="repetitions of one setting")
     p.add_argument("--law", choices=["local", "global", "random"], default="global")
@@ -183,6 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reps", type=_positive_int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=_positive_int, default=None, help="processes (all cores)")
+    p.add_argument("--mission", help="mission file (TOML/JSON): its AOI, cell size and nodes "
+                   "replace --width/--height/--nodes")
+    p.add_argument("--start", help="start X,Y in local metres (with --mission; default: first node)")
     p.add_argument("--json", action="store_true")
     _add_world_flags(p)
     p.set_defaults(func=cmd_run)

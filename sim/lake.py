@@ -72,9 +72,10 @@ def plot_lake(world: World, results: dict[str, RunResult], path: Path) -> Path:
     fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 4.2), squeeze=False)
     acc = world.grid.accessible
     for ax, (law, res) in zip(axes[0], results.items(), strict=True):
-        density = np.where(acc, res.visits, np.nan).astype(float)
-        vmax = np.nanmax(density) or 1.0
-        shown = np.where(acc, density / vmax, 1.0)  # the border at full darkness
+        density = np.where(acc, res.visits, 0.0).astype(float)
+        vmax = density.max() or 1.0
+        # Interior from white (no pheromone) to dark grey (densest); the border pure black.
+        shown = np.where(acc, 0.8 * density / vmax, 1.0)
         ax.imshow(shown.T, origin="lower", cmap="Greys", vmin=0, vmax=1)
         ni, nj = world.node_cells[:, 0], world.node_cells[:, 1]
         ax.plot(ni, nj, marker="*", color="red", markersize=16, linestyle="none")

@@ -7,7 +7,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 
-from sim.batch import RunResult, Setting, run_one, world_seed
+from sim.batch import RunResult, Setting, World, run_one, world_seed
 
 #: The paper's Section 6.1 grid.
 PAPER_ROBOTS = (10, 20, 30, 40, 50)
@@ -35,9 +35,9 @@ def paper_settings(
     return out
 
 
-def _task(args: tuple[Setting, int, int]) -> RunResult:
-    setting, rep, seed = args
-    return run_one(setting, setting.world(), rep, seed)
+def _task(args: tuple[Setting, int, int, World | None]) -> RunResult:
+    setting, rep, seed, world = args
+    return run_one(setting, world or setting.world(), rep, seed)
 
 
 def _cost(setting: Setting) -> float:
@@ -52,11 +52,14 @@ def run_sweep(
     seed: int = 0,
     workers: int | None = None,
     on_result: Callable[[RunResult], None] | None = None,
+    world: World | None = None,
 ) -> list[RunResult]:
-    """Every setting ``reps`` times; results in (setting, rep) order, whatever the workers."""
+    """Every setting ``reps`` times; results in (setting, rep) order, whatever the workers.
+
+    ``world`` replaces the settings' rectangles (a mission's AOI, say)."""
     settings = list(settings)
-    tasks = [(s, r, world_seed(seed, s.key(), r)) for s in settings for r in range(reps)]
-    order = {(s.key(), r): k for k, (s, r, _) in enumerate(tasks)}
+    tasks = [(s, r, world_seed(seed, s.key(), r), world) for s in settings for r in range(reps)]
+    order = {(s.key(), r): k for k, (s, r, _, _) in enumerate(tasks)}
     results: list[RunResult] = []
     workers = workers or os.cpu_count() or 1
     if workers == 1:

@@ -1,0 +1,176 @@
+"""The batch simulator against a direct reference of DESIGN.md's normative semantics,
+its determinism, and the paper's orderings at a reduced size."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pheromone.laws import LAWS, global_bruteforce, neighbourhood
+from pheromone.maps import NetworkMap, delta_since_sync
+from pheromone.tback import evolve_one, p_back
+from sim.batch import Setting, World, run_one, simulate, world_seed
+from sim.sweep import paper_settings, run_sweep
+
+
+def reference_run(setting: Setting, world: World, seed: int):
+    """The semantics written out plainly: dense float maps, base copies, NetworkMap deltas,
+    Algorithm 3 by brute force. Slow, and independent of the kernel's bookkeeping."""
+    rng = np.random.default_rng(seed)
+    law = LAWS[setting.law]
+    grid = world.grid
+    net = NetworkMap(grid.initial_map())
+    n_r = setting.robots
+    maps = [grid.initial_map() for _ in range(n_r)]
+    bases = [grid.initial_map() for _ in range(n_r)]
+    traces: list[list[tuple[int, int]]] = [[] for _ in range(n_r)]
+    pos = [world.start] * n_r
+    state = ["search"] * n_r
+    count = [0] * n_r
+    dynamic = setting.t_back == "dynamic"
+    t_back = [setting.t_back0 if dynamic else float(setting.t_back)] * n_r
+    if not law.visits_nodes:
+        t_back = [math.inf] * n_r
+    k_dir, p_prev, target, reports = [1.0] * n_r, [0.0] * n_r, [None] * n_r, [0] * n_r
+    seq = [0] * n_r
+    visits = np.zeros(grid.shape, dtype=np.int64)
+    nodes = [tuple(int(x) for x in c) for c in world.node_cells]
+    for _t in range(setting.steps):
+        for r in range(n_r):
+            u = rng.random()
+            i, j = pos[r]
+            if state[r] == "search" and count[r] >= t_back[r]:
+                state[r] = "visit"
+                target[r] = min(nodes, key=lambda c, i=i, j=j: ((c[0] - i) ** 2 + (c[1] - j) ** 2))
+            if state[r] == "visit" and (i, j) == target[r]:
+                state[r] = "report"
+            if state[r] == "search":
+                p_local = neighbourhood(maps[r], i, j)
+                if not law.visits_nodes:  # f_random keeps no map
+                    p_local = np.where(np.isinf(p_local), np.inf, 0.0)
+                p_global = global_bruteforce(maps[r], i, j) if law.needs_global else None
+                k = law.choose(p_local, p_global, u)
+                pos[r] = (i + k // 3 - 1, j + k % 3 - 1)
+                count[r] += 1
+            elif state[r] == "visit":
+                ti, tj = target[r]
+                pos[r] = (i + int(np.sign(ti - i)), j + int(np.sign(tj - j)))
+            else:
+                finite = np.isfinite(bases[r])
+                others = np.flatnonzero(finite & (net.pheromone > bases[r]))
+                own = np.array([a * grid.shape[1] + b for a, b in traces[r]], dtype=np.int64)
+                if dynamic:
+                    p_now = p_back(own, others)
+                    t_back[r], k_dir[r] = evolve_one(t_back[r], k_dir[r], p_prev[r], p_now,
+                                                     setting.delta_t)
+                    p_prev[r] = p_now
+                seq[r] += 1
+                assert net.apply(f"r{r}", seq[r], delta_since_sync(maps[r], bases[r]))
+                maps[r] = net.pheromone.copy()
+                bases[r] = net.pheromone.copy()
+                traces[r] = []
+                state[r], count[r] = "search", 0
+                reports[r] += 1
+            maps[r][pos[r]] += 1.0
+            traces[r].append(pos[r])
+            visits[pos[r]] += 1
+    return visits, reports, t_back, net.pheromone
+
+
+@pytest.mark.parametrize("law", ["local", "global", "random"])
+@pytest.mark.parametrize("t_back", [15, "dynamic", math.inf])
+def test_kernel_matches_reference_semantics(law, t_back):
+    setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=160,
+                      t_back0=10, delta_t=10)
+    world = setting.world()
+    seed = world_seed(7, setting.key(), 0)
+    ref_visits, ref_reports, ref_t_back, ref_net = reference_run(setting, world, seed)
+    res = run_one(setting, world, 0, seed, keep_maps=True)
+    np.testing.assert_array_equal(res.visits, ref_visits)
+    assert res.reports == sum(ref_reports)
+    assert res.t_back_final_mean == pytest.approx(float(np.mean(ref_t_back)))
+    finite = np.isfinite(ref_net)
+    np.testing.assert_array_equal(res.network[finite], ref_net[finite])
+    if law != "random" and t_back != math.inf:
+        assert res.reports > 0
+
+
+def test_same_seed_same_result_and_seeds_differ():
+    s = Setting(law="global", robots=6, t_back="dynamic", width=40, height=40, nodes=4, steps=300)
+    a = [r.row() for r in simulate(s, reps=3, seed=11)]
+    b = [r.row() for r in simulate(s, reps=3, seed=11)]
+    c = [r.row() for r in simulate(s, reps=3, seed=12)]
+    assert a == b
+    assert [r["coverage"] for r in a] != [r["coverage"] for r in c]
+    assert len({r["seed"] for r in a}) == 3
+
+
+def _rows(results) -> str:
+    return json.dumps([r.row() for r in results])  # NaN-aware comparison
+
+
+def test_results_do_not_depend_on_workers_or_neighbours():
+    settings = paper_settings(robots=[3, 5], t_backs=[20, math.inf], width=30, height=30,
+                              nodes=4, steps=200)
+    one = run_sweep(settings, reps=2, seed=5, workers=1)
+    two = run_sweep(settings, reps=2, seed=5, workers=2)
+    assert _rows(one) == _rows(two)
+    alone = simulate(settings[3], reps=2, seed=5)
+    assert _rows([r for r in one if r.setting == settings[3]]) == _rows(alone)
+
+
+# The paper's orderings (Section 6.1), at a size that runs in about a second: 60 x 60 cells,
+# 4 nodes, 600 steps, 8 repetitions, fixed seeds. A claim holds if the gap exceeds three
+# standard errors of the difference.
+SMALL = {"width": 60, "height": 60, "nodes": 4, "steps": 600, "t_back0": 20, "delta_t": 20}
+
+
+def _coverage(law: str, robots: int, t_back) -> np.ndarray:
+    s = Setting(law=law, robots=robots, t_back=t_back, **SMALL)
+    return np.array([r.coverage for r in simulate(s, reps=8, seed=3)])
+
+
+def _clearly_greater(a: np.ndarray, b: np.ndarray) -> bool:
+    se = math.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size)
+    return a.mean() - b.mean() > 3 * se
+
+
+@pytest.fixture(scope="module")
+def small_study() -> dict:
+    cov = {("random", 10, None): _coverage("random", 10, math.inf)}
+    for law in ("local", "global"):
+        for tb in (10, 40, 160, math.inf, "dynamic"):
+            cov[(law, 10, tb)] = _coverage(law, 10, tb)
+        cov[(law, 20, 160)] = _coverage(law, 20, 160)
+    return cov
+
+
+@pytest.mark.parametrize("law", ["local", "global"])
+def test_pheromone_laws_beat_random(small_study, law):
+    assert _clearly_greater(small_study[(law, 10, 160)], small_study[("random", 10, None)])
+
+
+def test_global_beats_local_at_moderate_t_back(small_study):
+    assert _clearly_greater(small_study[("global", 10, 40)], small_study[("local", 10, 40)])
+
+
+@pytest.mark.parametrize("law", ["local", "global"])
+def test_coverage_first_rises_then_falls_with_t_back(small_study, law):
+    assert _clearly_greater(small_study[(law, 10, 160)], small_study[(law, 10, 10)])
+    assert _clearly_greater(small_study[(law, 10, 160)], small_study[(law, 10, math.inf)])
+
+
+@pytest.mark.parametrize("law", ["local", "global"])
+def test_more_robots_cover_more(small_study, law):
+    assert _clearly_greater(small_study[(law, 20, 160)], small_study[(law, 10, 160)])
+
+
+@pytest.mark.parametrize("law", ["local", "global"])
+def test_dynamic_t_back_avoids_the_bad_extremes(small_study, law):
+    dyn = small_study[(law, 10, "dynamic")]
+    fixed = [small_study[(law, 10, tb)].mean() for tb in (10, 40, 160, math.inf)]
+    assert _clearly_greater(dyn, small_study[(law, 10, 10)])
+    assert dyn.mean() >= np.median(fixed)
