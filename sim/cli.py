@@ -67,7 +67,7 @@ def _add_world_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("world (DESIGN.md simulation semantics)")
     g.add_argument("--width", type=_positive_int, default=200, help="interior cells along x (200)")
     g.add_argument("--height", type=_positive_int, default=200, help="interior cells along y (200)")
-    g.add_argument("--nodes", type=_positive_int, default=16, help="nodes on a sqrt(K) x sqrt(K) lattice (16)")
+    g.add_argument("--nodes", type=_positive_int, default=16, help="nodes on a sqrt(K) x sqrt(K) grid (16)")
     g.add_argument("--steps", type=_positive_int, default=2000, help="steps per run (2000)")
     g.add_argument("--t-back0", type=_positive_float, default=50.0, help="dynamic t_back(0) (50)")
     g.add_argument("--delta-t", type=_positive_float, default=50.0, help="dynamic Delta_t (50)")

@@ -210,7 +210,8 @@ def check_claims(table: Table) -> list[Claim]:
         claims.append(Claim(
             f"coverage of f_{law} first rises then falls as t_back grows (Figures 8, 9)",
             ok == len(shapes) if len(finite) >= 2 else None,
-            f"the best fixed t_back lies strictly inside the range for {ok} of {len(shapes)} swarm sizes ({ev})"))
+            f"the best fixed t_back lies strictly inside the range for {ok} of {len(shapes)} "
+            f"swarm sizes ({ev})"))
 
     for law, paper in (("local", "better than any fixed t_back (Figure 8)"),
                        ("global", "a bit below the best fixed t_back but acceptable (Figure 9)")):
@@ -225,10 +226,8 @@ def check_claims(table: Table) -> list[Claim]:
                 rows.append((n_r, dyn.mean, best, median, rank, len(fixed_cells)))
         if not rows:
             continue
-        if law == "local":
-            supported = all(r[1] >= r[2] for r in rows)
-        else:
-            supported = all(r[1] >= r[3] for r in rows)
+        bar = 2 if law == "local" else 3  # index of the best (local) or median (global) fixed
+        supported = all(r[1] >= r[bar] for r in rows)
         ev = "; ".join(f"{r[0]} robots: dynamic {r[1]:.3f} vs best fixed {r[2]:.3f} "
                        f"(ranks {r[4]} of {r[5] + 1})" for r in rows)
         crit = "at least the best fixed" if law == "local" else "at least the median fixed"
