@@ -7,6 +7,7 @@ paper's ``p_{i,j}`` with centre ``(x_c(i), y_c(j))`` (eq. 9-12). Indices here ar
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -108,7 +109,9 @@ def grid_from_polygon(aoi: BaseGeometry, cell_m: float, margin_m: float | None =
     of cells. Eq. 17-18 (``Delta > (X_MAX - X_MIN) / (2m - 2)``) is then ``Delta > cell_m / 2``,
     which guarantees the border condition of eq. 13-16: every edge cell is at +inf.
     """
-    if not isinstance(cell_m, int | float) or not math.isfinite(cell_m) or cell_m <= 0:
+    if not isinstance(cell_m, numbers.Real) or isinstance(cell_m, bool) or not (
+        math.isfinite(cell_m) and cell_m > 0
+    ):
         raise InvalidGrid("cell_m", cell_m, "must be a positive number of metres")
     if aoi is None or aoi.is_empty:
         raise InvalidGrid("aoi", "empty", "the area of interest is empty")
@@ -129,8 +132,10 @@ def grid_from_polygon(aoi: BaseGeometry, cell_m: float, margin_m: float | None =
         raise InvalidGrid(
             "margin_m", margin_m, f"must exceed half a cell ({cell_m / 2} m), eq. 17-18"
         )
-    m = math.ceil((width + 2 * margin) / cell_m - 1e-9)
-    n = math.ceil((height + 2 * margin) / cell_m - 1e-9)
+    # Whole cells covering the MBR plus the margin (the tolerance keeps float noise from adding
+    # a cell), and always more than width / cell + 1, so that Delta > cell / 2 strictly.
+    m = max(math.ceil((width + 2 * margin) / cell_m - 1e-9), math.ceil(width / cell_m + 1 + 1e-6))
+    n = max(math.ceil((height + 2 * margin) / cell_m - 1e-9), math.ceil(height / cell_m + 1 + 1e-6))
     dx = (m * cell_m - width) / 2
     dy = (n * cell_m - height) / 2
     x0, y0 = x_min - dx, y_min - dy
@@ -160,9 +165,9 @@ def lattice_nodes(width_cells: int, height_cells: int, count: int) -> np.ndarray
     Node (a, b) sits in interior cell (floor(W/s*a + W/(2s)), floor(H/s*b + H/(2s))),
     s = sqrt(K) (DESIGN.md, simulation semantics 2); +1 for the border.
     """
-    s = math.isqrt(count)
-    if count < 1 or s * s != count:
+    if not isinstance(count, numbers.Integral) or count < 1 or math.isqrt(count) ** 2 != count:
         raise InvalidGrid("nodes", count, "must be a perfect square (a sqrt(K) x sqrt(K) lattice)")
+    s = math.isqrt(count)
     if s > min(width_cells, height_cells):
         raise InvalidGrid("nodes", count, "more lattice rows than cells")
     cells = [

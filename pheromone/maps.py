@@ -49,6 +49,8 @@ class Delta:
     def validate(self, map_size: int, accessible: np.ndarray | None = None) -> None:
         """Raise :class:`InvalidDelta` unless this delta may be merged into a map of ``map_size``."""
         c, v = self.cells, self.values
+        if not np.issubdtype(c.dtype, np.integer):
+            raise InvalidDelta(f"cells must be integer indices, got {c.dtype}")
         if c.ndim != 1 or v.ndim != 1 or c.shape != v.shape:
             raise InvalidDelta(f"cells and values must be 1-D of one length, got {c.shape} and {v.shape}")
         if c.size and (c.min() < 0 or c.max() >= map_size):

@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from shapely.errors import GEOSException
 from shapely.geometry import Polygon, shape
 from shapely.geometry.base import BaseGeometry
 
@@ -81,6 +82,8 @@ class MissionConfig(Frozen):
     def _one_aoi(self) -> MissionConfig:
         if (self.aoi is None) == (self.aoi_geojson is None):
             raise ValueError("give exactly one of aoi (local metres) and aoi_geojson (WGS84)")
+        if self.aoi_geojson is not None and self.aoi_holes:
+            raise ValueError("aoi_holes goes with aoi; put the holes of aoi_geojson in its polygon")
         ids = [n.id for n in self.nodes]
         if len(set(ids)) != len(ids):
             raise ValueError(f"node ids must be unique, got {ids}")
@@ -100,7 +103,10 @@ class MissionConfig(Frozen):
     def aoi_polygon(self) -> BaseGeometry:
         """The AOI in local metres."""
         if self.aoi is not None:
-            return Polygon(self.aoi, self.aoi_holes)
+            try:
+                return Polygon(self.aoi, self.aoi_holes)
+            except (ValueError, GEOSException) as exc:
+                raise InvalidGrid("aoi", self.aoi[:4], f"not a polygon: {exc}") from None
         geo = _geojson_polygon(self.aoi_geojson)
         frame = self.frame
         assert frame is not None
@@ -142,6 +148,9 @@ def _geojson_polygon(doc: dict[str, Any]) -> BaseGeometry:
         raise InvalidGrid("aoi_geojson", str(doc)[:60], f"not GeoJSON geometry: {exc}") from None
     if poly.geom_type != "Polygon":
         raise InvalidGrid("aoi_geojson", poly.geom_type, "must be a Polygon")
+    lon_min, lat_min, lon_max, lat_max = poly.bounds
+    if not (lon_min >= -180 and lon_max <= 180 and lat_min > -90 and lat_max < 90):
+        raise InvalidGrid("aoi_geojson", poly.bounds, "coordinates are not WGS84 longitude/latitude")
     return poly
 
 
@@ -160,6 +169,8 @@ def load_document(path: Path) -> dict[str, Any]:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text") from None
     try:
         if path.suffix == ".json":
             return json.loads(text)
@@ -174,7 +185,7 @@ def load_mission(doc: dict[str, Any]) -> MissionConfig:
         return MissionConfig.model_validate(doc).check()
     except ValidationError as exc:
         raise ConfigError(describe_validation_error(exc)) from None
-    except InvalidGrid as exc:
+    except ValueError as exc:  # InvalidGrid, or a LocalFrame origin outside WGS84
         raise ConfigError(str(exc)) from None
 
 
