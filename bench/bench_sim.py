@@ -4,7 +4,8 @@ Prints, as a table and with --json as JSON:
   1. robot-steps per second per law (one world, one core, median of --repeat runs);
   2. the wall time of the full default sweep (swarm-sim sweep's defaults, all cores);
   3. the time per robot-step at 200, 632 and 2000 cells a side, same robots and steps, and
-     its ratio to 200 (target: at most 2 at 2000).
+     its ratio to 200 (target: at most 2 at 2000), end to end (which includes the O(cells)
+     allocation and the metrics over every cell) and for the kernel's stepping alone.
 
     .venv/bin/python bench/bench_sim.py            # everything (about two minutes)
     .venv/bin/python bench/bench_sim.py --no-sweep # skip the full sweep
@@ -19,16 +20,25 @@ import statistics
 import sys
 import time
 
-from sim.batch import Setting, run_one, world_seed
+from sim.batch import Setting, kernel_args, run_one, world_seed
+from sim.kernel import run_world
 from sim.sweep import paper_settings, run_sweep
 
 
-def _median_run_s(setting: Setting, repeat: int) -> float:
+def _median_run_s(setting: Setting, repeat: int, kernel_only: bool = False) -> float:
+    """Median seconds of one world: end to end (set-up, kernel, metrics), or the kernel's
+    stepping alone (its arguments prepared outside the timing)."""
     world = setting.world()
     times = []
     for r in range(repeat):
-        t0 = time.perf_counter()
-        run_one(setting, world, r, world_seed(0, setting.key(), r))
+        seed = world_seed(0, setting.key(), r)
+        if kernel_only:
+            args = kernel_args(setting, world, seed)
+            t0 = time.perf_counter()
+            run_world(*args)
+        else:
+            t0 = time.perf_counter()
+            run_one(setting, world, r, seed)
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
@@ -61,14 +71,17 @@ def main(argv: list[str] | None = None) -> int:
         out["sweep"] = {"runs": len(results), "wall_s": time.perf_counter() - t0}
 
     for law in ("local", "global"):
-        base = None
+        base: dict[str, float] = {}
         for side in (200, 632, 2000):
             s = Setting(law=law, robots=args.scaling_robots, t_back="dynamic", width=side, height=side,
                         steps=args.scaling_steps)
-            per_step = _median_run_s(s, args.repeat) / (s.robots * s.steps)
-            base = base or per_step
-            out["scaling"].append({"law": law, "side": side, "us_per_robot_step": per_step * 1e6,
-                                   "ratio_to_200": per_step / base})
+            row = {"law": law, "side": side}
+            for what, kernel_only in (("run", False), ("kernel", True)):
+                per_step = _median_run_s(s, args.repeat, kernel_only) / (s.robots * s.steps)
+                base.setdefault(what, per_step)
+                row[f"{what}_us_per_robot_step"] = per_step * 1e6
+                row[f"{what}_ratio_to_200"] = per_step / base[what]
+            out["scaling"].append(row)
 
     if args.json:
         print(json.dumps(out, indent=1))
@@ -79,10 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     if "sweep" in out:
         print(f"full default sweep: {out['sweep']['runs']} runs in {out['sweep']['wall_s']:.1f} s")
     print(f"time per robot-step by grid side ({args.scaling_robots} robots, {args.scaling_steps} steps, "
-          "dynamic t_back):")
+          "dynamic t_back), end to end and kernel only:")
     for row in out["scaling"]:
-        print(f"  f_{row['law']:6} {row['side']:5} cells: {row['us_per_robot_step']:7.3f} us"
-              f"  x{row['ratio_to_200']:.2f}")
+        print(f"  f_{row['law']:6} {row['side']:5} cells: run {row['run_us_per_robot_step']:7.3f} us"
+              f" x{row['run_ratio_to_200']:.2f}   kernel {row['kernel_us_per_robot_step']:7.3f} us"
+              f" x{row['kernel_ratio_to_200']:.2f}")
     return 0
 
 

@@ -148,14 +148,14 @@ def simulate(setting: Setting, reps: int = 1, seed: int = 0, keep_maps: bool = F
             for rep in range(reps)]
 
 
-def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool = False,
-            deposit_k: float = 1.0) -> RunResult:
-    """One world of ``setting`` seeded with ``seed`` (see :func:`world_seed`)."""
+def kernel_args(setting: Setting, world: World, seed: int) -> tuple:
+    """The arguments of :func:`sim.kernel.run_world` for one world (the benchmark times the
+    kernel alone with them)."""
     law = LAWS[setting.law]
     dynamic = setting.t_back == "dynamic"
     m, n = world.grid.shape
     trees = (m + 1, n + 1) if law.needs_global else (1, 1)
-    visits, last_visit, network, reports, t_back = run_world(
+    return (
         world.grid.accessible, world.node_cells, world.start[0], world.start[1],
         law.code, law.needs_global, law.visits_nodes, setting.robots, setting.steps,
         np.inf if dynamic else float(setting.t_back), dynamic,
@@ -164,6 +164,12 @@ def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool
         np.zeros((setting.robots, trees[0]), dtype=np.int32),
         np.zeros((setting.robots, trees[1]), dtype=np.int32),
     )
+
+
+def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool = False,
+            deposit_k: float = 1.0) -> RunResult:
+    """One world of ``setting`` seeded with ``seed`` (see :func:`world_seed`)."""
+    visits, last_visit, network, reports, t_back = run_world(*kernel_args(setting, world, seed))
     acc = world.grid.accessible
     idle_mean, idle_max = idleness(last_visit, acc, setting.steps)
     vs = visits_summary(visits, acc)

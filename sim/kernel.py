@@ -106,7 +106,7 @@ def run_world(accessible, nodes, start_i, start_j, law, needs_global, visits_nod
     reports = np.zeros(n_robots, dtype=np.int64)
 
     visits = np.zeros((m, n), dtype=np.int32)
-    last_visit = np.full((m, n), -1, dtype=np.int64)
+    last_visit = np.full((m, n), -1, dtype=np.int32)
     last_visit[start_i, start_j] = 0
     network = np.zeros(m * n, dtype=np.int32)
     p_local = np.empty(9)
