@@ -15,39 +15,10 @@ import numpy as np
 from pheromone._jit import kernel
 from pheromone.fenwick import fen_add, fen_build
 from pheromone.laws import choose, global_means
+from pheromone.motion import nearest_node, step_toward
 from pheromone.tback import evolve_one, p_back_from_counts
 
 SEARCH, VISIT, REPORT = 0, 1, 2
-
-
-@kernel
-def _nearest_node(i, j, nodes):
-    """The node nearest (i, j) in Euclidean distance; ties go to the lower index."""
-    best, best_d2 = 0, -1
-    for k in range(nodes.shape[0]):
-        d2 = (nodes[k, 0] - i) ** 2 + (nodes[k, 1] - j) ** 2
-        if best_d2 < 0 or d2 < best_d2:
-            best, best_d2 = k, d2
-    return best
-
-
-@kernel
-def _toward(i, j, ti, tj, accessible):
-    """One 8-connected step toward (ti, tj): (sign dx, sign dy). Where that cell is outside the
-    AOI (a concave AOI), the accessible neighbour nearest the target instead."""
-    ni = i + (1 if ti > i else (-1 if ti < i else 0))
-    nj = j + (1 if tj > j else (-1 if tj < j else 0))
-    if accessible[ni, nj]:
-        return ni, nj
-    best_i, best_j, best_d2 = i, j, (ti - i) ** 2 + (tj - j) ** 2
-    for da in range(-1, 2):
-        for db in range(-1, 2):
-            a, b = i + da, j + db
-            if accessible[a, b]:
-                d2 = (ti - a) ** 2 + (tj - b) ** 2
-                if d2 < best_d2:
-                    best_i, best_j, best_d2 = a, b, d2
-    return best_i, best_j
 
 
 @kernel
@@ -120,7 +91,7 @@ def run_world(accessible, nodes, start_i, start_j, law, needs_global, visits_nod
             # (2) on reaching it, report for one step; (3) then search again.
             if state[r] == SEARCH and count[r] >= t_back[r]:
                 state[r] = VISIT
-                target[r] = _nearest_node(i, j, nodes)
+                target[r] = nearest_node(i, j, nodes)
             if state[r] == VISIT and i == nodes[target[r], 0] and j == nodes[target[r], 1]:
                 state[r] = REPORT
 
@@ -147,7 +118,7 @@ def run_world(accessible, nodes, start_i, start_j, law, needs_global, visits_nod
                 i, j = i + k // 3 - 1, j + k % 3 - 1
                 count[r] += 1
             elif state[r] == VISIT:
-                i, j = _toward(i, j, nodes[target[r], 0], nodes[target[r], 1], accessible)
+                i, j = step_toward(i, j, nodes[target[r], 0], nodes[target[r], 1], accessible)
             else:
                 # REPORT: upload the delta since the last sync, download what others
                 # uploaded meanwhile (Algorithm 2 with delta semantics); then P_r = P_net.

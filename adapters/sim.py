@@ -1,0 +1,131 @@
+"""A simulated vehicle behind the ``VehicleAdapter`` protocol: kinematic (straight at constant
+speed toward the last waypoint, stopping on it), with optional Gaussian noise on the fixes it
+reports and a target sensor that sees the scenario's static targets within a range of the
+track it drove. Its clock is passed in: scaled wall time, or a stepped mission clock."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from adapters.base import AdapterError, Detection, PositionFix, VehicleStatus, Waypoint
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimTarget:
+    target_id: str
+    x_m: float
+    y_m: float
+
+
+class ScaledClock:
+    """``time_scale`` simulated seconds per wall second, from 0 at creation."""
+
+    def __init__(self, time_scale: float, monotonic: Callable[[], float]) -> None:
+        self.time_scale = time_scale
+        self._monotonic = monotonic
+        self._t0 = monotonic()
+
+    def __call__(self) -> float:
+        return (self._monotonic() - self._t0) * self.time_scale
+
+
+class SimVehicle:
+    """A real :class:`adapters.base.VehicleAdapter` for simulated missions and tests.
+
+    :param clock: seconds of simulated time (the adapter's clock, :meth:`now_s`).
+    :param noise_m: one-sigma Gaussian error added to each reported fix (not to the track).
+    :param sensor_range_m: a target within this distance of the track is detected, once.
+    """
+
+    def __init__(self, *, start_x_m: float, start_y_m: float, speed_m_s: float,
+                 clock: Callable[[], float], noise_m: float = 0.0, seed: int = 0,
+                 targets: Iterable[SimTarget] = (), sensor_range_m: float = 0.0,
+                 depth_m: float = 0.0) -> None:
+        if not (speed_m_s > 0 and math.isfinite(speed_m_s)):
+            raise AdapterError(f"speed_m_s={speed_m_s!r}: must be a positive speed")
+        self.x_m, self.y_m = float(start_x_m), float(start_y_m)
+        self.speed_m_s = speed_m_s
+        self.depth_m = depth_m
+        self.noise_m = noise_m
+        self._clock = clock
+        self._rng = np.random.default_rng(seed)
+        self._targets = list(targets)
+        self._range_m = sensor_range_m
+        self._seen: set[str] = set()
+        self._new: list[Detection] = []
+        self._goal: tuple[float, float] | None = None
+        self._t = 0.0
+        self._started = False
+
+    def start(self) -> None:
+        self._t = self._clock()
+        self._started = True
+        self._sense(self.x_m, self.y_m)
+
+    def close(self) -> None:
+        self._started = False
+
+    def now_s(self) -> float:
+        return self._clock()
+
+    def status(self) -> VehicleStatus:
+        if not self._started:
+            return VehicleStatus(commandable=False, reason="not started")
+        return VehicleStatus(commandable=True)
+
+    def position(self) -> PositionFix | None:
+        if not self._started:
+            return None
+        self._advance()
+        dx, dy = self._rng.normal(0.0, self.noise_m, 2) if self.noise_m > 0 else (0.0, 0.0)
+        return PositionFix(x_m=self.x_m + dx, y_m=self.y_m + dy, depth_m=self.depth_m,
+                           accuracy_m=self.noise_m, time_s=self._t, source="sim")
+
+    def goto(self, waypoint: Waypoint) -> None:
+        if not self._started:
+            raise AdapterError("goto before start()")
+        self._advance()
+        self._goal = (waypoint.x_m, waypoint.y_m)
+        self.depth_m = waypoint.depth_m
+
+    def detections(self) -> list[Detection]:
+        self._advance()
+        out, self._new = self._new, []
+        return out
+
+    def _advance(self) -> None:
+        now = self._clock()
+        dt, self._t = max(0.0, now - self._t), now
+        if self._goal is None or dt == 0.0:
+            return
+        gx, gy = self._goal
+        dist = math.hypot(gx - self.x_m, gy - self.y_m)
+        step = min(dist, self.speed_m_s * dt)
+        if dist > 0:
+            x0, y0 = self.x_m, self.y_m
+            self.x_m += (gx - x0) * step / dist
+            self.y_m += (gy - y0) * step / dist
+            self._sense(x0, y0)
+        if step >= dist:
+            self._goal = None
+
+    def _sense(self, x0: float, y0: float) -> None:
+        """Detect every unseen target within range of the segment just driven."""
+        for t in self._targets:
+            if t.target_id in self._seen:
+                continue
+            if _segment_distance(t.x_m, t.y_m, x0, y0, self.x_m, self.y_m) <= self._range_m:
+                self._seen.add(t.target_id)
+                self._new.append(Detection(target_id=t.target_id, x_m=t.x_m, y_m=t.y_m,
+                                           time_s=self._t))
+
+
+def _segment_distance(px, py, ax, ay, bx, by) -> float:
+    vx, vy = bx - ax, by - ay
+    seg2 = vx * vx + vy * vy
+    u = 0.0 if seg2 == 0 else max(0.0, min(1.0, ((px - ax) * vx + (py - ay) * vy) / seg2))
+    return math.hypot(px - (ax + u * vx), py - (ay + u * vy))

@@ -1,0 +1,81 @@
+"""``node-server``: one communication node's process (a thin shell; see server.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from node_server.config import NodeConfig
+from node_server.server import NodeServer
+from node_server.state import NodeRules, NodeState
+from node_server.store import Store, StoreError, mission_fingerprint
+from protocol.config import ConfigError, load_document, load_mission
+from protocol.recording import Recorder
+from protocol.records import MissionRecord, topic
+from protocol.settings import load_settings, open_session, zenoh_config
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="node-server", description=__doc__)
+    p.add_argument("--config", type=Path, help="node settings, TOML")
+    p.add_argument("--node-id")
+    p.add_argument("--mission-file", type=Path)
+    p.add_argument("--fleet", help="comma-separated robot ids")
+    p.add_argument("--listen", action="append", help="router endpoint (repeatable)")
+    p.add_argument("--connect", action="append", help="another node's router (repeatable)")
+    p.add_argument("--state-dir", type=Path)
+    p.add_argument("--record", type=Path)
+    p.add_argument("--anti-entropy-s", type=float)
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        config = load_settings(NodeConfig, args.config, {
+            "node_id": args.node_id, "mission_file": args.mission_file,
+            "fleet": args.fleet.split(",") if args.fleet else None, "listen": args.listen,
+            "connect": args.connect, "state_dir": args.state_dir, "record": args.record,
+            "anti_entropy_s": args.anti_entropy_s,
+        })
+        doc = load_document(config.mission_file)
+        mission = load_mission(doc)
+        store = Store(config.state_dir, mission_fingerprint(json.dumps(doc, sort_keys=True)))
+        rules = NodeRules(gate_radius_m=mission.gate_radius_m, max_fix_age_s=config.max_fix_age_s,
+                          target_merge_radius_m=config.target_merge_radius_m,
+                          sync_max_cells=config.sync_max_cells)
+        state = NodeState(mission, config.node_id, config.fleet, store, rules)
+        conf = zenoh_config("router", config.listen, config.connect, config.zenoh_config)
+    except (ConfigError, StoreError, ValueError) as exc:
+        print(f"node-server: {exc}", file=sys.stderr)
+        return 2
+    recorder = Recorder(config.record_path)
+    try:
+        recorder.record(topic("node", config.node_id, "mission"), MissionRecord(
+            process="node", process_id=config.node_id, mission=mission.mission,
+            mission_config=doc, started_unix_s=time.time()))
+        with open_session(conf, f"node {config.node_id}") as session:
+            NodeServer(config, state, session, recorder).run(stop)
+    except ConfigError as exc:
+        print(f"node-server: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        recorder.close()
+        store.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

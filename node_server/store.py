@@ -1,0 +1,115 @@
+"""The node's durable store: every applied delta and target sighting, in SQLite.
+
+WAL journal with ``synchronous=FULL``: a commit returns only once the delta is on disk, so
+what the node acknowledged survives SIGKILL and power loss. The primary key
+``(robot_id, seq)`` is the delta's identity; ``INSERT OR IGNORE`` makes applying it again a
+no-op whatever node or robot resends it (DESIGN.md, "The exchange").
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pheromone.maps import Delta
+from protocol.messages import Sighting
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS deltas (
+    robot_id TEXT NOT NULL, seq INTEGER NOT NULL,
+    cells BLOB NOT NULL, vals BLOB NOT NULL,
+    via_node TEXT NOT NULL, applied_unix_s REAL NOT NULL,
+    PRIMARY KEY (robot_id, seq)) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS sightings (
+    robot_id TEXT NOT NULL, target_id TEXT NOT NULL,
+    x_m REAL NOT NULL, y_m REAL NOT NULL, step INTEGER NOT NULL,
+    PRIMARY KEY (robot_id, target_id)) WITHOUT ROWID;
+"""
+
+
+class StoreError(RuntimeError):
+    """The store cannot be opened or belongs to another mission."""
+
+
+@dataclass(frozen=True)
+class StoredDelta:
+    robot_id: str
+    seq: int
+    delta: Delta
+
+
+def mission_fingerprint(mission_json: str) -> str:
+    return hashlib.sha256(mission_json.encode()).hexdigest()[:16]
+
+
+class Store:
+    """``deltas.sqlite`` in the node's state directory."""
+
+    def __init__(self, state_dir: Path, fingerprint: str) -> None:
+        state_dir.mkdir(parents=True, exist_ok=True)
+        self.path = state_dir / "deltas.sqlite"
+        try:
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(SCHEMA)
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: cannot open the store: {exc}") from None
+        row = self._db.execute("SELECT value FROM meta WHERE key='mission'").fetchone()
+        if row is None:
+            self._db.execute("INSERT INTO meta VALUES ('mission', ?)", (fingerprint,))
+        elif row[0] != fingerprint:
+            raise StoreError(
+                f"{self.path}: holds another mission (fingerprint {row[0]}, this one "
+                f"{fingerprint}); give a fresh state directory"
+            )
+
+    def add(self, deltas: list[StoredDelta], sightings: list[Sighting], via_node: str
+            ) -> list[bool]:
+        """Make ``deltas`` and ``sightings`` durable in one transaction; per delta, True where
+        it is new (False: that identity was stored already)."""
+        now = time.time()
+        new: list[bool] = []
+        cur = self._db.cursor()
+        cur.execute("BEGIN IMMEDIATE")
+        try:
+            for d in deltas:
+                cur.execute(
+                    "INSERT OR IGNORE INTO deltas VALUES (?, ?, ?, ?, ?, ?)",
+                    (d.robot_id, d.seq, d.delta.cells.astype("<i4").tobytes(),
+                     d.delta.values.astype("<f8").tobytes(), via_node, now),
+                )
+                new.append(cur.rowcount == 1)
+            for s in sightings:
+                cur.execute(
+                    "INSERT OR IGNORE INTO sightings VALUES (?, ?, ?, ?, ?)",
+                    (s.robot_id, s.target_id, s.x_m, s.y_m, s.step),
+                )
+            cur.execute("COMMIT")
+        except BaseException:
+            cur.execute("ROLLBACK")
+            raise
+        return new
+
+    def deltas(self) -> Iterator[StoredDelta]:
+        for robot_id, seq, cells, vals in self._db.execute(
+            "SELECT robot_id, seq, cells, vals FROM deltas"
+        ):
+            cells_a = np.frombuffer(cells, "<i4").astype(np.int64)
+            yield StoredDelta(robot_id, seq, Delta(cells_a, np.frombuffer(vals, "<f8").copy()))
+
+    def sightings(self) -> list[Sighting]:
+        return [
+            Sighting(robot_id=r, target_id=t, x_m=x, y_m=y, step=s)
+            for r, t, x, y, s in self._db.execute("SELECT * FROM sightings")
+        ]
+
+    def close(self) -> None:
+        self._db.close()

@@ -1,0 +1,68 @@
+"""Every Zenoh key expression of pheronet, in one place; agents, nodes and the runner import it.
+
+All keys live under ``pheronet/<mission>/``. Queryables reply on their own concrete key
+(DESIGN.md, "Zenoh facts"): a reply on a wildcard would be consolidated away.
+
+========================================  ===========  =====================================
+key                                       kind         who
+========================================  ===========  =====================================
+``node/<node>/exchange``                  queryable    node server; robots' exchanges
+``node/<node>/status``                    queryable    node server; status for anyone
+``node/<node>/sync``                      queryable    node server; anti-entropy from peers
+``node/<node>/replica``                   put (BLOCK)  node server; deltas it applied first
+``node/<node>/alive``                     liveliness   node server, once it serves
+``robot/<robot>/alive``                   liveliness   robot agent, once it runs
+``clock``                                 put (BLOCK)  mission runner; stepped clock ticks
+``robot/<robot>/step``                    put (BLOCK)  robot agent; the tick it finished
+========================================  ===========  =====================================
+"""
+
+from __future__ import annotations
+
+ROOT = "pheronet"
+
+
+def _base(mission: str) -> str:
+    return f"{ROOT}/{mission}"
+
+
+def exchange(mission: str, node: str) -> str:
+    return f"{_base(mission)}/node/{node}/exchange"
+
+
+def status(mission: str, node: str) -> str:
+    return f"{_base(mission)}/node/{node}/status"
+
+
+def sync(mission: str, node: str) -> str:
+    return f"{_base(mission)}/node/{node}/sync"
+
+
+def replica(mission: str, node: str) -> str:
+    return f"{_base(mission)}/node/{node}/replica"
+
+
+def node_alive(mission: str, node: str) -> str:
+    return f"{_base(mission)}/node/{node}/alive"
+
+
+def robot_alive(mission: str, robot: str) -> str:
+    return f"{_base(mission)}/robot/{robot}/alive"
+
+
+def clock(mission: str) -> str:
+    return f"{_base(mission)}/clock"
+
+
+def robot_step(mission: str, robot: str) -> str:
+    return f"{_base(mission)}/robot/{robot}/step"
+
+
+ANY = "*"
+"""Pass as ``node`` or ``robot`` to any function above for the wildcard over all of them."""
+
+
+def id_in(key: str, kind: str) -> str:
+    """The ``<node>`` or ``<robot>`` chunk of a concrete key: ``id_in(k, "node")``."""
+    chunks = str(key).split("/")
+    return chunks[chunks.index(kind) + 1]

@@ -1,0 +1,73 @@
+"""Process settings shared by the robot agent and the node server: a TOML file validated by
+a pydantic model that forbids unknown keys, overridden by command-line flags (file, then
+flags, as pydantic-settings orders its sources); and the Zenoh session config they open."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, TypeVar
+
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from protocol.config import ConfigError, describe_validation_error, load_document
+
+S = TypeVar("S", bound=BaseModel)
+
+
+def load_settings(model: type[S], path: Path | None, overrides: dict[str, Any]) -> S:
+    """``model`` from the file at ``path`` (TOML or JSON; optional) with ``overrides`` (flags
+    that were given, None values dropped) on top. Relative paths in the file are relative to
+    the file. Raises :class:`ConfigError` with one line naming the field."""
+    doc: dict[str, Any] = {}
+    if path is not None:
+        doc = load_document(path)
+        for name, info in model.model_fields.items():
+            if name in doc and isinstance(doc[name], str) and _is_path(info.annotation):
+                p = Path(doc[name]).expanduser()
+                doc[name] = str(p if p.is_absolute() else (path.parent / p))
+    doc.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return model.model_validate(doc)
+    except ValidationError as exc:
+        where = f"{path}: " if path is not None else ""
+        raise ConfigError(where + describe_validation_error(exc)) from None
+
+
+def _is_path(annotation: Any) -> bool:
+    return annotation is Path or "Path" in str(annotation)
+
+
+def zenoh_config(mode: str, listen: list[str], connect: list[str],
+                 base_file: Path | None = None) -> zenoh.Config:
+    """A Zenoh config with multicast and gossip scouting off and explicit endpoints (DESIGN.md,
+    "Zenoh facts"); ``base_file`` (JSON5: TLS, credentials, ACLs) is loaded first.
+
+    Links retry quickly (every 0.1 s rising to 1 s), so that a restarted node or a healed
+    partition reconnects within a second; a client does not exit when its router is away.
+    """
+    try:
+        conf = zenoh.Config.from_file(str(base_file)) if base_file else zenoh.Config()
+    except zenoh.ZError as exc:
+        raise ConfigError(f"{base_file}: not a valid Zenoh config: {exc}") from None
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("connect/retry", json.dumps(
+        {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
+    if mode == "client":
+        conf.insert_json5("connect/timeout_ms", "30000")
+        conf.insert_json5("connect/exit_on_failure", "false")
+    return conf
+
+
+def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:
+    """Open a Zenoh session, turning Zenoh's generic failure into a message that says what."""
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise ConfigError(f"cannot open the Zenoh session of {what} (endpoint in use, "
+                          f"unreachable router or refused login?): {exc}") from None

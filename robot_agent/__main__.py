@@ -1,0 +1,107 @@
+"""``robot-agent``: one vehicle's process (a thin shell; the FSM is in agent.py and fsm.py)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from adapters.base import AdapterError, VehicleAdapter
+from adapters.sim import ScaledClock, SimTarget, SimVehicle
+from protocol.config import ConfigError, MissionConfig, load_document, load_mission
+from protocol.recording import Recorder
+from protocol.records import MissionRecord, topic
+from protocol.settings import load_settings, open_session, zenoh_config
+from robot_agent.agent import Agent, AgentError
+from robot_agent.config import AgentConfig
+from robot_agent.link import Link, RealTimeClock, SteppedClock
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="robot-agent", description=__doc__)
+    p.add_argument("--config", type=Path, help="agent settings, TOML")
+    p.add_argument("--robot-id")
+    p.add_argument("--mission-file", type=Path)
+    p.add_argument("--connect", action="append", help="a node's router endpoint (repeatable)")
+    p.add_argument("--state-dir", type=Path)
+    p.add_argument("--record", type=Path)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--clock", choices=["realtime", "stepped"])
+    p.add_argument("--max-steps", type=int)
+    p.add_argument("--max-fix-age-s", type=float)
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p.parse_args(argv)
+
+
+def step_s(mission: MissionConfig, speed_m_s: float) -> float:
+    """Simulated seconds per stepped tick: time to cross one cell diagonally, with margin."""
+    return 1.01 * math.sqrt(2) * mission.cell_m / speed_m_s
+
+
+def build_adapter(config: AgentConfig, clock) -> VehicleAdapter:
+    """The vehicle: the sim adapter (``[sim]``); the MAVLink adapter plugs in here."""
+    s = config.sim
+    assert s is not None, "checked at load"
+    return SimVehicle(start_x_m=s.start_x_m, start_y_m=s.start_y_m, speed_m_s=s.speed_m_s,
+                      clock=clock, noise_m=s.noise_m, seed=config.seed,
+                      targets=[SimTarget(target_id=t.id, x_m=t.x_m, y_m=t.y_m) for t in s.targets],
+                      sensor_range_m=s.sensor_range_m)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        config = load_settings(AgentConfig, args.config, {
+            "robot_id": args.robot_id, "mission_file": args.mission_file, "connect": args.connect,
+            "state_dir": args.state_dir, "record": args.record, "seed": args.seed,
+            "clock": args.clock, "max_steps": args.max_steps, "max_fix_age_s": args.max_fix_age_s,
+        })
+        doc = load_document(config.mission_file)
+        mission = load_mission(doc)
+        conf = zenoh_config("client", [], config.connect, config.zenoh_config)
+        if config.sim is None:
+            raise ConfigError("sim: the sim adapter needs a [sim] table (start_x_m, start_y_m)")
+    except ConfigError as exc:
+        print(f"robot-agent: {exc}", file=sys.stderr)
+        return 2
+    recorder = Recorder(config.record_path)
+    agent = None
+    try:
+        recorder.record(topic("robot", config.robot_id, "mission"), MissionRecord(
+            process="robot", process_id=config.robot_id, mission=mission.mission,
+            mission_config=doc, started_unix_s=time.time()))
+        with open_session(conf, f"robot {config.robot_id}") as session:
+            link = Link(session, mission.mission, config.robot_id)
+            if config.clock == "stepped":
+                clock = SteppedClock(link, step_s(mission, config.sim.speed_m_s), stop)
+                sim_clock = clock.now_s
+            else:
+                clock = RealTimeClock(link, config.poll_s, stop)
+                sim_clock = ScaledClock(config.sim.time_scale, time.monotonic)
+            adapter = build_adapter(config, sim_clock)
+            agent = Agent(config, mission, adapter, link, clock, recorder)
+            try:
+                agent.run(stop)
+            finally:
+                agent.shutdown()
+                adapter.close()
+                link.close()
+    except (ConfigError, AgentError, AdapterError) as exc:
+        print(f"robot-agent: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        recorder.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""Robot-agent settings: a TOML file (``robot-agent --config agent.toml``) with flag overrides.
+
+Example::
+
+    robot_id = "r1"
+    mission_file = "mission.toml"
+    connect = ["tcp/192.168.1.10:7447"]    # node routers; the first reachable is used
+    state_dir = "state/r1"
+    max_fix_age_s = 5.0                    # older fixes: no deposit, no exchange
+    [sim]                                   # the simulated vehicle (adapter = "sim")
+    start_x_m = 155.0
+    start_y_m = 155.0
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+class Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SimTargetSpec(Frozen):
+    id: Identifier
+    x_m: float
+    y_m: float
+
+
+class SimSettings(Frozen):
+    """The simulated vehicle and its target sensor (``adapters.sim``)."""
+
+    start_x_m: float
+    start_y_m: float
+    speed_m_s: float = Field(default=2.0, gt=0)
+    noise_m: float = Field(default=0.0, ge=0)
+    time_scale: float = Field(default=1.0, gt=0)
+    """Simulated seconds per wall second (realtime clock)."""
+    sensor_range_m: float = Field(default=10.0, ge=0)
+    targets: list[SimTargetSpec] = []
+
+
+class AgentConfig(Frozen):
+    robot_id: Identifier
+    mission_file: Path
+    connect: list[str] = Field(min_length=1)
+    """Zenoh routers of the node servers, tried in order (client mode)."""
+    zenoh_config: Path | None = None
+    state_dir: Path = Path("state")
+    record: Path | None = None
+    """MCAP file; default ``<state_dir>/robot-<robot_id>.mcap``."""
+    seed: int = 0
+    adapter: Literal["sim"] = "sim"
+    sim: SimSettings | None = None
+    clock: Literal["realtime", "stepped"] = "realtime"
+    """``stepped``: take one step per tick of the mission runner's clock (simulation only)."""
+    max_steps: int | None = Field(default=None, ge=0)
+    """Stop moving after this many steps (waypoints reached) and hold; None: run until SIGTERM."""
+    max_fix_age_s: float = Field(default=5.0, gt=0)
+    """A fix older than this (adapter clock) is not trusted: no deposit, no exchange, the agent
+    waits for a fresh one. The MAVLink adapter relies on this to hold during GPS/TRN loss."""
+    accept_radius_m: float | None = Field(default=None, gt=0)
+    """Waypoint acceptance radius; default a quarter cell, at most half the gate radius."""
+    exchange_timeout_s: float = Field(default=3.0, gt=0)
+    exchange_attempts: int = Field(default=2, ge=1)
+    """Tries per visit when an exchange times out (a refusal is not retried)."""
+    poll_s: float = Field(default=0.02, gt=0)
+    """Realtime clock: how often to check the vehicle, wall seconds."""
+    record_decisions: bool = True
+    """Record every law decision (3x3 P_local / P_global): the heaviest record."""
+    record_map: bool = True
+    """Record the robot's map (foxglove.Grid) after each report."""
+
+    @property
+    def record_path(self) -> Path:
+        return self.record or self.state_dir / f"robot-{self.robot_id}.mcap"

@@ -1,0 +1,265 @@
+"""``swarm-sim mission``: a whole simulated swarm on this machine, as separate processes.
+
+K ``node-server`` and N ``robot-agent`` processes (sim adapter) over real Zenoh on loopback:
+the nodes start first and the robots once every node holds its liveliness token; the robots
+run once every robot holds its own. With the stepped clock (default) the runner publishes
+tick t and waits until every robot has finished it, one cell per tick, the batch simulator's
+semantics; with the realtime clock the vehicles drive at ``speed_m_s`` times ``time_scale``
+and the runner waits until each has taken ``steps`` steps. Then SIGTERM to all, and a summary
+computed from the recordings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+from pydantic import ValidationError
+
+from pheromone.errors import PheromoneError
+from protocol import keys
+from protocol.config import ConfigError, describe_validation_error, load_mission
+from protocol.messages import StepDone, Tick, WireError, decode, encode
+from sim.mission_fleet import Fleet
+from sim.mission_procs import MissionError, SwarmClient
+from sim.mission_scenario import Scenario
+from sim.mission_summary import summarize
+
+READY_TIMEOUT_S = 120.0
+"""Paper scale starts 66 Python processes on two cores: give them time (this is a ceiling,
+not a sleep: the runner proceeds as soon as every liveliness token is there)."""
+TICK_RESEND_S = 2.0
+STEP_TIMEOUT_S = 120.0
+
+
+class Progress:
+    """The latest step each robot reported (``keys.robot_step``)."""
+
+    def __init__(self, session: zenoh.Session, mission: str, robots: list[str]) -> None:
+        self.steps = dict.fromkeys(robots, -1)
+        self._cond = threading.Condition()
+        self._sub = session.declare_subscriber(keys.robot_step(mission, keys.ANY), self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        try:
+            done = decode(sample.payload.to_bytes(), StepDone)
+        except WireError:
+            return
+        with self._cond:
+            if done.robot_id in self.steps and done.step > self.steps[done.robot_id]:
+                self.steps[done.robot_id] = done.step
+                self._cond.notify_all()
+
+    def wait_all(self, step: int, timeout_s: float) -> bool:
+        """True once every robot reported ``step``; False after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while min(self.steps.values()) < step:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+            return True
+
+    def behind(self, step: int) -> list[str]:
+        with self._cond:
+            return sorted(r for r, s in self.steps.items() if s < step)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class MissionRunner:
+    """Start, run and stop one simulated mission; ``on_step(step, fleet)`` runs before each
+    tick (tests use it to kill and restart nodes mid-mission)."""
+
+    def __init__(self, scenario: Scenario, out_dir: Path,
+                 on_step: Callable[[int, Fleet], None] | None = None) -> None:
+        self.scenario = scenario
+        self.fleet = Fleet(scenario, out_dir)
+        self.on_step = on_step
+        self.grid = load_mission(scenario.mission_document()).grid
+        self.final_status: dict = {}
+
+    def run(self) -> dict:
+        sc, fleet = self.scenario, self.fleet
+        t0 = time.monotonic()
+        try:
+            for n in sc.node_ids:
+                fleet.start_node(n)
+            swarm = fleet.client()
+            swarm.wait_alive("node", sc.node_ids, READY_TIMEOUT_S, fleet.procs)
+            extra = {"max_steps": sc.steps} if sc.clock == "realtime" else {}
+            for r in sc.robot_ids:
+                fleet.start_robot(r, **extra)
+            progress = Progress(swarm.session, sc.mission, sc.robot_ids)
+            swarm.wait_alive("robot", sc.robot_ids, READY_TIMEOUT_S, fleet.procs)
+            t_run = time.monotonic()
+            if sc.clock == "stepped":
+                self._stepped(swarm, progress)
+            else:
+                self._realtime(progress)
+            run_s = time.monotonic() - t_run
+            progress.close()
+            converged = self._converge(swarm)
+            nodes = self.final_status = {n: swarm.status(n, include_map=True)
+                                         for n in sc.node_ids}
+        finally:
+            codes = fleet.close()
+        start = (sc.width_cells // 2 + 1, sc.height_cells // 2 + 1)
+        summary = summarize(fleet.recordings(), self.grid, start)
+        summary.update({
+            "scenario": sc.model_dump(), "wall_s": time.monotonic() - t0, "run_s": run_s,
+            "exit_codes": codes, "converged": converged,
+            "nodes": {n: {"map_version": s.map_version, "robots_seen": len(s.robots_seen),
+                          "targets": len(s.targets)} for n, s in nodes.items()},
+            "registry": [t.model_dump() for t in next(iter(nodes.values())).targets],
+            "out_dir": str(fleet.root),
+        })
+        return summary
+
+    def _converge(self, swarm: SwarmClient, timeout_s: float = 30.0) -> bool:
+        """Wait until every node reports the same version (replication and anti-entropy
+        done); False if they still differ after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            versions = [swarm.status(n).version for n in self.scenario.node_ids]
+            if all(v == versions[0] for v in versions):
+                return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.2)  # polling the nodes' status: the signal itself, not a readiness sleep
+
+    def _stepped(self, swarm: SwarmClient, progress: Progress) -> None:
+        pub = swarm.session.declare_publisher(keys.clock(self.scenario.mission),
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
+        try:
+            for step in range(self.scenario.steps + 1):
+                if self.on_step is not None:
+                    self.on_step(step, self.fleet)
+                deadline = time.monotonic() + STEP_TIMEOUT_S
+                while True:
+                    pub.put(encode(Tick(step=step)))
+                    if progress.wait_all(step, TICK_RESEND_S):
+                        break
+                    self.fleet.procs.check_running()
+                    if time.monotonic() > deadline:
+                        raise MissionError(f"robots {progress.behind(step)} stuck before "
+                                           f"step {step}")
+        finally:
+            pub.undeclare()
+
+    def _realtime(self, progress: Progress) -> None:
+        sc = self.scenario
+        step_wall_s = 1.5 * sc.cell_m / sc.speed_m_s / sc.time_scale
+        budget_s = STEP_TIMEOUT_S + 3 * step_wall_s * sc.steps
+        deadline = time.monotonic() + budget_s
+        while not progress.wait_all(sc.steps, 1.0):
+            self.fleet.procs.check_running()
+            if time.monotonic() > deadline:
+                raise MissionError(f"robots {progress.behind(sc.steps)} did not take "
+                                   f"{sc.steps} steps in {budget_s:.0f} s")
+
+
+# -- command line ---------------------------------------------------------------------------
+
+PAPER_SCALE = {"width_cells": 200, "height_cells": 200, "nodes": 16, "robots": 50,
+               "steps": 2000}
+
+
+def add_parser(subparsers) -> None:
+    """Add ``mission`` to ``swarm-sim``'s subcommands."""
+    p = subparsers.add_parser("mission", help="run a multiprocess simulated mission over Zenoh",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    _arguments(p)
+    p.set_defaults(func=run)
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--paper-scale", action="store_true",
+                   help="50 robots, 16 nodes, 200 x 200 cells, 2000 steps")
+    for name in ("width_cells", "height_cells", "nodes", "robots", "steps", "targets", "seed"):
+        p.add_argument(f"--{name.replace('_', '-')}", type=int, dest=name)
+    for name in ("cell_m", "gate_radius_m", "time_scale", "speed_m_s", "sensor_range_m"):
+        p.add_argument(f"--{name.replace('_', '-')}", type=float, dest=name)
+    p.add_argument("--law", choices=["local", "global", "random"])
+    p.add_argument("--t-back", dest="t_back", help="steps, inf, or dynamic")
+    p.add_argument("--clock", choices=["stepped", "realtime"])
+    p.add_argument("--no-decisions", dest="record_decisions", action="store_const", const=False,
+                   help="do not record every law decision (smaller logs)")
+    p.add_argument("--out", type=Path, default=Path("runs/mission"),
+                   help="directory for configs, stores, recordings and logs")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    fields = dict(PAPER_SCALE) if args.paper_scale else {}
+    for name in Scenario.model_fields:
+        v = getattr(args, name, None)
+        if v is not None:
+            fields[name] = v
+    if isinstance(fields.get("t_back"), str) and fields["t_back"] != "dynamic":
+        try:
+            fields["t_back"] = float(fields["t_back"])
+        except ValueError:
+            raise ConfigError(f"--t-back={fields['t_back']!r}: steps, inf or dynamic") from None
+    try:
+        scenario = Scenario(**fields)
+        load_mission(scenario.mission_document())
+    except ValidationError as exc:
+        raise ConfigError(describe_validation_error(exc)) from None
+    except PheromoneError as exc:
+        raise ConfigError(str(exc)) from None
+    return scenario
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        scenario = scenario_from_args(args)
+        out = args.out / time.strftime("%Y%m%d-%H%M%S")
+        summary = MissionRunner(scenario, out).run()
+    except (ConfigError, MissionError) as exc:
+        print(f"swarm-sim mission: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(format_summary(summary))
+    return 0
+
+
+def format_summary(s: dict) -> str:
+    sc = s["scenario"]
+    found = ", ".join(f"{t}@{v['step']}" for t, v in s["targets_found"].items()) or "none"
+    return "\n".join([
+        f"mission {sc['mission']}: {sc['robots']} robots, {sc['nodes']} nodes, "
+        f"{sc['width_cells']}x{sc['height_cells']} cells, {s['steps']} steps, {sc['clock']} clock,"
+        f" law {sc['law']}, t_back {sc['t_back']}",
+        f"coverage {s['coverage']:.3f}",
+        f"exchanges {s['exchanges']} (ok {s['exchanges_ok']}, refused {s['refusals']}, "
+        f"errors {s['errors']}, timeouts {s['timeouts']})",
+        f"bytes per exchange: up {s['bytes_up_mean']:.0f}, down {s['bytes_down_mean']:.0f}",
+        f"exchange latency p50 {s['latency_p50_s'] * 1e3:.1f} ms, "
+        f"p99 {s['latency_p99_s'] * 1e3:.1f} ms",
+        f"targets found {len(s['targets_found'])}/{sc['targets']}: {found}",
+        f"node map versions {sorted({v['map_version'] for v in s['nodes'].values()})}",
+        f"wall {s['wall_s']:.1f} s (run {s['run_s']:.1f} s); recordings in {s['out_dir']}",
+    ])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="swarm-sim mission", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    _arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""The processes of one simulated mission on this machine: where their files go, which
+loopback ports their routers listen on, how they link, and how to start each one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sim.mission_procs import Child, ProcessGroup, SwarmClient, endpoint, free_port, write_json
+from sim.mission_scenario import Scenario
+
+
+@dataclass
+class Fleet:
+    """Node servers on a ring of router links (each to the previous, the last back to the
+    first: one lost node partitions nothing) and robot agents, each a client of one node's
+    router with all the others as fallbacks."""
+
+    scenario: Scenario
+    root: Path
+    procs: ProcessGroup = field(init=False)
+    ports: dict[str, int] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.procs = ProcessGroup(self.root / "logs")
+        self._clients: list[SwarmClient] = []
+        self.ports = {n: free_port() for n in self.scenario.node_ids}
+        self.mission_file = write_json(self.root / "mission.json",
+                                       self.scenario.mission_document())
+
+    @property
+    def endpoints(self) -> list[str]:
+        return [endpoint(self.ports[n]) for n in self.scenario.node_ids]
+
+    def links(self, node_id: str) -> list[str]:
+        ids = self.scenario.node_ids
+        k = ids.index(node_id)
+        peers = [] if k == 0 else [ids[k - 1]]
+        if k == len(ids) - 1 and len(ids) > 2:
+            peers.append(ids[0])
+        return [endpoint(self.ports[p]) for p in peers]
+
+    def node_state_dir(self, node_id: str) -> Path:
+        return self.root / "nodes" / node_id
+
+    def start_node(self, node_id: str, connect: list[str] | None = None, **settings) -> Child:
+        """Start (or restart, on the same port and state directory) one node server."""
+        config = {
+            "node_id": node_id, "mission_file": str(self.mission_file),
+            "fleet": self.scenario.robot_ids, "listen": [endpoint(self.ports[node_id])],
+            "connect": self.links(node_id) if connect is None else connect,
+            "state_dir": str(self.node_state_dir(node_id)), **settings,
+        }
+        path = write_json(self.root / "config" / f"{node_id}.json", config)
+        return self.procs.start(node_id, "node_server", ["--config", str(path)])
+
+    def robot_connect(self, robot_id: str) -> list[str]:
+        eps = self.endpoints
+        k = self.scenario.robot_ids.index(robot_id) % len(eps)
+        return eps[k:] + eps[:k]
+
+    def start_robot(self, robot_id: str, **settings) -> Child:
+        sc = self.scenario
+        x, y = sc.start_xy_m()
+        config = {
+            "robot_id": robot_id, "mission_file": str(self.mission_file),
+            "connect": self.robot_connect(robot_id),
+            "state_dir": str(self.root / "robots" / robot_id),
+            "seed": sc.seed * 1000 + sc.robot_ids.index(robot_id),
+            "clock": sc.clock, "record_decisions": sc.record_decisions,
+            "exchange_timeout_s": sc.exchange_timeout_s,
+            "sim": {
+                "start_x_m": x, "start_y_m": y, "speed_m_s": sc.speed_m_s,
+                "time_scale": sc.time_scale, "sensor_range_m": sc.sensor_range_m,
+                "targets": sc.target_positions(),
+            },
+            **settings,
+        }
+        path = write_json(self.root / "config" / f"{robot_id}.json", config)
+        return self.procs.start(robot_id, "robot_agent", ["--config", str(path)])
+
+    def client(self, connect: list[str] | None = None) -> SwarmClient:
+        """A Zenoh client of the node routers (opening it waits until one accepts it)."""
+        swarm = SwarmClient(self.scenario.mission, connect or self.endpoints)
+        self._clients.append(swarm)
+        return swarm
+
+    def close(self, grace_s: float = 30.0) -> dict[str, int]:
+        """Stop every process (SIGTERM, then SIGKILL after ``grace_s``): the robots first,
+        while their routers still run, then the nodes; and close the clients."""
+        robots = [n for n in self.procs.children if n in self.scenario.robot_ids]
+        codes = self.procs.stop(robots, grace_s=grace_s)
+        codes.update(self.procs.stop(grace_s=grace_s))
+        for c in self._clients:
+            c.close()
+        self._clients.clear()
+        return codes
+
+    def recordings(self) -> list[Path]:
+        return sorted(self.root.glob("**/*.mcap"))

@@ -1,0 +1,174 @@
+"""Process and Zenoh plumbing for simulated missions and their tests: free loopback ports,
+real child processes in their own sessions stopped with SIGTERM (SIGKILL after a grace
+period), and a Zenoh client that waits for liveliness tokens and queries node servers."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from protocol import keys
+from protocol.messages import StatusReply, StatusRequest, decode, encode
+from protocol.settings import open_session, zenoh_config
+
+
+class MissionError(RuntimeError):
+    """A simulated mission could not start, run or stop; the message says which process."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    popen: subprocess.Popen
+
+    def tail(self, lines: int = 5) -> str:
+        try:
+            return "\n".join(self.log_path.read_text().splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+@dataclass
+class ProcessGroup:
+    """Child processes of a mission, each in its own session, its output in ``log_dir``."""
+
+    log_dir: Path
+    children: dict[str, Child] = field(default_factory=dict)
+
+    def start(self, name: str, module: str, args: Iterable[str]) -> Child:
+        """``python -m module args`` in a new session."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = self.log_dir / f"{name}.log"
+        argv = [sys.executable, "-m", module, *args]
+        with open(log_path, "ab") as out:
+            popen = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+        child = Child(name, argv, log_path, popen)
+        self.children[name] = child
+        return child
+
+    def check_running(self) -> None:
+        """Raise if a child already exited (it failed: it only stops on SIGTERM)."""
+        for c in self.children.values():
+            rc = c.popen.poll()
+            if rc is not None:
+                raise MissionError(f"{c.name} exited with code {rc}: {c.tail()}")
+
+    def kill(self, name: str) -> None:
+        """SIGKILL one child (tests of crash recovery) and reap it."""
+        c = self.children.pop(name)
+        c.popen.kill()
+        c.popen.wait()
+
+    def signal(self, name: str, sig: int) -> None:
+        self.children[name].popen.send_signal(sig)
+
+    def stop(self, names: Iterable[str] | None = None, grace_s: float = 10.0) -> dict[str, int]:
+        """SIGTERM the children (all by default), wait up to ``grace_s``, SIGKILL the rest.
+        Returns each one's exit code (negative: killed by that signal)."""
+        chosen = [self.children[n] for n in (names if names is not None else list(self.children))]
+        for c in chosen:
+            if c.popen.poll() is None:
+                c.popen.send_signal(signal.SIGCONT)
+                c.popen.terminate()
+        deadline = time.monotonic() + grace_s
+        codes = {}
+        for c in chosen:
+            try:
+                codes[c.name] = c.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(c.popen.pid, signal.SIGKILL)
+                codes[c.name] = c.popen.wait()
+            self.children.pop(c.name, None)
+        return codes
+
+
+class SwarmClient:
+    """A Zenoh client of the node routers for the runner and the tests."""
+
+    def __init__(self, mission: str, connect: list[str]) -> None:
+        self.mission = mission
+        self.session = open_session(zenoh_config("client", [], connect), "the mission runner")
+        self._alive: set[str] = set()
+        self._cond = threading.Condition()
+        self._sub = self.session.liveliness().declare_subscriber(
+            f"{keys.ROOT}/{mission}/**", self._on_token, history=True)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+            self._cond.notify_all()
+
+    def alive(self, kind: str) -> set[str]:
+        with self._cond:
+            return {keys.id_in(k, kind) for k in self._alive if f"/{kind}/" in k}
+
+    def wait_alive(self, kind: str, ids: Iterable[str], timeout_s: float,
+                   procs: ProcessGroup | None = None) -> None:
+        """Block until every ``kind`` ("node" or "robot") in ``ids`` holds its liveliness
+        token; raise MissionError naming the missing ones after ``timeout_s``."""
+        want = set(ids)
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not want <= self.alive(kind):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = sorted(want - self.alive(kind))
+                    raise MissionError(f"{kind}s not ready after {timeout_s:g} s: {missing}")
+                self._cond.wait(timeout=min(left, 0.5))
+                if procs is not None:
+                    procs.check_running()
+
+    def query(self, key: str, payload: bytes, timeout_s: float) -> bytes | None:
+        """One reply's payload, or None if none came in time."""
+        for reply in self.session.get(key, payload=payload, timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
+    def status(self, node_id: str, include_map: bool = False, timeout_s: float = 5.0
+               ) -> StatusReply:
+        raw = self.query(keys.status(self.mission, node_id),
+                         encode(StatusRequest(mission=self.mission, include_map=include_map)),
+                         timeout_s)
+        if raw is None:
+            raise MissionError(f"node {node_id} did not answer a status query in {timeout_s:g} s")
+        return decode(raw, StatusReply)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
+def write_json(path: Path, doc: dict) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=1))
+    return path

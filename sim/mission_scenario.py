@@ -1,0 +1,83 @@
+"""A simulated mission's scenario and the documents it needs: the mission (AOI, grid, nodes)
+in the batch simulator's geometry (DESIGN.md "Simulation semantics" 1-3), robot ids, start
+and targets."""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from pheromone.grid import lattice_nodes, rectangle_grid
+
+
+class Scenario(BaseModel):
+    """What ``swarm-sim mission`` runs. Defaults: a small mission that ends within a minute."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mission: str = Field(default="sim", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    width_cells: int = Field(default=30, ge=3)
+    height_cells: int = Field(default=30, ge=3)
+    cell_m: float = Field(default=10.0, gt=0)
+    nodes: int = Field(default=4, ge=1)
+    robots: int = Field(default=6, ge=1)
+    steps: int = Field(default=300, ge=1)
+    law: Literal["local", "global", "random"] = "global"
+    t_back: float | Literal["dynamic"] = "dynamic"
+    t_back0: float = Field(default=50.0, gt=0)
+    delta_t: float = Field(default=50.0, gt=0)
+    gate_radius_m: float = Field(default=5.0, gt=0)
+    seed: int = 0
+    clock: Literal["stepped", "realtime"] = "stepped"
+    time_scale: float = Field(default=20.0, gt=0)
+    """Realtime clock only: simulated seconds per wall second."""
+    speed_m_s: float = Field(default=2.0, gt=0)
+    targets: int = Field(default=5, ge=0)
+    sensor_range_m: float = Field(default=10.0, ge=0)
+    record_decisions: bool = True
+    exchange_timeout_s: float = Field(default=3.0, gt=0)
+
+    @property
+    def robot_ids(self) -> list[str]:
+        return [f"r{k:02d}" for k in range(1, self.robots + 1)]
+
+    @property
+    def node_ids(self) -> list[str]:
+        return [f"n{k:02d}" for k in range(1, self.nodes + 1)]
+
+    def grid(self):
+        return rectangle_grid(self.width_cells, self.height_cells, self.cell_m)
+
+    def start_xy_m(self) -> tuple[float, float]:
+        """Centre of the interior's centre cell, where every robot starts."""
+        x, y = self.grid().centre_of(self.width_cells // 2 + 1, self.height_cells // 2 + 1)
+        return float(x), float(y)
+
+    def mission_document(self) -> dict:
+        """The mission: a W x H cell rectangle, nodes at their lattice cells' centres."""
+        w, h, c = self.width_cells * self.cell_m, self.height_cells * self.cell_m, self.cell_m
+        grid = self.grid()
+        cells = lattice_nodes(self.width_cells, self.height_cells, self.nodes)
+        nodes = []
+        for node_id, (i, j) in zip(self.node_ids, cells, strict=True):
+            x, y = grid.centre_of(int(i), int(j))
+            nodes.append({"id": node_id, "x_m": float(x), "y_m": float(y)})
+        t_back = self.t_back if self.t_back == "dynamic" or math.isfinite(self.t_back) else "inf"
+        doc = {
+            "mission": self.mission, "aoi": [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]],
+            "cell_m": c, "margin_m": c, "nodes": nodes, "gate_radius_m": self.gate_radius_m,
+            "law": self.law, "t_back0": self.t_back0, "delta_t": self.delta_t,
+        }
+        doc["t_back"] = float("inf") if t_back == "inf" else t_back
+        return doc
+
+    def target_positions(self) -> list[dict]:
+        """``targets`` static targets at random interior points (seeded)."""
+        rng = np.random.default_rng([self.seed, 7])
+        w, h = self.width_cells * self.cell_m, self.height_cells * self.cell_m
+        xs, ys = rng.uniform(0, w, self.targets), rng.uniform(0, h, self.targets)
+        return [{"id": f"t{k + 1:02d}", "x_m": float(x), "y_m": float(y)}
+                for k, (x, y) in enumerate(zip(xs, ys, strict=True))]

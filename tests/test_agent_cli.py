@@ -1,0 +1,49 @@
+"""The process shells: bad config is one line on stderr and a non-zero exit, no traceback;
+a running agent stops cleanly on SIGTERM and closes its recording."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from sim.mission_scenario import Scenario
+
+
+def _run(module, *args):
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True,
+                          timeout=60)
+
+
+@pytest.mark.parametrize("module", ["robot_agent", "node_server"])
+def test_bad_config_is_one_line_and_exit_2(module, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('robot_id = "r1"\nnode_id = "n1"\nmission_file = "m.toml"\nbogus = 1\n')
+    r = _run(module, "--config", str(bad))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    missing = _run(module, "--config", str(tmp_path / "nope.toml"))
+    assert missing.returncode == 2 and "cannot read" in missing.stderr
+
+
+def test_agent_from_toml_runs_and_stops_on_sigterm(make_fleet, tmp_path):
+    sc = Scenario(mission="t-cli", width_cells=10, height_cells=10, nodes=1, robots=1,
+                  targets=0)
+    fleet = make_fleet(sc)
+    fleet.start_node("n01")
+    swarm = fleet.client()
+    swarm.wait_alive("node", ["n01"], timeout_s=30, procs=fleet.procs)
+    x, y = sc.start_xy_m()
+    toml = tmp_path / "agent.toml"
+    toml.write_text(f'robot_id = "r01"\nmission_file = "{fleet.mission_file}"\n'
+                    f'connect = {fleet.endpoints!r}\nstate_dir = "{tmp_path / "r01"}"\n'
+                    f'[sim]\nstart_x_m = {x}\nstart_y_m = {y}\ntime_scale = 50.0\n'
+                    .replace("'", '"'))
+    child = fleet.procs.start("r01", "robot_agent", ["--config", str(toml), "--max-steps", "30"])
+    swarm.wait_alive("robot", ["r01"], timeout_s=30, procs=fleet.procs)
+    child.popen.send_signal(signal.SIGTERM)
+    assert child.popen.wait(timeout=20) == 0
+    assert (tmp_path / "r01" / "robot-r01.mcap").stat().st_size > 0

@@ -1,0 +1,73 @@
+"""The agent's exchange against a real node server: refused outside the gate, timed out
+while the node is stopped (SIGSTOP), and nothing lost: the next exchange carries every
+unacknowledged delta and the node counts each once."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+
+from mcap.reader import make_reader
+
+from adapters.base import PositionFix
+from adapters.sim import SimVehicle
+from protocol.config import load_document, load_mission
+from protocol.recording import Recorder
+from protocol.settings import open_session, zenoh_config
+from robot_agent.agent import Agent
+from robot_agent.config import AgentConfig, SimSettings
+from robot_agent.link import Link, RealTimeClock
+from sim.mission_scenario import Scenario
+
+SCENARIO = Scenario(mission="t-agent", width_cells=10, height_cells=10, nodes=1, robots=1)
+
+
+def _fix(x_m, y_m) -> PositionFix:
+    return PositionFix(x_m=x_m, y_m=y_m, depth_m=0.0, accuracy_m=0.0, time_s=0.0, source="sim")
+
+
+def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path):
+    fleet = make_fleet(SCENARIO)
+    fleet.start_node("n01")
+    swarm = fleet.client()
+    swarm.wait_alive("node", ["n01"], timeout_s=20, procs=fleet.procs)
+    mission = load_mission(load_document(fleet.mission_file))
+    node = json.loads(fleet.mission_file.read_text())["nodes"][0]
+    x, y = SCENARIO.start_xy_m()
+    config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file,
+                         connect=fleet.endpoints, state_dir=tmp_path / "r01",
+                         sim=SimSettings(start_x_m=x, start_y_m=y), exchange_timeout_s=1.0)
+    stop = threading.Event()
+    recorder = Recorder(config.record_path)
+    with open_session(zenoh_config("client", [], config.connect), "test") as session:
+        link = Link(session, mission.mission, "r01")
+        vehicle = SimVehicle(start_x_m=x, start_y_m=y, speed_m_s=1.0, clock=lambda: 0.0)
+        agent = Agent(config, mission, vehicle, link, RealTimeClock(link, 0.01, stop), recorder)
+        for cell in [(3, 3), (3, 4), (3, 4)]:
+            agent.deposit(cell)
+        agent.ledger.seal(1.0)
+
+        assert agent.exchange("n01", _fix(node["x_m"] + 6.0, node["y_m"])) == "refused"
+        assert list(agent.ledger.pending) == [1]
+
+        fleet.procs.signal("n01", signal.SIGSTOP)
+        try:
+            assert agent.exchange("n01", _fix(node["x_m"], node["y_m"])) == "timeout"
+        finally:
+            fleet.procs.signal("n01", signal.SIGCONT)
+        assert list(agent.ledger.pending) == [1]
+
+        agent.deposit((5, 5))
+        agent.ledger.seal(1.0)
+        assert agent.exchange("n01", _fix(node["x_m"], node["y_m"] + 4.0)) == "ok"
+        assert agent.ledger.pending == {}
+        link.close()
+    recorder.close()
+    status = swarm.status("n01", include_map=True)
+    assert status.version == {"r01": [(1, 2)]}
+    assert status.map_total == 4.0  # every deposit once, though delta 1 went three times
+    with open(config.record_path, "rb") as f:
+        outcomes = [json.loads(m.data)["outcome"]
+                    for _s, c, m in make_reader(f).iter_messages() if c.topic.endswith("/exchange")]
+    assert outcomes == ["refused", "timeout", "ok"]

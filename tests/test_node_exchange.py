@@ -1,0 +1,144 @@
+"""node-server over real Zenoh: exchanges, the proximity gate, exactly-once, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from protocol import keys
+from protocol.messages import (
+    MAX_MESSAGE_BYTES,
+    ExchangeReply,
+    ExchangeRequest,
+    Fix,
+    TargetReport,
+    WireDelta,
+    decode,
+    encode,
+)
+from sim.mission_scenario import Scenario
+
+SCENARIO = Scenario(mission="t-node", width_cells=10, height_cells=10, nodes=1, robots=2)
+
+
+@pytest.fixture
+def node(make_fleet):
+    fleet = make_fleet(SCENARIO)
+    fleet.start_node("n01")
+    swarm = fleet.client()
+    swarm.wait_alive("node", ["n01"], timeout_s=20, procs=fleet.procs)
+    node = json.loads(fleet.mission_file.read_text())["nodes"][0]
+    return fleet, swarm, node
+
+
+def at_node(node, dx_m=0.0) -> Fix:
+    return Fix(x_m=node["x_m"] + dx_m, y_m=node["y_m"], age_s=0.1)
+
+
+def exchange(swarm, payload: bytes) -> ExchangeReply:
+    raw = swarm.query(keys.exchange(SCENARIO.mission, "n01"), payload, timeout_s=5)
+    assert raw is not None, "no reply"
+    return decode(raw, ExchangeReply)
+
+
+def request(fix: Fix, deltas=(), robot_id="r01", mission=SCENARIO.mission, **kw) -> bytes:
+    return encode(ExchangeRequest(mission=mission, robot_id=robot_id, exchange_id="x1", fix=fix,
+                                  deltas=list(deltas), **kw))
+
+
+CELL = 5 * 12 + 5  # an interior cell of the 12 x 12 grid
+
+
+def test_exchange_applies_each_delta_once_and_answers_what_the_robot_lacks(node):
+    _, swarm, n = node
+    d1 = WireDelta(robot_id="r01", seq=1, cells=[CELL, CELL + 1], values=[1.0, 2.0])
+    reply = exchange(swarm, request(at_node(n), [d1], have={"r01": [(1, 1)]}))
+    assert reply.outcome == "ok" and reply.acked == [1] and reply.map_version == 1
+    assert reply.download.mode == "deltas" and reply.download.deltas == []
+    # Resent (its ack was lost): acknowledged again, applied once.
+    reply = exchange(swarm, request(at_node(n), [d1], have={"r01": [(1, 1)]}))
+    assert reply.acked == [1] and reply.map_version == 1
+    # Another robot that has nothing gets what it lacks: r01's delta (smaller than the map? the
+    # node picks the smaller of the two encodings; both carry the same cells here).
+    d2 = WireDelta(robot_id="r02", seq=1, cells=[CELL + 2], values=[1.0])
+    reply = exchange(swarm, request(at_node(n, 3.0), [d2], robot_id="r02",
+                                    have={"r02": [(1, 1)]},
+                                    targets=[TargetReport(target_id="t1", x_m=1, y_m=2, step=3)]))
+    assert reply.outcome == "ok" and reply.map_version == 2
+    got = {(c, v) for d in reply.download.deltas for c, v in zip(d.cells, d.values, strict=True)}
+    got |= set(zip(reply.download.cells, reply.download.values, strict=True))
+    assert (CELL, 1.0) in got and (CELL + 1, 2.0) in got
+    status = swarm.status("n01", include_map=True)
+    assert status.map_version == 2 and status.map_total == 4.0
+    assert status.robots_seen == ["r01", "r02"]
+    assert [t.target_id for t in status.targets] == ["t1"]
+    assert status.version == {"r01": [(1, 1)], "r02": [(1, 1)]}
+
+
+def test_outside_the_gate_is_refused_with_a_reason(node):
+    _, swarm, n = node
+    d1 = WireDelta(robot_id="r01", seq=1, cells=[CELL], values=[1.0])
+    reply = exchange(swarm, request(at_node(n, 5.5), [d1]))
+    assert reply.outcome == "refused" and reply.code == "outside_gate"
+    assert "gate radius 5 m" in reply.reason
+    stale = Fix(x_m=n["x_m"], y_m=n["y_m"], age_s=60.0)
+    reply = exchange(swarm, request(stale, [d1]))
+    assert reply.outcome == "refused" and reply.code == "stale_fix"
+    assert swarm.status("n01").map_version == 0
+
+
+def _good() -> dict:
+    return json.loads(request(Fix(x_m=0, y_m=0, age_s=0),
+                              [WireDelta(robot_id="r01", seq=1, cells=[CELL], values=[1.0])]))
+
+
+def _with(path: str, value) -> bytes:
+    doc = _good()
+    *head, last = path.split(".")
+    obj = doc
+    for p in head:
+        obj = obj[int(p)] if p.isdigit() else obj[p]
+    obj[int(last) if last.isdigit() else last] = value
+    return json.dumps(doc).encode()
+
+
+BAD_INPUTS = {
+    "malformed": (b'{"kind": "exchange", "mission": ', "malformed"),
+    "not an object": (b"[1, 2, 3]", "invalid"),
+    "oversized": (b" " * (MAX_MESSAGE_BYTES + 1), "oversized"),
+    "missing field": (json.dumps({"kind": "exchange", "mission": "t-node"}).encode(), "invalid"),
+    "unknown field": (_with("extra", 1), "invalid"),
+    "cells and values differ": (_with("deltas.0.values", [1.0, 2.0]), "invalid"),
+    "wrong mission": (_with("mission", "other"), "mission"),
+    "unknown robot": (_with("robot_id", "r99").replace(b'"robot_id": "r01"', b'"robot_id": "r99"'),
+                      "unknown_robot"),
+    "NaN value": (_with("deltas.0.values", [1.0]).replace(b"[1.0]", b"[NaN]"), "invalid"),
+    "inf value": (_with("deltas.0.values", [1.0]).replace(b"[1.0]", b"[1e999]"), "invalid"),
+    "NaN position": (_with("fix.x_m", 0.0).replace(b'"x_m": 0.0', b'"x_m": NaN'), "invalid"),
+    "negative value": (_with("deltas.0.values", [-1.0]), "invalid"),
+    "negative seq": (_with("deltas.0.seq", -3), "invalid"),
+    "cell off the map": (_with("deltas.0.cells", [10_000]), "invalid"),
+    "cell on the +inf border": (_with("deltas.0.cells", [0]), "invalid"),
+    "bad version ranges": (_with("have", {"r01": [[5, 2]]}), "invalid"),
+    "another robot's delta": (_with("deltas.0.robot_id", "r02"), "invalid"),
+}
+
+
+def test_each_kind_of_bad_input_gets_an_error_and_changes_nothing(node):
+    fleet, swarm, n = node
+    # Put the good request at the node, so only the named fault is wrong.
+    for name, (payload, code) in BAD_INPUTS.items():
+        payload = payload.replace(b'"x_m": 0.0, "y_m": 0.0',
+                                  f'"x_m": {n["x_m"]}, "y_m": {n["y_m"]}'.encode())
+        reply = exchange(swarm, payload)
+        assert reply.outcome == "error", name
+        assert reply.code == code, (name, reply.reason)
+        assert reply.reason, name
+    status = swarm.status("n01", include_map=True)
+    assert status.map_version == 0 and status.map_total == 0.0 and status.errors == len(BAD_INPUTS)
+    # ... and it keeps serving.
+    good = json.dumps(_good()).replace('"x_m": 0.0, "y_m": 0.0',
+                                       f'"x_m": {n["x_m"]}, "y_m": {n["y_m"]}').encode()
+    assert exchange(swarm, good).outcome == "ok"
+    fleet.procs.check_running()
