@@ -22,6 +22,7 @@ class Fleet:
     ports: dict[str, int] = field(init=False)
 
     def __post_init__(self) -> None:
+        self.root = self.root.resolve()  # the processes' configs name files by absolute path
         self.root.mkdir(parents=True, exist_ok=True)
         self.procs = ProcessGroup(self.root / "logs")
         self._clients: list[SwarmClient] = []
