@@ -14,6 +14,7 @@ key                                       kind         who
 ``robot/<robot>/alive``                   liveliness   robot agent, once it runs
 ``clock``                                 put (BLOCK)  mission runner; stepped clock ticks
 ``robot/<robot>/step``                    put (BLOCK)  robot agent; the tick it finished
+``robot/<robot>/trn``                     put          TRN estimator; the robot's position
 ========================================  ===========  =====================================
 """
 
@@ -56,6 +57,11 @@ def clock(mission: str) -> str:
 
 def robot_step(mission: str, robot: str) -> str:
     return f"{_base(mission)}/robot/{robot}/step"
+
+
+def robot_trn(mission: str, robot: str) -> str:
+    """Terrain-referenced position estimates for one robot (``adapters.trn``)."""
+    return f"{_base(mission)}/robot/{robot}/trn"
 
 
 ANY = "*"

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from adapters.base import AdapterError, VehicleAdapter
+from adapters.mavlink import MavlinkAdapter
 from adapters.sim import ScaledClock, SimTarget, SimVehicle
 from protocol.config import ConfigError, MissionConfig, load_document, load_mission
 from protocol.recording import Recorder
@@ -44,7 +45,8 @@ def step_s(mission: MissionConfig, speed_m_s: float) -> float:
 
 
 def build_adapter(config: AgentConfig, clock) -> VehicleAdapter:
-    """The vehicle: the sim adapter (``[sim]``); the MAVLink adapter plugs in here."""
+    """The sim adapter (``[sim]``); the MAVLink adapter is built in :func:`main`, on the
+    agent's Zenoh session (for a TRN position source) and the real-time clock."""
     s = config.sim
     assert s is not None, "checked at load"
     return SimVehicle(start_x_m=s.start_x_m, start_y_m=s.start_y_m, speed_m_s=s.speed_m_s,
@@ -68,8 +70,11 @@ def main(argv: list[str] | None = None) -> int:
         doc = load_document(config.mission_file)
         mission = load_mission(doc)
         conf = zenoh_config("client", [], config.connect, config.zenoh_config)
-        if config.sim is None:
+        if config.adapter == "sim" and config.sim is None:
             raise ConfigError("sim: the sim adapter needs a [sim] table (start_x_m, start_y_m)")
+        if config.adapter == "mavlink" and (config.mavlink is None or config.clock != "realtime"):
+            raise ConfigError("mavlink: adapter 'mavlink' needs a [mavlink] table and the "
+                              "realtime clock")
     except ConfigError as exc:
         print(f"robot-agent: {exc}", file=sys.stderr)
         return 2
@@ -81,13 +86,18 @@ def main(argv: list[str] | None = None) -> int:
             mission_config=doc, started_unix_s=time.time()))
         with open_session(conf, f"robot {config.robot_id}") as session:
             link = Link(session, mission.mission, config.robot_id)
-            if config.clock == "stepped":
+            if config.adapter == "mavlink":
+                clock = RealTimeClock(link, config.poll_s, stop)
+                # One fix-age limit: the agent's decides trust, the adapter's drives its log.
+                mav = config.mavlink.model_copy(update={"max_fix_age_s": config.max_fix_age_s})
+                adapter = MavlinkAdapter(mav, mission, robot_id=config.robot_id,
+                                         zenoh_session=session)
+            elif config.clock == "stepped":
                 clock = SteppedClock(link, step_s(mission, config.sim.speed_m_s), stop)
-                sim_clock = clock.now_s
+                adapter = build_adapter(config, clock.now_s)
             else:
                 clock = RealTimeClock(link, config.poll_s, stop)
-                sim_clock = ScaledClock(config.sim.time_scale, time.monotonic)
-            adapter = build_adapter(config, sim_clock)
+                adapter = build_adapter(config, ScaledClock(config.sim.time_scale, time.monotonic))
             agent = Agent(config, mission, adapter, link, clock, recorder)
             try:
                 agent.run(stop)

@@ -8,13 +8,14 @@ be commanded, holds the agent where it is until the fix is fresh again.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
 
 import numpy as np
 
-from adapters.base import PositionFix, VehicleAdapter, Waypoint
+from adapters.base import AdapterError, PositionFix, VehicleAdapter, Waypoint
 from protocol.config import MissionConfig
 from protocol.messages import (
     ExchangeReply,
@@ -42,6 +43,11 @@ from robot_agent.config import AgentConfig
 from robot_agent.fsm import REPORT, SEARCH, Brain, Plan
 from robot_agent.ledger import Ledger
 from robot_agent.link import Link
+
+log = logging.getLogger(__name__)
+
+GOTO_RETRY_S = 1.0
+"""How often a refused waypoint is sent again."""
 
 
 class AgentError(RuntimeError):
@@ -99,7 +105,9 @@ class Agent:
         while not stop.is_set() and (limit is None or self.step < limit):
             plan = self.brain.plan(cell)
             self._transition(plan.state, "")
-            wp = self._command(plan)
+            wp = self._command(plan, stop)
+            if wp is None:
+                return
             fix = self._trusted_fix(stop, wp)
             if fix is None:
                 return
@@ -115,14 +123,24 @@ class Agent:
 
     # -- moving ----------------------------------------------------------------------------
 
-    def _command(self, plan: Plan) -> Waypoint:
+    def _command(self, plan: Plan, stop: threading.Event) -> Waypoint | None:
+        """Send the plan's waypoint; while the vehicle refuses it, log and retry every
+        ``GOTO_RETRY_S`` (the agent keeps its plan and its map). None once stopped."""
         if plan.state == REPORT:
             node = self.mission.nodes[plan.node]
             x, y = node.x_m, node.y_m
         else:
             x, y = (float(v) for v in self.grid.centre_of(*plan.cell))
         wp = Waypoint(x_m=x, y_m=y, depth_m=0.0, accept_radius_m=self.accept_radius_m)
-        self.adapter.goto(wp)
+        while True:
+            try:
+                self.adapter.goto(wp)
+                break
+            except AdapterError as exc:
+                log.error("%s: waypoint (%.1f, %.1f) m refused: %s; retrying in %.0f s",
+                          self.robot_id, x, y, exc, GOTO_RETRY_S)
+                if stop.wait(GOTO_RETRY_S):
+                    return None
         self.recorder.record(self._topic("waypoint"), WaypointRecord(
             robot_id=self.robot_id, step=self.step + 1, state=plan.state, cell_i=plan.cell[0],
             cell_j=plan.cell[1], x_m=x, y_m=y))

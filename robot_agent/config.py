@@ -19,6 +19,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from adapters.mavlink_config import MavlinkConfig
+
 Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
@@ -55,8 +57,10 @@ class AgentConfig(Frozen):
     record: Path | None = None
     """MCAP file; default ``<state_dir>/robot-<robot_id>.mcap``."""
     seed: int = 0
-    adapter: Literal["sim"] = "sim"
+    adapter: Literal["sim", "mavlink"] = "sim"
     sim: SimSettings | None = None
+    mavlink: MavlinkConfig | None = None
+    """The vehicle over MAVLink (adapter = "mavlink"): see docs/MAVLINK.md."""
     clock: Literal["realtime", "stepped"] = "realtime"
     """``stepped``: take one step per tick of the mission runner's clock (simulation only)."""
     max_steps: int | None = Field(default=None, ge=0)

@@ -192,6 +192,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--law", choices=["local", "global", "random"])
     p.add_argument("--t-back", dest="t_back", help="steps, inf, or dynamic")
     p.add_argument("--clock", choices=["stepped", "realtime"])
+    p.add_argument("--vehicle", choices=["sim", "mavlink"],
+                   help="mavlink: one sim.mavlink_vehicle per robot, driven through the "
+                        "MAVLink adapter (realtime clock)")
     p.add_argument("--no-decisions", dest="record_decisions", action="store_const", const=False,
                    help="do not record every law decision (smaller logs)")
     p.add_argument("--out", type=Path, default=Path("runs/mission"),

@@ -3,9 +3,11 @@ loopback ports their routers listen on, how they link, and how to start each one
 
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.geo import LocalFrame
 from sim.mission_procs import Child, ProcessGroup, SwarmClient, endpoint, free_port, write_json
 from sim.mission_scenario import Scenario
 
@@ -64,6 +66,9 @@ class Fleet:
     def start_robot(self, robot_id: str, **settings) -> Child:
         sc = self.scenario
         x, y = sc.start_xy_m()
+        if sc.vehicle == "mavlink":
+            settings = {"adapter": "mavlink", "mavlink": self.start_vehicle(robot_id, x, y),
+                        **settings}
         config = {
             "robot_id": robot_id, "mission_file": str(self.mission_file),
             "connect": self.robot_connect(robot_id),
@@ -80,6 +85,19 @@ class Fleet:
         }
         path = write_json(self.root / "config" / f"{robot_id}.json", config)
         return self.procs.start(robot_id, "robot_agent", ["--config", str(path)])
+
+    def start_vehicle(self, robot_id: str, x_m: float, y_m: float) -> dict:
+        """A ``sim.mavlink_vehicle`` for ``robot_id`` at (x_m, y_m); its adapter settings.
+        No readiness wait: the adapter waits for the vehicle's HEARTBEAT, and the agent
+        declares its liveliness token only once its adapter started."""
+        sc = self.scenario
+        lon, lat = LocalFrame(sc.origin_lat_deg, sc.origin_lon_deg).to_wgs84(x_m, y_m)
+        port = free_port(kind=socket.SOCK_DGRAM)
+        self.procs.start(f"{robot_id}-vehicle", "sim.mavlink_vehicle", [
+            "--listen", f"udpin:127.0.0.1:{port}", "--lat", repr(lat), "--lon", repr(lon),
+            "--speed-m-s", repr(sc.speed_m_s), "--speedup", repr(sc.time_scale),
+            "--no-control", "--log-level", "WARNING"])
+        return {"connection": f"udpout:127.0.0.1:{port}", "allow_arming": True}
 
     def client(self, connect: list[str] | None = None) -> SwarmClient:
         """A Zenoh client of the node routers (opening it waits until one accepts it)."""

@@ -8,7 +8,7 @@ import math
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from pheromone.grid import lattice_nodes, rectangle_grid
 
@@ -39,6 +39,17 @@ class Scenario(BaseModel):
     sensor_range_m: float = Field(default=10.0, ge=0)
     record_decisions: bool = True
     exchange_timeout_s: float = Field(default=3.0, gt=0)
+    vehicle: Literal["sim", "mavlink"] = "sim"
+    """``mavlink``: each robot drives a ``sim.mavlink_vehicle`` process through the MAVLink
+    adapter (realtime clock; the AOI's corner is tied to ``origin_lat_deg/lon_deg``)."""
+    origin_lat_deg: float = 41.934899
+    origin_lon_deg: float = 123.653555
+
+    @model_validator(mode="after")
+    def _mavlink_runs_in_real_time(self) -> Scenario:
+        if self.vehicle == "mavlink" and self.clock != "realtime":
+            raise ValueError("vehicle 'mavlink' needs clock 'realtime'")
+        return self
 
     @property
     def robot_ids(self) -> list[str]:
@@ -72,6 +83,8 @@ class Scenario(BaseModel):
             "law": self.law, "t_back0": self.t_back0, "delta_t": self.delta_t,
         }
         doc["t_back"] = float("inf") if t_back == "inf" else t_back
+        if self.vehicle == "mavlink":
+            doc["origin"] = {"lat_deg": self.origin_lat_deg, "lon_deg": self.origin_lon_deg}
         return doc
 
     def target_positions(self) -> list[dict]:

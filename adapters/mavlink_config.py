@@ -1,0 +1,98 @@
+"""Configuration of the MAVLink adapter: link, ids, vehicle profile, position source, safety.
+
+A frozen pydantic model that forbids unknown keys, so that it can sit inside the agent's
+config file. It imports nothing from pymavlink: message names are checked when the adapter
+starts.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+SystemId = Annotated[int, Field(ge=1, le=255)]
+ComponentId = Annotated[int, Field(ge=0, le=255)]
+Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+DEFAULT_RATES_HZ = {
+    "GLOBAL_POSITION_INT": 5.0,
+    "GPS_RAW_INT": 2.0,
+    "EKF_STATUS_REPORT": 2.0,
+    "POSITION_TARGET_GLOBAL_INT": 2.0,
+}
+"""Message rates the adapter requests (MAV_CMD_SET_MESSAGE_INTERVAL); 0 leaves a rate alone."""
+
+
+class MavlinkConfig(BaseModel):
+    """How to reach one ArduPilot vehicle and how to drive it.
+
+    :param connection: as in MAVProxy/QGroundControl: ``udpin:0.0.0.0:14550`` (listen),
+        ``udpout:192.168.2.2:14550`` (send to), ``tcp:127.0.0.1:5760`` (connect, SITL),
+        ``tcpin:0.0.0.0:5760`` (listen), or a serial device ``/dev/ttyUSB0`` with an
+        optional baud rate ``/dev/ttyUSB0:57600`` (``,57600`` works too).
+    :param baud: serial baud rate when ``connection`` names none.
+    :param target_system: the vehicle's SYSID_THISMAV.
+    :param target_component: the autopilot's component id (1 for ArduPilot).
+    :param source_system: our system id; ArduPilot's GCS failsafe counts only heartbeats from
+        SYSID_MYGCS (255 by default).
+    :param source_component: our component id (190 = MAV_COMP_ID_MISSIONPLANNER, like a GCS;
+        191 = MAV_COMP_ID_ONBOARD_COMPUTER for a companion computer).
+    :param profile: ``usv`` (ArduPilot Rover, boat frame) or ``auv`` (ArduSub).
+    :param depth_m: AUV cruise depth, used when a waypoint carries no depth.
+    :param position_source: ``gps`` (the autopilot's GLOBAL_POSITION_INT) or ``trn``
+        (terrain-referenced estimates on Zenoh, see ``adapters.trn``).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    connection: str = Field(min_length=1)
+    baud: int = Field(default=57600, gt=0)
+    target_system: SystemId = 1
+    target_component: ComponentId = 1
+    source_system: SystemId = 255
+    source_component: ComponentId = 190
+    profile: Literal["usv", "auv"] = "usv"
+    depth_m: float = Field(default=0.0, ge=0, allow_inf_nan=False)
+    position_source: Literal["gps", "trn"] = "gps"
+
+    max_fix_age_s: Seconds = 5.0
+    """A fix older than this is logged as stale. The agent judges trust by its own
+    ``max_fix_age_s`` (no deposit, no exchange): keep the two equal."""
+    default_accuracy_m: float = Field(default=5.0, gt=0, allow_inf_nan=False)
+    """Accuracy claimed for a GPS fix when GPS_RAW_INT gives neither h_acc nor a usable HDOP."""
+    gps_uere_m: float = Field(default=3.0, gt=0, allow_inf_nan=False)
+    """User-equivalent range error: accuracy = HDOP * this, when the receiver reports no h_acc."""
+
+    connect_timeout_s: Seconds = 30.0
+    """How long start() waits for the vehicle's first HEARTBEAT (and a TCP link to connect)."""
+    heartbeat_timeout_s: Seconds = 3.0
+    """No HEARTBEAT for this long: the vehicle is not commandable until one arrives."""
+    ekf_timeout_s: Seconds = 120.0
+    """How long start() waits for the EKF's absolute horizontal position after boot."""
+    command_timeout_s: Seconds = 1.0
+    """Wait for a COMMAND_ACK (or a mission reply) this long before resending."""
+    retries: int = Field(default=4, ge=0, le=20)
+    """Resends of a command or mission message before giving up."""
+
+    allow_arming: bool = False
+    """Arm a disarmed vehicle at start. Off by default: an operator arms it."""
+    set_guided: bool = True
+    """Switch to GUIDED at start. Never done again once an operator has left GUIDED."""
+    upload_fence: bool = True
+    """Upload the AOI as an inclusion fence, verify it by reading it back, and enable it."""
+    fence_margin_m: float = Field(default=0.0, ge=0, allow_inf_nan=False)
+    """Grow the uploaded fence beyond the AOI by this much (holes shrink by as much)."""
+    confirm_targets: bool | None = None
+    """Check that the vehicle took each position target (POSITION_TARGET_GLOBAL_INT echo);
+    None: by profile (Rover echoes its target, ArduSub does not)."""
+    rates_hz: dict[str, float] = Field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+
+    @field_validator("rates_hz")
+    @classmethod
+    def _rates(cls, v: dict[str, float]) -> dict[str, float]:
+        for name, hz in v.items():
+            if not name.isupper() or not (math.isfinite(hz) and hz >= 0):
+                raise ValueError(f"{name}={hz}: want an upper-case message name and Hz >= 0")
+        return v

@@ -1,0 +1,282 @@
+"""One MAVLink 2 conversation with one vehicle over a :mod:`adapters.mavlink_link` link.
+
+A reader thread parses what arrives, keeps the latest message of each type from the target
+system/component, queues replies (acks, mission messages) for the caller, and sends our own
+HEARTBEAT once a second, so that the vehicle's GCS failsafe sees us even while the agent is
+busy elsewhere. Commands go out on the caller's thread and wait for their COMMAND_ACK.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from adapters.base import AdapterError
+from adapters.mavlink_link import Link
+
+log = logging.getLogger(__name__)
+
+_REPLY_TYPES = frozenset({
+    "COMMAND_ACK", "HEARTBEAT", "MISSION_ACK", "MISSION_COUNT", "MISSION_ITEM_INT",
+    "MISSION_REQUEST", "MISSION_REQUEST_INT", "POSITION_TARGET_GLOBAL_INT",
+})
+_GARBAGE_REPORT_S = 10.0
+
+
+class ReplyTimeout(AdapterError):
+    """The vehicle did not answer in time."""
+
+
+class CommandRefused(AdapterError):
+    """The vehicle answered a command with something other than MAV_RESULT_ACCEPTED."""
+
+    def __init__(self, what: str, result: int, vehicle_text: str = "") -> None:
+        self.what = what
+        self.result = result
+        said = f" (vehicle says: {vehicle_text})" if vehicle_text else ""
+        super().__init__(f"vehicle refused {what}: {enum_name('MAV_RESULT', result)}{said}")
+
+
+def enum_name(enum: str, value: int) -> str:
+    """``MAV_RESULT_DENIED`` for ``("MAV_RESULT", 2)``; the number where the dialect has none."""
+    entry = mavlink.enums.get(enum, {}).get(value)
+    return entry.name if entry is not None else f"{enum} {value}"
+
+
+def enum_value(enum: str, name: str) -> int:
+    """The value of ``name`` (with or without the enum's prefix); ValueError names the choices."""
+    entries = mavlink.enums[enum]
+    for value, entry in entries.items():
+        if entry.name in (name, f"{enum}_{name}") and not entry.name.endswith("_ENUM_END"):
+            return value
+    names = [e.name for e in entries.values() if not e.name.endswith("_ENUM_END")]
+    choices = ", ".join(names) if len(names) <= 25 else "see the ardupilotmega dialect"
+    raise ValueError(f"{name!r} is not a {enum}: {choices}")
+
+
+def message_id(name: str) -> int:
+    """The MAVLink id of message ``name``; ValueError if the ardupilotmega dialect lacks it."""
+    msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+    if msg_id is None:
+        raise ValueError(f"{name!r} is not a MAVLink message of the ardupilotmega dialect")
+    return msg_id
+
+
+@dataclass(frozen=True)
+class Profile:
+    """What differs between the ArduPilot firmwares the adapter drives."""
+
+    name: str
+    mav_types: tuple[int, ...]
+    mode_enum: str
+    guided: int
+    echoes_target: bool
+    """Rover streams POSITION_TARGET_GLOBAL_INT in GUIDED; ArduSub does not."""
+
+    def mode_name(self, number: int) -> str:
+        return enum_name(self.mode_enum, number).removeprefix(self.mode_enum + "_")
+
+    def mode_number(self, name: str) -> int:
+        return enum_value(self.mode_enum, name.upper())
+
+    def type_names(self) -> str:
+        return " or ".join(enum_name("MAV_TYPE", t) for t in self.mav_types)
+
+
+PROFILES = {
+    "usv": Profile("usv", (mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_TYPE_GROUND_ROVER),
+                   "ROVER_MODE", mavlink.ROVER_MODE_GUIDED, echoes_target=True),
+    "auv": Profile("auv", (mavlink.MAV_TYPE_SUBMARINE,), "SUB_MODE", mavlink.SUB_MODE_GUIDED,
+                   echoes_target=False),
+}
+"""Rover (boat frame) GUIDED is mode 15, ArduSub GUIDED is mode 4."""
+
+
+class Session:
+    """The MAVLink side of one vehicle: state, replies, our heartbeat, commands with ACKs."""
+
+    def __init__(self, link: Link, *, source_system: int, source_component: int,
+                 target_system: int, target_component: int) -> None:
+        self.link = link
+        self.target = (target_system, target_component)
+        self._mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._send_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._latest: dict[str, tuple[float, mavlink.MAVLink_message]] = {}
+        self._inbox: deque[tuple[float, mavlink.MAVLink_message]] = deque(maxlen=256)
+        self._texts: deque[tuple[float, str]] = deque(maxlen=16)
+        self.others: dict[tuple[int, int], str] = {}
+        """Systems/components heard that are not the target, with their MAV_TYPE if known."""
+        self._garbage = _GarbageReport(str(link))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"mavlink {link}", daemon=True)
+
+    # lifecycle
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self.link.close()
+
+    # sending
+
+    @property
+    def mav(self) -> mavlink.MAVLink:
+        """The encoder (``session.mav.heartbeat_encode(...)``); send with :meth:`send`."""
+        return self._mav
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        with self._send_lock:
+            data = msg.pack(self._mav)
+            self._mav.seq = (self._mav.seq + 1) % 256
+        self.link.send(data)
+
+    def command(self, command: int, *params: float, what: str, timeout_s: float,
+                retries: int) -> None:
+        """COMMAND_LONG until its COMMAND_ACK arrives; raise :class:`CommandRefused` or
+        :class:`ReplyTimeout`. IN_PROGRESS acks extend the wait."""
+        args = (list(params) + [0.0] * 7)[:7]
+        for attempt in range(retries + 1):
+            since = time.monotonic()
+            self.send(self._mav.command_long_encode(*self.target, command, attempt, *args))
+            try:
+                ack = self._wait_ack(command, since, timeout_s)
+            except ReplyTimeout:
+                log.warning("no COMMAND_ACK for %s within %.1f s (try %d of %d)",
+                            what, timeout_s, attempt + 1, retries + 1)
+                continue
+            if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+                raise CommandRefused(what, ack.result, self.recent_text(since))
+            return
+        raise ReplyTimeout(f"no COMMAND_ACK for {what} from system {self.target[0]} component "
+                           f"{self.target[1]} after {retries + 1} tries on {self.link}")
+
+    def _wait_ack(self, command: int, since: float, timeout_s: float) -> mavlink.MAVLink_message:
+        own = (0, self._mav.srcSystem)
+        while True:
+            ack = self.wait_for({"COMMAND_ACK"}, since, timeout_s,
+                                lambda m: m.command == command and m.target_system in own)
+            if ack.result != mavlink.MAV_RESULT_IN_PROGRESS:
+                return ack
+            since = time.monotonic()
+
+    # receiving
+
+    @property
+    def alive(self) -> bool:
+        """Whether the reader thread runs."""
+        return self._thread.is_alive()
+
+    def latest(self, msg_type: str) -> tuple[float, mavlink.MAVLink_message] | None:
+        """The newest ``msg_type`` from the target and when it arrived, or None."""
+        with self._cond:
+            return self._latest.get(msg_type)
+
+    def wait_for(self, types: Iterable[str], since: float, timeout_s: float,
+                 match: Callable[[mavlink.MAVLink_message], bool] | None = None
+                 ) -> mavlink.MAVLink_message:
+        """Take the first reply of ``types`` that arrived after ``since`` and matches;
+        raise :class:`ReplyTimeout` after ``timeout_s``."""
+        wanted = set(types)
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                for item in self._inbox:
+                    t, msg = item
+                    if t >= since and msg.get_type() in wanted and (match is None or match(msg)):
+                        self._inbox.remove(item)
+                        return msg
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise ReplyTimeout(f"no {'/'.join(sorted(wanted))} within {timeout_s:.1f} s")
+                self._cond.wait(remaining)
+
+    def recent_text(self, since: float) -> str:
+        """STATUSTEXT the vehicle sent after ``since``, joined, for error messages."""
+        with self._cond:
+            return "; ".join(dict.fromkeys(text for t, text in self._texts if t >= since))
+
+    def _run(self) -> None:
+        next_heartbeat = 0.0
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now >= next_heartbeat:
+                    self.send(self._mav.heartbeat_encode(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                        mavlink.MAV_STATE_ACTIVE))
+                    next_heartbeat = now + 1.0
+                data = self.link.recv(min(0.05, max(0.0, next_heartbeat - now)))
+                if data:
+                    for msg in self._parser.parse_buffer(data) or ():
+                        self._dispatch(msg)
+                self._garbage.maybe_report()
+        except Exception:  # the reader must not die silently: the adapter would go blind
+            log.exception("MAVLink reader on %s stopped", self.link)
+
+    def _dispatch(self, msg: mavlink.MAVLink_message) -> None:
+        msg_type = msg.get_type()
+        if msg_type == "BAD_DATA":
+            self._garbage.add(len(msg.data), msg.reason)
+            return
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if source != self.target:
+            self._note_other(source, msg)
+            return
+        now = time.monotonic()
+        with self._cond:
+            self._latest[msg_type] = (now, msg)
+            if msg_type in _REPLY_TYPES:
+                self._inbox.append((now, msg))
+                self._cond.notify_all()
+            elif msg_type == "STATUSTEXT":
+                self._texts.append((now, msg.text))
+        if msg_type == "STATUSTEXT":
+            warn = msg.severity <= mavlink.MAV_SEVERITY_WARNING
+            level = logging.WARNING if warn else logging.INFO
+            log.log(level, "vehicle %d says: %s", self.target[0], msg.text)
+
+    def _note_other(self, source: tuple[int, int], msg: mavlink.MAVLink_message) -> None:
+        known = source in self.others
+        if msg.get_type() == "HEARTBEAT":
+            self.others[source] = enum_name("MAV_TYPE", msg.type)
+        elif not known:
+            self.others[source] = "type unknown"
+        if not known:
+            log.info("ignoring MAVLink from system %d component %d (%s): the target is system %d "
+                     "component %d", *source, msg.get_type(), *self.target)
+
+
+class _GarbageReport:
+    """Counts bytes that are not MAVLink; logs the first burst at once, then every 10 s."""
+
+    def __init__(self, link_name: str) -> None:
+        self._link = link_name
+        self._pending = 0
+        self._reason = ""
+        self._next_report = 0.0
+
+    def add(self, nbytes: int, reason: str) -> None:
+        self._pending += nbytes
+        self._reason = reason
+        self.maybe_report()
+
+    def maybe_report(self) -> None:
+        now = time.monotonic()
+        if self._pending and now >= self._next_report:
+            log.warning("discarded %d bytes that are not valid MAVLink on %s (%s)",
+                        self._pending, self._link, self._reason)
+            self._pending = 0
+            self._next_report = now + _GARBAGE_REPORT_S

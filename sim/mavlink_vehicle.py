@@ -1,0 +1,583 @@
+"""A MAVLink 2 vehicle that answers like ArduPilot Rover (boat frame) or ArduSub, for tests.
+
+It covers what pheronet's MAVLink adapter uses: HEARTBEAT (mode, armed flag, MAV_TYPE_SURFACE_BOAT
+or MAV_TYPE_SUBMARINE, autopilot ARDUPILOTMEGA), GLOBAL_POSITION_INT, GPS_RAW_INT,
+EKF_STATUS_REPORT (optionally still converging at start), SET_MODE and COMMAND_LONG
+(DO_SET_MODE, COMPONENT_ARM_DISARM, SET_MESSAGE_INTERVAL, DO_FENCE_ENABLE) with COMMAND_ACK,
+SET_POSITION_TARGET_GLOBAL_INT (taken only in GUIDED with the EKF ready, never acknowledged;
+Rover echoes it in POSITION_TARGET_GLOBAL_INT), and the fence mission protocol (asks with
+MISSION_REQUEST like ArduPilot, re-asks after 1 s, reads back with MISSION_REQUEST_LIST and
+MISSION_REQUEST_INT). It moves toward its target at a set speed, sped up by ``--speedup``.
+
+Usage::
+
+    python -m sim.mavlink_vehicle --listen udpin:127.0.0.1:0 --profile usv --speedup 10
+
+``--listen`` takes ``udpin:`` (answers whoever speaks), ``tcpin:`` (waits for its client before
+the simulation starts, like SITL) or ``udpout:`` (sends to a listening GCS). Port 0 picks a free
+port. Once listening it prints ``READY <connection>`` on stdout, with the real port.
+
+Control channel: one command per line on stdin, answered with ``OK <command>`` or
+``ERR <command>: <why>`` on stdout; ``--at T:COMMAND`` runs one T seconds after the start.
+
+    mode NAME            switch mode as an operator would (HOLD, GUIDED, MANUAL, ...)
+    arm | disarm         as the operator's switch would
+    heartbeat off|on     stop or resume HEARTBEAT only
+    link off|on          drop everything, both ways (a radio outage)
+    ekf lost|ok          lose or regain the EKF's absolute position
+    garbage [N]          send N random bytes (default 64) and one frame with a bad CRC
+    deny CMD | allow CMD answer COMMAND_LONG CMD (MAV_CMD_... name) with MAV_RESULT_DENIED
+    drop-out TYPE [N]    drop the next N outgoing TYPE messages (default 1)
+    drop-in TYPE [N]     ignore the next N incoming TYPE messages (default 1)
+    fence-nack RESULT    answer fence uploads with MISSION_ACK RESULT (MAV_MISSION_...); "off"
+    quit                 exit
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import random
+import select
+import signal
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from shapely.geometry import Point, Polygon
+
+from adapters.mavlink_link import LinkError, open_link, parse_endpoint
+from adapters.mavlink_session import PROFILES, enum_value, message_id
+from protocol.geo import LocalFrame
+
+log = logging.getLogger("sim.mavlink_vehicle")
+
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+_FENCE_COMMANDS = {mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                   mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+                   mavlink.MAV_CMD_NAV_FENCE_RETURN_POINT,
+                   mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                   mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION}
+_GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
+                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+_POS_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+_EKF_GOOD = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_VELOCITY_VERT
+             | mavlink.EKF_POS_HORIZ_REL | mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_POS_VERT_ABS
+             | mavlink.EKF_PRED_POS_HORIZ_REL | mavlink.EKF_PRED_POS_HORIZ_ABS)
+_EKF_CONVERGING = mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_VERT | mavlink.EKF_CONST_POS_MODE
+_UPLOAD_TIMEOUT_S = 8.0
+_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "EKF_STATUS_REPORT", "POSITION_TARGET_GLOBAL_INT")
+
+
+@dataclass
+class Upload:
+    """A fence upload in progress."""
+
+    count: int
+    peer: tuple[int, int]
+    items: list = field(default_factory=list)
+    last_request: float = 0.0
+    last_item: float = 0.0
+
+
+class Simulator:
+    """One simulated vehicle: state, physics, MAVLink handlers and the fault switches."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.profile = PROFILES[args.profile]
+        self.frame = LocalFrame(args.lat, args.lon)
+        self.mav = mavlink.MAVLink(None, srcSystem=args.system_id, srcComponent=args.component_id)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.rng = random.Random(args.seed)
+        self.link = open_link(parse_endpoint(args.listen))
+        # vehicle state
+        self.x_m = self.y_m = self.depth_m = self.heading_rad = 0.0
+        self.vx = self.vy = 0.0
+        self.mode = self.profile.mode_number(args.mode or ("HOLD" if args.profile == "usv"
+                                                           else "MANUAL"))
+        self.armed = args.armed
+        self.target: tuple[float, float, float] | None = None
+        self.target_e7 = (0, 0)
+        self.fence: list = []
+        self.fence_enabled = False
+        self.upload: Upload | None = None
+        # faults
+        self.heartbeat_on = self.link_on = True
+        self.ekf_lost = False
+        self.denied = {self._command_id(c) for c in args.deny}
+        self.drop_out: Counter[str] = Counter()
+        self.drop_in: Counter[str] = Counter()
+        for spec, counter in [(s, self.drop_out) for s in args.drop_out] + \
+                             [(s, self.drop_in) for s in args.drop_in]:
+            name, _, n = spec.partition(":")
+            counter[name] += int(n or 1)
+        self.fence_nack = (enum_value("MAV_MISSION_RESULT", args.fence_nack)
+                           if args.fence_nack else None)
+        self.schedule = sorted((float(t), cmd) for t, _, cmd in (a.partition(":") for a in args.at))
+        # clocks
+        self.t0 = time.monotonic()
+        self.intervals = {name: 1.0 for name in _STREAMS}
+        self.next_send = {name: 0.0 for name in _STREAMS + ("HEARTBEAT",)}
+
+    # time
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t0
+
+    def ekf_ready(self) -> bool:
+        return not self.ekf_lost and self.elapsed() >= self.args.ekf_delay_s
+
+    # sending
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        name = msg.get_type()
+        if not self.link_on or self._lost():
+            return
+        if self.drop_out[name] > 0:
+            self.drop_out[name] -= 1
+            log.info("fault: dropped outgoing %s", name)
+            return
+        self.link.send(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def _lost(self) -> bool:
+        return self.args.loss > 0 and self.rng.random() < self.args.loss
+
+    def text(self, severity: int, text: str) -> None:
+        log.info("statustext: %s", text)
+        self.send(self.mav.statustext_encode(severity, text.encode()[:50]))
+
+    def ack(self, msg, command: int, result: int) -> None:
+        self.send(self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent()))
+
+    def mission_ack(self, peer: tuple[int, int], result: int) -> None:
+        self.send(self.mav.mission_ack_encode(*peer, result, FENCE))
+
+    # receiving
+
+    def receive(self, data: bytes) -> None:
+        for msg in self.parser.parse_buffer(data) or ():
+            name = msg.get_type()
+            if name == "BAD_DATA" or not self.link_on or self._lost():
+                continue
+            if self.drop_in[name] > 0:
+                self.drop_in[name] -= 1
+                log.info("fault: ignored incoming %s", name)
+                continue
+            if getattr(msg, "target_system", self.args.system_id) not in (0, self.args.system_id):
+                continue
+            handler = getattr(self, f"on_{name.lower()}", None)
+            if handler is not None:
+                handler(msg)
+
+    def on_command_long(self, msg) -> None:
+        cmd = msg.command
+        if cmd in self.denied:
+            self.ack(msg, cmd, mavlink.MAV_RESULT_DENIED)
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            self.ack(msg, cmd, self.set_mode(int(msg.param2)))
+        elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.ack(msg, cmd, self.set_armed(msg.param1 == 1))
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self.ack(msg, cmd, self.set_interval(int(msg.param1), msg.param2))
+        elif cmd == mavlink.MAV_CMD_DO_FENCE_ENABLE and msg.param1 in (0, 1):
+            self.fence_enabled = msg.param1 == 1
+            self.ack(msg, cmd, mavlink.MAV_RESULT_ACCEPTED)
+            self.text(mavlink.MAV_SEVERITY_INFO,
+                      "Fence enabled" if self.fence_enabled else "Fence disabled")
+        else:
+            self.ack(msg, cmd, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def on_set_mode(self, msg) -> None:
+        self.ack(msg, mavlink.MAVLINK_MSG_ID_SET_MODE, self.set_mode(msg.custom_mode))
+
+    def set_mode(self, mode: int) -> int:
+        try:
+            name = self.profile.mode_name(mode)
+            self.profile.mode_number(name)
+        except ValueError:
+            return mavlink.MAV_RESULT_DENIED
+        if mode == self.profile.guided and not self.ekf_ready():
+            self.text(mavlink.MAV_SEVERITY_WARNING, "Mode change to GUIDED failed: needs position")
+            return mavlink.MAV_RESULT_FAILED
+        if mode != self.mode:
+            log.info("mode %s -> %s", self.profile.mode_name(self.mode), name)
+            self.target = None  # entering GUIDED holds position, like ArduPilot
+        self.mode = mode
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def set_armed(self, armed: bool) -> int:
+        why_not = "EKF not ready" if not self.ekf_ready() else self.args.prearm_failure
+        if armed and why_not:
+            self.text(mavlink.MAV_SEVERITY_CRITICAL, f"PreArm: {why_not}")
+            return mavlink.MAV_RESULT_FAILED
+        if armed != self.armed:
+            log.info("%s", "armed" if armed else "disarmed")
+        self.armed = armed
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def set_interval(self, msg_id: int, interval_us: float) -> int:
+        names = {message_id(n): n for n in _STREAMS}
+        if msg_id not in names:
+            return mavlink.MAV_RESULT_FAILED
+        name = names[msg_id]
+        self.intervals[name] = (1.0 if interval_us == 0 else
+                                math.inf if interval_us < 0 else interval_us / 1e6)
+        self.next_send[name] = self.elapsed()  # the new rate starts now
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def on_set_position_target_global_int(self, msg) -> None:
+        if self.mode != self.profile.guided or not self.ekf_ready():
+            log.info("ignored a position target: mode %s, EKF ready %s",
+                     self.profile.mode_name(self.mode), self.ekf_ready())
+            return
+        if msg.coordinate_frame not in _GLOBAL_FRAMES or msg.type_mask & _POS_IGNORE:
+            return
+        x, y = self.frame.to_local(msg.lon_int / 1e7, msg.lat_int / 1e7)
+        if self.fence_enabled and not self.inside_fence(x, y):
+            self.text(mavlink.MAV_SEVERITY_WARNING, "Target outside fence")
+            return
+        depth = max(0.0, -msg.alt) if self.profile.name == "auv" else 0.0
+        self.target = (float(x), float(y), depth)
+        self.target_e7 = (msg.lat_int, msg.lon_int)
+
+    # fence mission protocol
+
+    def on_mission_count(self, msg) -> None:
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.mission_type != FENCE:
+            self.mission_ack(peer, mavlink.MAV_MISSION_UNSUPPORTED)
+        elif self.fence_nack is not None:
+            self.mission_ack(peer, self.fence_nack)
+        elif msg.count > self.args.max_fence_items:
+            self.text(mavlink.MAV_SEVERITY_WARNING,
+                      f"Only {self.args.max_fence_items} items are supported")
+            self.mission_ack(peer, mavlink.MAV_MISSION_NO_SPACE)
+        elif msg.count == 0:
+            self.fence = []
+            self.mission_ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+        else:
+            self.upload = Upload(msg.count, peer, last_item=time.monotonic())
+            self.request_next()
+
+    def request_next(self) -> None:
+        up = self.upload
+        assert up is not None
+        up.last_request = time.monotonic()
+        seq = len(up.items)
+        if self.args.mission_request == "request_int":
+            self.send(self.mav.mission_request_int_encode(*up.peer, seq, FENCE))
+        else:
+            self.send(self.mav.mission_request_encode(*up.peer, seq, FENCE))
+
+    def on_mission_item_int(self, msg) -> None:
+        up = self.upload
+        if up is None or msg.mission_type != FENCE:
+            return
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.seq != len(up.items):
+            self.mission_ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        if msg.frame not in _GLOBAL_FRAMES or msg.command not in _FENCE_COMMANDS:
+            bad_frame = msg.frame not in _GLOBAL_FRAMES
+            self.mission_ack(peer, mavlink.MAV_MISSION_UNSUPPORTED_FRAME if bad_frame
+                             else mavlink.MAV_MISSION_UNSUPPORTED)
+            self.upload = None
+            return
+        up.items.append(msg)
+        up.last_item = time.monotonic()
+        if len(up.items) < up.count:
+            self.request_next()
+            return
+        self.fence, self.upload = up.items, None
+        log.info("fence of %d items stored", len(self.fence))
+        self.mission_ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+
+    def on_mission_request_list(self, msg) -> None:
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.mission_type != FENCE or self.upload is not None:
+            self.mission_ack(peer, mavlink.MAV_MISSION_DENIED)
+        else:
+            self.send(self.mav.mission_count_encode(*peer, len(self.fence), FENCE))
+
+    def on_mission_request_int(self, msg) -> None:
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.mission_type != FENCE or self.upload is not None:
+            self.mission_ack(peer, mavlink.MAV_MISSION_DENIED)
+        elif msg.seq >= len(self.fence):
+            self.mission_ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+        else:
+            item = self.fence[msg.seq]
+            self.send(self.mav.mission_item_int_encode(
+                *peer, msg.seq, mavlink.MAV_FRAME_GLOBAL, item.command, 0, 0, item.param1, 0, 0, 0,
+                item.x, item.y, 0, FENCE))
+
+    def on_mission_clear_all(self, msg) -> None:
+        if msg.mission_type == FENCE:
+            self.fence = []
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.mission_ack(peer, mavlink.MAV_MISSION_ACCEPTED)
+
+    def service_upload(self) -> None:
+        up, now = self.upload, time.monotonic()
+        if up is None:
+            return
+        if now - up.last_item > _UPLOAD_TIMEOUT_S:
+            self.upload = None
+            self.text(mavlink.MAV_SEVERITY_WARNING, "Fence upload timeout")
+            self.mission_ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+        elif now - up.last_request > self.args.mission_retry_s:
+            self.request_next()
+
+    def inside_fence(self, x: float, y: float) -> bool:
+        """Inside every inclusion polygon and outside every exclusion polygon."""
+        i, point = 0, Point(x, y)
+        while i < len(self.fence):
+            ring = self.fence[i:i + max(1, int(self.fence[i].param1))]
+            i += len(ring)
+            if ring[0].command not in (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                                       mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+                continue
+            xs, ys = self.frame.to_local([v.y / 1e7 for v in ring], [v.x / 1e7 for v in ring])
+            inside = Polygon(zip(xs, ys, strict=True)).contains(point) if len(ring) >= 3 else False
+            inclusion = ring[0].command == mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            if inside != inclusion:
+                return False
+        return True
+
+    # physics and telemetry
+
+    def step(self, dt_s: float) -> None:
+        self.vx = self.vy = 0.0
+        if not (self.armed and self.mode == self.profile.guided and self.target):
+            return
+        tx, ty, tdepth = self.target
+        dt = dt_s * self.args.speedup
+        dx, dy = tx - self.x_m, ty - self.y_m
+        dist = math.hypot(dx, dy)
+        move = min(dist, self.args.speed_m_s * dt)
+        if dist > 1e-6:
+            self.heading_rad = math.atan2(dx, dy)
+            self.x_m += dx / dist * move
+            self.y_m += dy / dist * move
+            self.vx, self.vy = dx / dist * self.args.speed_m_s, dy / dist * self.args.speed_m_s
+        dz = tdepth - self.depth_m
+        self.depth_m += math.copysign(min(abs(dz), self.args.vertical_speed_m_s * dt), dz)
+
+    def telemetry(self) -> None:
+        now = self.elapsed()
+        if now >= self.next_send["HEARTBEAT"]:
+            self.next_send["HEARTBEAT"] = now + 1.0 / self.args.heartbeat_hz
+            if self.heartbeat_on:
+                self.send(self.heartbeat())
+        for name in _STREAMS:
+            if now >= self.next_send[name]:
+                self.next_send[name] = now + self.intervals[name]
+                msg = getattr(self, name.lower())()
+                if msg is not None:
+                    self.send(msg)
+
+    def heartbeat(self):
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if self.mode == self.profile.guided:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        return self.mav.heartbeat_encode(
+            self.profile.mav_types[0], mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode,
+            mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
+
+    def _lat_lon_e7(self) -> tuple[int, int]:
+        if not self.ekf_ready():
+            return 0, 0  # no position before the EKF has an origin
+        lon, lat = self.frame.to_wgs84(self.x_m, self.y_m)
+        return round(lat * 1e7), round(lon * 1e7)
+
+    def global_position_int(self):
+        lat, lon = self._lat_lon_e7()
+        hdg = round(math.degrees(self.heading_rad) % 360 * 100)
+        return self.mav.global_position_int_encode(
+            int(self.elapsed() * 1000), lat, lon, round(-self.depth_m * 1000),
+            round(-self.depth_m * 1000), round(self.vy * 100), round(self.vx * 100), 0, hdg)
+
+    def gps_raw_int(self):
+        lat, lon = self._lat_lon_e7()
+        return self.mav.gps_raw_int_encode(
+            int(self.elapsed() * 1e6), 3 if self.ekf_ready() else 1, lat, lon, 0, 120, 200,
+            round(math.hypot(self.vx, self.vy) * 100), 0, 12, 0, round(self.args.h_acc_m * 1000))
+
+    def ekf_status_report(self):
+        flags = _EKF_GOOD if self.ekf_ready() else _EKF_CONVERGING
+        return self.mav.ekf_status_report_encode(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
+
+    def position_target_global_int(self):
+        if not self.profile.echoes_target or self.mode != self.profile.guided:
+            return None  # ArduSub sends none; Rover only with a desired location
+        lat, lon = self.target_e7 if self.target else self._lat_lon_e7()
+        return self.mav.position_target_global_int_encode(
+            int(self.elapsed() * 1000), mavlink.MAV_FRAME_GLOBAL, 0xFFF8, lat, lon, 0,
+            0, 0, 0, 0, 0, 0, 0, 0)
+
+    # control channel
+
+    def control(self, line: str) -> bool:
+        """Run one control command; False to quit. Answers on stdout."""
+        words = line.split()
+        if not words:
+            return True
+        verb, rest = words[0], words[1:]
+        try:
+            if verb == "quit":
+                return False
+            self._control(verb, rest)
+        except (ValueError, IndexError, KeyError) as exc:
+            print(f"ERR {line}: {exc}", flush=True)
+        else:
+            print(f"OK {line}", flush=True)
+        return True
+
+    def _control(self, verb: str, rest: list[str]) -> None:
+        on = rest[0] in ("on", "ok") if rest else True
+        if verb == "mode":
+            self.mode = self.profile.mode_number(rest[0])  # an operator's switch: no checks
+            self.target = None
+            log.info("operator: mode %s", rest[0])
+        elif verb in ("arm", "disarm"):
+            self.armed = verb == "arm"
+        elif verb == "heartbeat":
+            self.heartbeat_on = on
+        elif verb == "link":
+            self.link_on = on
+        elif verb == "ekf":
+            self.ekf_lost = not on
+        elif verb == "garbage":
+            self.garbage(int(rest[0]) if rest else 64)
+        elif verb in ("deny", "allow"):
+            (self.denied.add if verb == "deny" else self.denied.discard)(self._command_id(rest[0]))
+        elif verb in ("drop-out", "drop-in"):
+            counter = self.drop_out if verb == "drop-out" else self.drop_in
+            counter[rest[0]] += int(rest[1]) if len(rest) > 1 else 1
+        elif verb == "fence-nack":
+            off = rest[0] == "off"
+            self.fence_nack = None if off else enum_value("MAV_MISSION_RESULT", rest[0])
+        else:
+            raise ValueError(f"unknown command {verb!r}")
+
+    @staticmethod
+    def _command_id(name: str) -> int:
+        return enum_value("MAV_CMD", name.upper())
+
+    def garbage(self, nbytes: int) -> None:
+        noise = bytes(self.rng.choice(range(0, 0xFD)) for _ in range(nbytes))  # no frame starts
+        frame = bytearray(self.heartbeat().pack(self.mav))
+        frame[-1] ^= 0xFF  # a MAVLink frame with a bad checksum
+        log.info("fault: sending %d bytes of garbage", len(noise) + len(frame))
+        if self.link_on:
+            self.link.send(noise + bytes(frame))
+
+    # main loop
+
+    def run(self, stopping) -> None:
+        stdin = sys.stdin.fileno() if self.args.control else None
+        buffer = b""
+        started = self.link.endpoint.kind != "tcpin"
+        last = time.monotonic()
+        while not stopping():
+            data = self.link.recv(0.01)
+            if not started and self.link.connected:
+                started, self.t0 = True, time.monotonic()  # SITL starts once its client is there
+                log.info("client connected: simulation starts")
+            if data:
+                self.receive(data)
+            if stdin is not None and select.select([stdin], [], [], 0)[0]:
+                chunk = os.read(stdin, 4096)
+                if not chunk:
+                    stdin = None  # EOF: no more control
+                buffer += chunk
+                *lines, buffer = buffer.split(b"\n")
+                for line in lines:
+                    if not self.control(line.decode(errors="replace").strip()):
+                        return
+            now = time.monotonic()
+            if not started:
+                last = now
+                continue
+            while self.schedule and self.schedule[0][0] <= self.elapsed():
+                _, cmd = self.schedule.pop(0)
+                if not self.control(cmd):
+                    return
+            self.step(now - last)
+            last = now
+            self.service_upload()
+            self.telemetry()
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m sim.mavlink_vehicle",
+                                description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--listen", required=True,
+                   help="udpin:HOST:PORT, tcpin:HOST:PORT or udpout:HOST:PORT")
+    p.add_argument("--profile", choices=sorted(PROFILES), default="usv")
+    p.add_argument("--system-id", type=int, default=1)
+    p.add_argument("--component-id", type=int, default=1)
+    p.add_argument("--lat", type=float, default=41.934899, help="start latitude (deg)")
+    p.add_argument("--lon", type=float, default=123.653555, help="start longitude (deg)")
+    p.add_argument("--speed-m-s", type=float, default=1.5)
+    p.add_argument("--vertical-speed-m-s", type=float, default=0.5)
+    p.add_argument("--speedup", type=float, default=1.0, help="motion runs this much faster")
+    p.add_argument("--mode", help="initial mode (default HOLD for usv, MANUAL for auv)")
+    p.add_argument("--armed", action="store_true", help="start armed")
+    p.add_argument("--heartbeat-hz", type=float, default=1.0, help="ArduPilot sends 1 Hz")
+    p.add_argument("--ekf-delay-s", type=float, default=0.0, help="EKF converging for this long")
+    p.add_argument("--h-acc-m", type=float, default=2.0, help="GPS_RAW_INT h_acc")
+    p.add_argument("--mission-request", choices=["request", "request_int"], default="request",
+                   help="how to ask for fence items (ArduPilot: MISSION_REQUEST)")
+    p.add_argument("--mission-retry-s", type=float, default=1.0)
+    p.add_argument("--max-fence-items", type=int, default=100)
+    p.add_argument("--deny", action="append", default=[], metavar="MAV_CMD")
+    p.add_argument("--prearm-failure", metavar="TEXT", help="refuse to arm, saying PreArm: TEXT")
+    p.add_argument("--drop-out", action="append", default=[], metavar="TYPE[:N]")
+    p.add_argument("--drop-in", action="append", default=[], metavar="TYPE[:N]")
+    p.add_argument("--loss", type=float, default=0.0, help="drop this fraction of packets")
+    p.add_argument("--fence-nack", metavar="MAV_MISSION_RESULT")
+    p.add_argument("--at", action="append", default=[], metavar="T:COMMAND",
+                   help="run a control command T seconds after the start")
+    p.add_argument("--no-control", dest="control", action="store_false",
+                   help="ignore stdin")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--log-level", default="INFO")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        sim = Simulator(args)
+    except (LinkError, ValueError) as exc:
+        print(f"mavlink_vehicle: {exc}", file=sys.stderr)
+        return 2
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    endpoint = sim.link.endpoint
+    print(f"READY {endpoint.kind}:{endpoint.host}:{sim.link.local_port}", flush=True)
+    try:
+        sim.run(lambda: bool(stop))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sim.link.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

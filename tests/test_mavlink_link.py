@@ -1,0 +1,132 @@
+"""Connection strings, the serial link (over a pty), fence geometry, the adapter's config."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from helpers_mavlink import mission
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+from shapely.geometry import MultiPoint
+
+from adapters.base import AdapterError
+from adapters.mavlink import MavlinkAdapter, ekf_position_ok
+from adapters.mavlink_config import MavlinkConfig
+from adapters.mavlink_fence import EXCLUSION, INCLUSION, fence_area, fence_items
+from adapters.mavlink_link import Endpoint, LinkError, open_link, parse_endpoint
+from adapters.mavlink_session import PROFILES, mavlink
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("udpin:0.0.0.0:14550", Endpoint("udpin", "0.0.0.0", 14550)),
+    ("udp:127.0.0.1:14550", Endpoint("udpin", "127.0.0.1", 14550)),
+    ("udpout:192.168.2.2:14550", Endpoint("udpout", "192.168.2.2", 14550)),
+    ("tcp:127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
+    ("tcpin:0.0.0.0:5760", Endpoint("tcpin", "0.0.0.0", 5760)),
+    ("/dev/ttyUSB0", Endpoint("serial", device="/dev/ttyUSB0", baud=57600)),
+    ("/dev/ttyUSB0:921600", Endpoint("serial", device="/dev/ttyUSB0", baud=921600)),
+    ("/dev/ttyACM0,115200", Endpoint("serial", device="/dev/ttyACM0", baud=115200)),
+    ("serial:/dev/ttyAMA0:57600", Endpoint("serial", device="/dev/ttyAMA0", baud=57600)),
+])
+def test_connection_strings_as_mavproxy_writes_them(text, expected):
+    assert parse_endpoint(text) == expected
+
+
+@pytest.mark.parametrize("text", ["udp:14550", "tcp:host:port", "ftp:a:1", "/dev/tty:fast", ""])
+def test_bad_connection_strings_say_what_is_expected(text):
+    with pytest.raises(LinkError, match="expected udpin:HOST:PORT|not a number"):
+        parse_endpoint(text)
+
+
+def test_serial_link_talks_raw_bytes_over_a_pty():
+    master, slave = os.openpty()
+    link = open_link(parse_endpoint(f"{os.ttyname(slave)}:115200"))
+    try:
+        os.write(master, b"\xfd\x00\x01binary\n\x03")
+        received = b""
+        while len(received) < 11:
+            chunk = link.recv(1.0)
+            assert chunk, "nothing read from the pty"
+            received += chunk
+        assert received == b"\xfd\x00\x01binary\n\x03"  # raw: no newline translation
+        link.send(b"\x00\xfe")
+        assert os.read(master, 16) == b"\x00\xfe"
+    finally:
+        link.close()
+        link.close()  # twice is harmless
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_missing_serial_device_is_a_clear_error():
+    with pytest.raises(LinkError, match="/dev/does-not-exist:57600: No such file"):
+        open_link(parse_endpoint("/dev/does-not-exist"))
+
+
+def test_tcp_connect_gives_up_after_its_timeout():
+    with pytest.raises(LinkError, match="nothing accepts TCP connections"):
+        open_link(parse_endpoint("tcp:127.0.0.1:9"), connect_timeout_s=0.3)
+
+
+def test_fence_is_the_aoi_ring_with_holes_excluded():
+    m = mission(aoi_holes=[[(-10, -10), (10, -10), (10, 10), (-10, 10)]],
+                nodes=[{"id": "n1", "x_m": 40.0, "y_m": 40.0}])
+    items = fence_items(fence_area(m.aoi_polygon), m.frame)
+    assert [i.command for i in items] == [INCLUSION] * 4 + [EXCLUSION] * 4
+    assert {i.vertices for i in items} == {4}
+    lats = [i.lat_e7 / 1e7 for i in items[:4]]
+    assert max(lats) - min(lats) == pytest.approx(150 / 111_000, rel=0.01)  # 150 m north-south
+    grown = fence_area(m.aoi_polygon, margin_m=10.0)
+    assert grown.exterior.bounds == pytest.approx((-85, -85, 85, 85))
+    assert len(grown.interiors) == 0  # a 20 m hole shrunk by 10 m on each side vanishes
+
+
+def test_ekf_rule_follows_ardupilot():
+    assert ekf_position_ok(mavlink.EKF_PRED_POS_HORIZ_ABS, armed=False)
+    assert not ekf_position_ok(mavlink.EKF_PRED_POS_HORIZ_ABS, armed=True)
+    assert not ekf_position_ok(mavlink.EKF_POS_HORIZ_ABS | mavlink.EKF_CONST_POS_MODE, armed=True)
+    assert ekf_position_ok(mavlink.EKF_POS_HORIZ_ABS, armed=True)
+
+
+def test_guided_mode_numbers_differ_between_rover_and_sub():
+    assert PROFILES["usv"].guided == 15 and PROFILES["auv"].guided == 4
+    assert PROFILES["usv"].mode_name(4) == "HOLD" and PROFILES["auv"].mode_name(19) == "MANUAL"
+
+
+def test_config_forbids_unknown_keys_and_is_frozen():
+    with pytest.raises(ValidationError, match="extra"):
+        MavlinkConfig(connection="tcp:127.0.0.1:5760", arm=True)
+    cfg = MavlinkConfig(connection="tcp:127.0.0.1:5760")
+    assert cfg.allow_arming is False and cfg.profile == "usv"
+    with pytest.raises(ValidationError):
+        cfg.allow_arming = True
+
+
+def test_unknown_message_in_rates_is_named():
+    cfg = MavlinkConfig(connection="tcp:127.0.0.1:5760", rates_hz={"GLOBAL_POSITION": 5.0})
+    with pytest.raises(AdapterError, match="rates_hz: 'GLOBAL_POSITION' is not a MAVLink message"):
+        MavlinkAdapter(cfg, mission())
+
+
+def test_a_mission_without_wgs84_anchor_is_refused():
+    local_only = mission(origin=None)
+    with pytest.raises(AdapterError, match="neither origin nor aoi_geojson"):
+        MavlinkAdapter(MavlinkConfig(connection="tcp:127.0.0.1:5760"), local_only)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(-3000, 3000), st.floats(-3000, 3000)), min_size=3,
+                max_size=12, unique=True))
+def test_fence_vertices_survive_the_trip_to_degrees_e7(points):
+    area = MultiPoint(points).convex_hull
+    if area.geom_type != "Polygon" or area.area < 1.0:
+        return
+    m = mission()
+    items = fence_items(area, m.frame)
+    xs, ys = m.frame.to_local([i.lon_e7 / 1e7 for i in items], [i.lat_e7 / 1e7 for i in items])
+    ring = list(area.exterior.coords)[:-1]
+    assert len(items) == len(ring)
+    for (x, y), (rx, ry) in zip(zip(xs, ys, strict=True), ring, strict=True):
+        assert abs(x - rx) < 0.02 and abs(y - ry) < 0.02  # 1e-7 degree is about 1 cm

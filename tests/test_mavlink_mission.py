@@ -1,0 +1,90 @@
+"""The robot agent completes a mission through the MAVLink adapter: a real node server, the
+MAVLink vehicle simulator as a process, the agent's FSM driving it over UDP."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+from helpers_mavlink import FAST_SIM, ORIGIN, adapter_config, vehicles, wait_until
+from mcap.reader import make_reader
+
+from adapters.mavlink import MavlinkAdapter
+from protocol.config import load_mission
+from protocol.recording import Recorder
+from protocol.settings import open_session, zenoh_config
+from robot_agent.agent import Agent
+from robot_agent.config import AgentConfig
+from robot_agent.link import Link, RealTimeClock
+from sim.mission import MissionRunner
+from sim.mission_scenario import Scenario
+
+__all__ = ["vehicles"]  # fixture
+
+SCENARIO = Scenario(mission="t-mavlink", width_cells=5, height_cells=5, cell_m=30.0, nodes=1,
+                    robots=1, t_back=3.0, targets=0)
+STEPS = 8
+
+
+def test_agent_completes_a_mission_through_the_mavlink_adapter(make_fleet, vehicles, tmp_path):
+    fleet = make_fleet(SCENARIO)
+    fleet.start_node("n01")
+    swarm = fleet.client()
+    swarm.wait_alive("node", ["n01"], timeout_s=30, procs=fleet.procs)
+    # the node servers work in local metres; the vehicle needs them tied to WGS84
+    mission = load_mission(SCENARIO.mission_document() | {"origin": ORIGIN})
+    lon, lat = mission.frame.to_wgs84(*SCENARIO.start_xy_m())
+    vehicle = vehicles("--lat", str(lat), "--lon", str(lon), *FAST_SIM, "--speedup", "40")
+    adapter = MavlinkAdapter(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"), mission,
+                             robot_id="r01")
+    config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file, connect=fleet.endpoints,
+                         state_dir=tmp_path / "r01", max_steps=STEPS, exchange_timeout_s=2.0)
+    stop = threading.Event()
+    recorder = Recorder(config.record_path)
+    failure: list[Exception] = []
+    try:
+        with open_session(zenoh_config("client", [], config.connect), "test") as session:
+            link = Link(session, mission.mission, "r01")
+            agent = Agent(config, mission, adapter, link, RealTimeClock(link, 0.02, stop),
+                          recorder)
+
+            def run() -> None:
+                try:
+                    agent.run(stop)
+                except Exception as exc:  # handed to the test thread below
+                    failure.append(exc)
+
+            runner = threading.Thread(target=run)
+            runner.start()
+            try:
+                wait_until(lambda: agent.step >= STEPS or failure, 60.0, f"{STEPS} steps")
+            finally:
+                stop.set()
+                runner.join(timeout=10)
+                adapter.close()
+                link.close()
+    finally:
+        recorder.close()
+    assert not failure, failure
+    assert agent.step == STEPS
+    status = swarm.status("n01")
+    assert "r01" in status.version  # the node applied the robot's deltas
+    with open(config.record_path, "rb") as f:
+        records = [(c.topic, json.loads(m.data)) for _s, c, m in make_reader(f).iter_messages()]
+    assert [r["outcome"] for t, r in records if t.endswith("/exchange")][:1] == ["ok"]
+    fixes = [r for t, r in records if t.endswith("/fix")]
+    assert fixes and all(r["source"] == "gps" and r["trusted"] for r in fixes)
+
+
+def test_swarm_sim_mission_runs_its_robots_through_mavlink(tmp_path):
+    """``swarm-sim mission --vehicle mavlink``: one vehicle simulator per robot."""
+    if "vehicle" not in Scenario.model_fields:
+        pytest.skip("swarm-sim mission has no vehicle='mavlink' yet (wiring pending)")
+    scenario = Scenario(mission="t-mavlink-swarm", width_cells=8, height_cells=8, nodes=1,
+                        robots=2, steps=12, t_back=4.0, targets=0, clock="realtime",
+                        vehicle="mavlink")
+    summary = MissionRunner(scenario, tmp_path / "run").run()
+    assert set(summary["exit_codes"]) == {"n01", "r01", "r02", "r01-vehicle", "r02-vehicle"}
+    assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
+    assert summary["exchanges_ok"] >= 2 and summary["errors"] == 0
