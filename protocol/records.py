@@ -3,17 +3,57 @@
 Topics are built by :func:`topic`; every process records under its own prefix
 (``/robot/<id>/...`` or ``/node/<id>/...``) so that the files of a whole fleet merge onto one
 timeline. ``swarm-review`` reads these models back; a change here is a change of log format.
+
+What each process records (``kind`` is the last topic segment, as ``topic(process, id, kind)``)
+and what ``swarm-review`` needs it for:
+
+========================  ===================  =====================================================
+topic                     model                used by review for
+========================  ===================  =====================================================
+/<proc>/<id>/mission      MissionRecord        FIRST message of every file (the Recorder repeats it
+                                               in each rotated file): process, grid, nodes, runs
+/robot/<id>/fix           FixRecord            tracks (map, export); the Recorder adds
+/robot/<id>/location      foxglove.LocationFix   automatically when the mission is georeferenced
+/robot/<id>/waypoint      WaypointRecord       tracks; coverage if a robot records no deposits
+/robot/<id>/decision      DecisionRecord       counted only (Foxglove, export of raw messages)
+/robot/<id>/state         StateRecord          state changes per robot
+/robot/<id>/deposit       DepositRecord        coverage, MSE, idleness over time; every map
+/robot/<id>/t_back        TBackRecord          t_back evolution (one per report)
+/robot/<id>/detection     DetectionRecord      targets: time of detection
+/robot/<id>/exchange      ExchangeRecord       per robot exchanges, outcomes, bytes, latency_s; an
+                                               ``ok`` one moves the robot's deposits into P_net
+/robot/<id>/map           foxglove.Grid        (optional) the robot's map P_i after each report
+/node/<id>/exchange       ExchangeRecord       per node exchanges (side="node")
+/node/<id>/replication    ReplicationRecord    replication traffic per node
+/node/<id>/map_version    MapVersionRecord     map version per node (coverage/mse: Foxglove plots)
+/node/<id>/target         TargetRecord         targets: time of entry in a node's registry
+/node/<id>/map            foxglove.Grid        ``map --source node``: P_net after a change, at most
+                                               every few seconds (use :func:`map_grid`)
+========================  ===================  =====================================================
+
+Cells (``cell_i``, ``cell_j``) are indices of the mission grid (``MissionConfig.grid``,
+border included), as ``pheromone.grid`` uses them. Log times are the process's clock in
+nanoseconds since the Unix epoch (or the simulated clock of a simulated mission).
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+import base64
+import math
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict
+
+if TYPE_CHECKING:
+    from pheromone.grid import Grid
+    from protocol.geo import LocalFrame
 
 
 class Record(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # +inf (t_back = inf, a border cell) is written as the string "Infinity" and read back as
+    # a float: JSON has no infinity, and pydantic's default (null) would not read back.
+    model_config = ConfigDict(extra="forbid", frozen=True, ser_json_inf_nan="strings")
 
 
 class MissionRecord(Record):
@@ -142,6 +182,10 @@ class MapVersionRecord(Record):
     deltas_applied: int
     robots_seen: list[str]
     targets: int
+    coverage: float | None = None
+    """Optional: ``pheromone.metrics.coverage(P_net > 0, accessible)``, for Foxglove plots."""
+    mse: float | None = None
+    """Optional: ``pheromone.metrics.density_mse(P_net, accessible)`` (Section 6.2)."""
 
 
 class TargetRecord(Record):
@@ -158,3 +202,219 @@ class TargetRecord(Record):
 def topic(process: Literal["robot", "node"], process_id: str, kind: str) -> str:
     """``/robot/r1/exchange``, ``/node/n3/map_version`` ..."""
     return f"/{process}/{process_id}/{kind}"
+
+
+# -- Foxglove well-known schemas (JSON encoding), so a file opens in Foxglove with a map -------
+#
+# Topics (who records what):
+#   /node/<id>/map      foxglove.Grid of the network map P_net: the node server, after a change,
+#                       at most every few seconds (and at close); swarm-review map --source node
+#   /robot/<id>/map     foxglove.Grid of the robot's map P_i: the agent, after each report
+#   /robot/<id>/location foxglove.LocationFix: written by the Recorder itself beside every
+#                       FixRecord when the mission is georeferenced (origin or aoi_geojson)
+
+
+class FoxgloveTime(Record):
+    sec: int
+    nsec: int
+
+    @classmethod
+    def from_ns(cls, t_ns: int) -> FoxgloveTime:
+        sec, nsec = divmod(int(t_ns), 1_000_000_000)
+        return cls(sec=sec, nsec=nsec)
+
+
+class FoxgloveGrid(Record):
+    """``foxglove.Grid``: a pheromone map, ``FLOAT32`` cells, +inf written as NaN (transparent
+    in Foxglove, and so the colour range fits the finite values)."""
+
+    mcap_schema_name: ClassVar[str] = "foxglove.Grid"
+
+    timestamp: FoxgloveTime
+    frame_id: str
+    pose: dict[str, dict[str, float]]
+    column_count: int
+    cell_size: dict[str, float]
+    row_stride: int
+    cell_stride: int
+    fields: list[dict[str, Any]]
+    data: str
+    """Base64 of the cells, row-major along y (row j holds cells i = 0..m-1)."""
+
+    @classmethod
+    def mcap_json_schema(cls) -> dict[str, Any]:
+        return _FOXGLOVE_GRID_SCHEMA
+
+
+class FoxgloveLocationFix(Record):
+    """``foxglove.LocationFix``: a position in WGS84 for Foxglove's Map panel."""
+
+    mcap_schema_name: ClassVar[str] = "foxglove.LocationFix"
+
+    timestamp: FoxgloveTime
+    frame_id: str
+    latitude: float
+    longitude: float
+    altitude: float
+    position_covariance: list[float]
+    position_covariance_type: int
+
+    @classmethod
+    def mcap_json_schema(cls) -> dict[str, Any]:
+        return _FOXGLOVE_LOCATION_FIX_SCHEMA
+
+
+def map_grid(values: np.ndarray, grid: Grid, log_time_ns: int, frame_id: str = "map") -> FoxgloveGrid:
+    """A pheromone map ``values[i, j]`` on ``grid`` as a ``foxglove.Grid`` message."""
+    m, n = grid.shape
+    cells = np.asarray(values, dtype=np.float32).reshape(m, n)
+    cells = np.where(np.isfinite(cells), cells, np.float32(np.nan)).astype("<f4")
+    return FoxgloveGrid(
+        timestamp=FoxgloveTime.from_ns(log_time_ns),
+        frame_id=frame_id,
+        pose={
+            "position": {"x": grid.origin_x_m, "y": grid.origin_y_m, "z": 0.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+        },
+        column_count=m,
+        cell_size={"x": grid.cell_m, "y": grid.cell_m},
+        row_stride=4 * m,
+        cell_stride=4,
+        fields=[{"name": "pheromone", "offset": 0, "type": 7}],  # 7 = FLOAT32
+        data=base64.b64encode(np.ascontiguousarray(cells.T).tobytes()).decode("ascii"),
+    )
+
+
+def grid_values(message: FoxgloveGrid) -> np.ndarray:
+    """The ``(m, n)`` float64 map of a :func:`map_grid` message; NaN cells come back as +inf."""
+    raw = np.frombuffer(base64.b64decode(message.data), dtype="<f4")
+    m = message.column_count
+    cells = raw.reshape(-1, m).T.astype(np.float64)
+    return np.where(np.isnan(cells), np.inf, cells)
+
+
+def location_fix(frame: LocalFrame, fix: FixRecord, log_time_ns: int) -> FoxgloveLocationFix:
+    """A :class:`FixRecord` (local metres) as a ``foxglove.LocationFix`` (WGS84)."""
+    lon, lat = frame.to_wgs84(fix.x_m, fix.y_m)
+    var = fix.accuracy_m**2 if math.isfinite(fix.accuracy_m) else 0.0
+    return FoxgloveLocationFix(
+        timestamp=FoxgloveTime.from_ns(log_time_ns),
+        frame_id=fix.robot_id,
+        latitude=float(lat),
+        longitude=float(lon),
+        altitude=-fix.depth_m,
+        position_covariance=[var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var],
+        position_covariance_type=2 if var > 0 else 0,  # DIAGONAL_KNOWN / UNKNOWN
+    )
+
+
+def _object(description: str, **properties: Any) -> dict[str, Any]:
+    return {"type": "object", "description": description, "properties": properties}
+
+
+_NUMBER = {"type": "number"}
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+    },
+}
+_NUMERIC_TYPES = [
+    "UNKNOWN",
+    "UINT8",
+    "INT8",
+    "UINT16",
+    "INT16",
+    "UINT32",
+    "INT32",
+    "FLOAT32",
+    "FLOAT64",
+]
+
+_FOXGLOVE_GRID_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.Grid",
+    "description": "A 2D grid of data",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME,
+        "frame_id": {"type": "string"},
+        "pose": {
+            "title": "foxglove.Pose",
+            **_object(
+                "Origin of the grid's corner",
+                position={
+                    "title": "foxglove.Vector3",
+                    **_object("", x=_NUMBER, y=_NUMBER, z=_NUMBER),
+                },
+                orientation={
+                    "title": "foxglove.Quaternion",
+                    **_object("", x=_NUMBER, y=_NUMBER, z=_NUMBER, w=_NUMBER),
+                },
+            ),
+        },
+        "column_count": {"type": "integer", "minimum": 0},
+        "cell_size": {"title": "foxglove.Vector2", **_object("", x=_NUMBER, y=_NUMBER)},
+        "row_stride": {"type": "integer", "minimum": 0},
+        "cell_stride": {"type": "integer", "minimum": 0},
+        "fields": {
+            "type": "array",
+            "items": {
+                "title": "foxglove.PackedElementField",
+                **_object(
+                    "",
+                    name={"type": "string"},
+                    offset={"type": "integer", "minimum": 0},
+                    type={
+                        "title": "foxglove.NumericType",
+                        "oneOf": [{"title": t, "const": k} for k, t in enumerate(_NUMERIC_TYPES)],
+                    },
+                ),
+            },
+        },
+        "data": {"type": "string", "contentEncoding": "base64"},
+    },
+}
+
+_FOXGLOVE_LOCATION_FIX_SCHEMA: dict[str, Any] = {
+    "title": "foxglove.LocationFix",
+    "description": "A navigation satellite fix for any Global Navigation Satellite System",
+    "type": "object",
+    "properties": {
+        "frame_id": {"type": "string"},
+        "timestamp": _TIME,
+        "latitude": _NUMBER,
+        "longitude": _NUMBER,
+        "altitude": _NUMBER,
+        "position_covariance": {"type": "array", "items": _NUMBER, "minItems": 9, "maxItems": 9},
+        "position_covariance_type": {
+            "title": "foxglove.PositionCovarianceType",
+            "oneOf": [
+                {"title": t, "const": k}
+                for k, t in enumerate(["UNKNOWN", "APPROXIMATED", "DIAGONAL_KNOWN", "KNOWN"])
+            ],
+        },
+    },
+}
+
+#: Every record kind by MCAP schema name, for readers.
+RECORD_KINDS: dict[str, type[Record]] = {
+    getattr(k, "mcap_schema_name", k.__name__): k
+    for k in (
+        MissionRecord,
+        FixRecord,
+        WaypointRecord,
+        DecisionRecord,
+        StateRecord,
+        DepositRecord,
+        TBackRecord,
+        DetectionRecord,
+        ExchangeRecord,
+        ReplicationRecord,
+        MapVersionRecord,
+        TargetRecord,
+        FoxgloveGrid,
+        FoxgloveLocationFix,
+    )
+}

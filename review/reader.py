@@ -1,0 +1,335 @@
+"""Streaming reader of pheronet MCAP logs: one file at a time, one chunk in memory, files merged
+onto one timeline by log time with :func:`heapq.merge`.
+
+A file whose writer was killed has no summary and may end in a partial record: it is read up
+to its last complete chunk and :attr:`LogFile.truncated` says so (the reader logs a warning
+naming the file). Memory is bounded by the chunk size and the reorder window, not the log.
+"""
+
+from __future__ import annotations
+
+import heapq
+import io
+import json
+import logging
+import struct
+import zlib
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Header, Schema
+from pydantic import BaseModel, ValidationError
+
+from protocol.config import ConfigError, MissionConfig, load_mission
+from protocol.recording import PROFILE
+from protocol.records import RECORD_KINDS, MissionRecord, Record
+from review.errors import ReviewError
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+#: A record longer than this is corruption, not data (our chunks are ~256 KiB).
+MAX_RECORD_BYTES = 1 << 30
+#: Messages of one file may be recorded slightly out of log-time order (several threads);
+#: each file is re-sorted within a window of this many messages before the merge.
+REORDER_WINDOW = 4096
+REORDER_WINDOW_BYTES = 1 << 20
+
+
+@dataclass(frozen=True, slots=True)
+class LogMessage:
+    """One message as read: raw JSON ``data`` and where it came from; decode on demand."""
+
+    log_time_ns: int
+    topic: str
+    schema: str
+    data: bytes
+    file: LogFile
+
+    def decode(self, view: type[BaseModel] | None = None) -> Record:
+        """The record model of this message; :class:`ReviewError` if it does not validate.
+
+        :param view: decode into this model instead, e.g. one with only the fields a
+            computation needs (``extra="ignore"``): much faster for large messages.
+        """
+        kind = view or RECORD_KINDS.get(self.schema)
+        if kind is None:
+            raise ReviewError(f"{self.file.path}: unknown schema {self.schema!r} on {self.topic}")
+        try:
+            return kind.model_validate_json(self.data)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"]) or "message"
+            raise ReviewError(
+                f"{self.file.path}: a {self.schema} on {self.topic} does not match its schema "
+                f"({where}: {err['msg']}); wrong schema or not a pheronet log"
+            ) from None
+
+
+@dataclass(eq=False)
+class LogFile:
+    """One MCAP file of one process; :func:`open_log` checks it is a pheronet log."""
+
+    path: Path
+    mission: MissionRecord
+    first_log_time_ns: int
+    size_bytes: int
+    truncated: bool = False
+    """Set once a full read found no end of data section (the writer did not close it)."""
+    truncation: str = ""
+
+    @property
+    def process(self) -> str:
+        """``robot/r1`` or ``node/n2``."""
+        return f"{self.mission.process}/{self.mission.process_id}"
+
+    def messages(self) -> Iterator[LogMessage]:
+        """Every message of the file in file order; marks and logs a truncation at the end."""
+        with _open(self.path) as f:
+            yield from _iter_messages(f, self)
+
+
+def _open(path: Path) -> IO[bytes]:
+    try:
+        return open(path, "rb")  # noqa: SIM115 - callers close it
+    except FileNotFoundError:
+        raise ReviewError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ReviewError(f"{path}: is a directory") from None
+    except OSError as exc:
+        raise ReviewError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
+    """FILES arguments: files as given, directories as the ``*.mcap`` files inside, sorted."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.rglob("*.mcap"))
+            if not found:
+                raise ReviewError(f"{p}: directory holds no .mcap file")
+            out.extend(found)
+        else:
+            out.append(p)
+    if not out:
+        raise ReviewError("no log files given")
+    return out
+
+
+def open_log(path: Path) -> LogFile:
+    """Check that ``path`` is a pheronet MCAP log and read its :class:`MissionRecord`."""
+    path = Path(path)
+    with _open(path) as f:
+        size = f.seek(0, io.SEEK_END)
+        f.seek(0)
+        if size == 0:
+            raise ReviewError(f"{path}: empty file (0 bytes)")
+        stub = LogFile(path=path, mission=None, first_log_time_ns=0, size_bytes=size)  # type: ignore[arg-type]
+        first = next(_iter_messages(f, stub, quiet=True), None)
+    if first is None:
+        raise ReviewError(f"{path}: holds no message (the process stopped before its first flush)")
+    if first.schema != "MissionRecord":
+        raise ReviewError(
+            f"{path}: not a pheronet log: first message is a {first.schema or 'schemaless'} "
+            f"on {first.topic}, not a MissionRecord"
+        )
+    mission = first.decode()
+    assert isinstance(mission, MissionRecord)
+    return LogFile(path=path, mission=mission, first_log_time_ns=first.log_time_ns, size_bytes=size)
+
+
+def _iter_messages(f: IO[bytes], file: LogFile, quiet: bool = False) -> Iterator[LogMessage]:
+    """The messages of an open MCAP stream, tolerating a truncated tail."""
+    magic = f.read(len(MAGIC))
+    if magic != MAGIC:
+        raise ReviewError(f"{file.path}: not an MCAP file (bad magic bytes)")
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
+    count = 0
+    offset = len(MAGIC)
+    ended = False
+    problem = ""
+    while True:
+        head = f.read(_RECORD_HEAD.size)
+        if len(head) < _RECORD_HEAD.size:
+            problem = "ends without a summary" if not head else "ends inside a record"
+            break
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if length > MAX_RECORD_BYTES:
+            problem = f"has a corrupt record at byte {offset}"
+            break
+        body = f.read(length)
+        if len(body) < length:
+            problem = "ends inside a record"
+            break
+        offset += _RECORD_HEAD.size + length
+        if opcode == Opcode.HEADER:
+            header = Header.read(ReadDataStream(io.BytesIO(body)))
+            if header.profile != PROFILE:
+                raise ReviewError(
+                    f"{file.path}: not a pheronet log (MCAP profile {header.profile!r}, expected {PROFILE!r})"
+                )
+        elif opcode == Opcode.CHUNK:
+            try:
+                inner = _chunk_data(body)
+            except (ValueError, zlib.error, struct.error, RuntimeError) as exc:
+                problem = f"has a corrupt chunk at byte {offset} ({exc})"
+                break
+            for msg in _inner_records(inner, schemas, channels, file):
+                count += 1
+                yield msg
+        elif opcode == Opcode.MESSAGE:
+            msg = _message(memoryview(body), 0, length, channels, file)
+            count += 1
+            yield msg
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            _register(opcode, body, schemas, channels)
+        elif opcode == Opcode.DATA_END:
+            ended = True
+            break
+    if not ended and not quiet and not file.truncated:  # say it once per file
+        file.truncated = True
+        file.truncation = (
+            f"{file.path}: truncated (the file {problem}; its process was killed or is still "
+            f"recording): read {count} messages up to its last complete chunk"
+        )
+        log.warning("%s", file.truncation)
+
+
+def _chunk_data(body: bytes) -> bytes:
+    chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+    if chunk.compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise ValueError(f"unsupported compression {chunk.compression!r}")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise ValueError("CRC mismatch")
+    return data
+
+
+def _inner_records(
+    data: bytes, schemas: dict[int, str], channels: dict[int, tuple[str, str]], file: LogFile
+) -> Iterator[LogMessage]:
+    view = memoryview(data)
+    pos, end = 0, len(data)
+    head = _RECORD_HEAD.size
+    while pos + head <= end:
+        opcode, length = _RECORD_HEAD.unpack_from(view, pos)
+        start = pos + head
+        pos = start + length
+        if opcode == Opcode.MESSAGE:
+            yield _message(view, start, length, channels, file)
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            _register(opcode, bytes(view[start:pos]), schemas, channels)
+
+
+def _message(
+    view: memoryview, start: int, length: int, channels: dict[int, tuple[str, str]], file: LogFile
+) -> LogMessage:
+    channel_id, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(view, start)
+    topic, schema = channels.get(channel_id, (f"<channel {channel_id}>", ""))
+    data = bytes(view[start + _MESSAGE_HEAD.size : start + length])
+    return LogMessage(log_time, topic, schema, data, file)
+
+
+def _register(
+    opcode: int, body: bytes, schemas: dict[int, str], channels: dict[int, tuple[str, str]]
+) -> None:
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.SCHEMA:
+        schema = Schema.read(stream)
+        schemas[schema.id] = schema.name
+    else:
+        channel = Channel.read(stream)
+        channels[channel.id] = (channel.topic, schemas.get(channel.schema_id, ""))
+
+
+def _reordered(
+    messages: Iterator[LogMessage], window: int, window_bytes: int = REORDER_WINDOW_BYTES
+) -> Iterator[LogMessage]:
+    """``messages`` sorted by log time, assuming none is more than ``window`` places (or
+    ``window_bytes`` of messages) late."""
+    heap: list[tuple[int, int, LogMessage]] = []
+    held = 0
+    for n, msg in enumerate(messages):
+        heapq.heappush(heap, (msg.log_time_ns, n, msg))
+        held += len(msg.data)
+        while len(heap) > window or held > window_bytes:
+            out = heapq.heappop(heap)[2]
+            held -= len(out.data)
+            yield out
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
+def merged(files: Iterable[LogFile], window: int = REORDER_WINDOW) -> Iterator[LogMessage]:
+    """The messages of all ``files`` on one timeline, by log time (streaming)."""
+    streams = [_reordered(f.messages(), window) for f in files]
+    return heapq.merge(*streams, key=lambda m: m.log_time_ns)
+
+
+@dataclass(eq=False)
+class Run:
+    """One mission run: the files whose processes ran the same mission document."""
+
+    mission: str
+    config_doc: dict[str, Any]
+    files: list[LogFile] = field(default_factory=list)
+
+    @cached_property
+    def start_ns(self) -> int:
+        """Mission start: the earliest first message (a MissionRecord) of the run's files."""
+        return min(f.first_log_time_ns for f in self.files)
+
+    @cached_property
+    def config(self) -> MissionConfig:
+        try:
+            return load_mission(self.config_doc)
+        except ConfigError as exc:
+            raise ReviewError(f"{self.files[0].path}: mission config unusable: {exc}") from None
+
+    @property
+    def label(self) -> str:
+        c = self.config
+        t_back = c.t_back if isinstance(c.t_back, str) else f"{c.t_back:g}"
+        return f"{self.mission} ({c.law}, t_back={t_back})"
+
+    @property
+    def processes(self) -> list[str]:
+        return sorted({f.process for f in self.files})
+
+    def messages(self) -> Iterator[LogMessage]:
+        return merged(self.files)
+
+    def seconds(self, log_time_ns: int) -> float:
+        """Seconds since the mission start."""
+        return (log_time_ns - self.start_ns) / 1e9
+
+
+def open_runs(paths: Iterable[str | Path]) -> list[Run]:
+    """Open and check every file, grouped into runs (by mission name and document)."""
+    runs: dict[tuple[str, str], Run] = {}
+    for path in expand_paths(paths):
+        lf = open_log(path)
+        doc = lf.mission.mission_config
+        key = (lf.mission.mission, json.dumps(doc, sort_keys=True, default=str))
+        runs.setdefault(key, Run(mission=lf.mission.mission, config_doc=doc)).files.append(lf)
+    out = sorted(runs.values(), key=lambda r: r.start_ns)
+    for run in out:
+        _ = run.config  # fail early on an unusable mission document
+    return out
