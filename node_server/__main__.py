@@ -16,7 +16,6 @@ from node_server.server import NodeServer
 from node_server.state import NodeRules, NodeState
 from node_server.store import Store, StoreError, mission_fingerprint
 from protocol.config import ConfigError, load_document, load_mission
-from protocol.recording import Recorder
 from protocol.records import MissionRecord, topic
 from protocol.settings import load_settings, open_session, zenoh_config
 
@@ -61,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, StoreError, ValueError) as exc:
         print(f"node-server: {exc}", file=sys.stderr)
         return 2
-    recorder = Recorder(config.record_path)
+    recorder = config.open_recorder(mission.mission)
     try:
         recorder.record(topic("node", config.node_id, "mission"), MissionRecord(
             process="node", process_id=config.node_id, mission=mission.mission,

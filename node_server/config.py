@@ -17,6 +17,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from protocol.recording import Recorder
+
 Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
@@ -35,7 +37,12 @@ class NodeConfig(BaseModel):
     """Optional JSON5 Zenoh config (TLS, credentials, ACLs) under the settings above."""
     state_dir: Path = Path("state")
     record: Path | None = None
-    """MCAP file; default ``<state_dir>/node-<node_id>.mcap``."""
+    """One MCAP file, no rotation (tests, short runs); by default the process records to
+    ``record_dir`` instead."""
+    record_dir: Path | None = None
+    """Directory of this process's MCAP files, one per process named by mission, node id
+    and start time, rotated hourly or at 512 MiB (default: ``state_dir``; under systemd the
+    unit's LogsDirectory)."""
     anti_entropy_s: float = Field(default=1.0, gt=0)
     """How often to ask the other nodes for the deltas this one lacks."""
     max_fix_age_s: float = Field(default=10.0, gt=0)
@@ -45,6 +52,9 @@ class NodeConfig(BaseModel):
     map_record_s: float = Field(default=5.0, gt=0)
     """Record the network map (foxglove.Grid) at most this often, and at close."""
 
-    @property
-    def record_path(self) -> Path:
-        return self.record or self.state_dir / f"node-{self.node_id}.mcap"
+    def open_recorder(self, mission: str) -> Recorder:
+        """The process's MCAP recorder (see ``record`` and ``record_dir``)."""
+        if self.record is not None:
+            return Recorder(self.record)
+        return Recorder.for_process(self.record_dir or self.state_dir, mission, "node",
+                                    self.node_id)

@@ -15,7 +15,6 @@ from adapters.base import AdapterError, VehicleAdapter
 from adapters.mavlink import MavlinkAdapter
 from adapters.sim import ScaledClock, SimTarget, SimVehicle
 from protocol.config import ConfigError, MissionConfig, load_document, load_mission
-from protocol.recording import Recorder
 from protocol.records import MissionRecord, topic
 from protocol.settings import load_settings, open_session, zenoh_config
 from robot_agent.agent import Agent, AgentError
@@ -78,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"robot-agent: {exc}", file=sys.stderr)
         return 2
-    recorder = Recorder(config.record_path)
+    recorder = config.open_recorder(mission.mission)
     agent = None
     try:
         recorder.record(topic("robot", config.robot_id, "mission"), MissionRecord(

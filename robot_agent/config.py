@@ -20,6 +20,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from adapters.mavlink_config import MavlinkConfig
+from protocol.recording import Recorder
 
 Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
@@ -55,7 +56,12 @@ class AgentConfig(Frozen):
     zenoh_config: Path | None = None
     state_dir: Path = Path("state")
     record: Path | None = None
-    """MCAP file; default ``<state_dir>/robot-<robot_id>.mcap``."""
+    """One MCAP file, no rotation (tests, short runs); by default the process records to
+    ``record_dir`` instead."""
+    record_dir: Path | None = None
+    """Directory of this process's MCAP files, one per process named by mission, robot id
+    and start time, rotated hourly or at 512 MiB (default: ``state_dir``; under systemd the
+    unit's LogsDirectory)."""
     seed: int = 0
     adapter: Literal["sim", "mavlink"] = "sim"
     sim: SimSettings | None = None
@@ -80,6 +86,9 @@ class AgentConfig(Frozen):
     record_map: bool = True
     """Record the robot's map (foxglove.Grid) after each report."""
 
-    @property
-    def record_path(self) -> Path:
-        return self.record or self.state_dir / f"robot-{self.robot_id}.mcap"
+    def open_recorder(self, mission: str) -> Recorder:
+        """The process's MCAP recorder (see ``record`` and ``record_dir``)."""
+        if self.record is not None:
+            return Recorder(self.record)
+        return Recorder.for_process(self.record_dir or self.state_dir, mission, "robot",
+                                    self.robot_id)

@@ -8,19 +8,19 @@ import json
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 
 from pheromone.grid import Grid
 from pheromone.metrics import coverage
+from review.reader import open_log
 
 
 def robot_records(path: Path, kinds: set[str]):
-    """``(kind, record as dict, log_time_ns)`` of a recording's robot topics of ``kinds``."""
-    with open(path, "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages():
-            parts = channel.topic.split("/")
-            if len(parts) == 4 and parts[1] == "robot" and parts[3] in kinds:
-                yield parts[3], json.loads(message.data), message.log_time
+    """``(kind, record as dict, log_time_ns)`` of a recording's robot topics of ``kinds``; a
+    file cut short by a killed process is read up to its last complete chunk."""
+    for message in open_log(path).messages():
+        parts = message.topic.split("/")
+        if len(parts) == 4 and parts[1] == "robot" and parts[3] in kinds:
+            yield parts[3], json.loads(message.data), message.log_time_ns
 
 
 def summarize(recordings: list[Path], grid: Grid, start: tuple[int, int]) -> dict:

@@ -46,4 +46,5 @@ def test_agent_from_toml_runs_and_stops_on_sigterm(make_fleet, tmp_path):
     swarm.wait_alive("robot", ["r01"], timeout_s=30, procs=fleet.procs)
     child.popen.send_signal(signal.SIGTERM)
     assert child.popen.wait(timeout=20) == 0
-    assert (tmp_path / "r01" / "robot-r01.mcap").stat().st_size > 0
+    [recording] = (tmp_path / "r01").glob("*_robot-r01_*.mcap")  # named by mission, id, start
+    assert recording.stat().st_size > 0

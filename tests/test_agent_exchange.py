@@ -13,7 +13,6 @@ from mcap.reader import make_reader
 from adapters.base import PositionFix
 from adapters.sim import SimVehicle
 from protocol.config import load_document, load_mission
-from protocol.recording import Recorder
 from protocol.settings import open_session, zenoh_config
 from robot_agent.agent import Agent
 from robot_agent.config import AgentConfig, SimSettings
@@ -37,9 +36,10 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
     x, y = SCENARIO.start_xy_m()
     config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file,
                          connect=fleet.endpoints, state_dir=tmp_path / "r01",
+                         record=tmp_path / "r01.mcap",
                          sim=SimSettings(start_x_m=x, start_y_m=y), exchange_timeout_s=1.0)
     stop = threading.Event()
-    recorder = Recorder(config.record_path)
+    recorder = config.open_recorder(mission.mission)
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
         link = Link(session, mission.mission, "r01")
         vehicle = SimVehicle(start_x_m=x, start_y_m=y, speed_m_s=1.0, clock=lambda: 0.0)
@@ -67,7 +67,7 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
     status = swarm.status("n01", include_map=True)
     assert status.version == {"r01": [(1, 2)]}
     assert status.map_total == 4.0  # every deposit once, though delta 1 went three times
-    with open(config.record_path, "rb") as f:
+    with open(config.record, "rb") as f:
         outcomes = [json.loads(m.data)["outcome"]
                     for _s, c, m in make_reader(f).iter_messages() if c.topic.endswith("/exchange")]
     assert outcomes == ["refused", "timeout", "ok"]

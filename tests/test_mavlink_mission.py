@@ -12,7 +12,6 @@ from mcap.reader import make_reader
 
 from adapters.mavlink import MavlinkAdapter
 from protocol.config import load_mission
-from protocol.recording import Recorder
 from protocol.settings import open_session, zenoh_config
 from robot_agent.agent import Agent
 from robot_agent.config import AgentConfig
@@ -39,9 +38,10 @@ def test_agent_completes_a_mission_through_the_mavlink_adapter(make_fleet, vehic
     adapter = MavlinkAdapter(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"), mission,
                              robot_id="r01")
     config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file, connect=fleet.endpoints,
-                         state_dir=tmp_path / "r01", max_steps=STEPS, exchange_timeout_s=2.0)
+                         state_dir=tmp_path / "r01", record=tmp_path / "r01.mcap", max_steps=STEPS,
+                         exchange_timeout_s=2.0)
     stop = threading.Event()
-    recorder = Recorder(config.record_path)
+    recorder = config.open_recorder(mission.mission)
     failure: list[Exception] = []
     try:
         with open_session(zenoh_config("client", [], config.connect), "test") as session:
@@ -70,7 +70,7 @@ def test_agent_completes_a_mission_through_the_mavlink_adapter(make_fleet, vehic
     assert agent.step == STEPS
     status = swarm.status("n01")
     assert "r01" in status.version  # the node applied the robot's deltas
-    with open(config.record_path, "rb") as f:
+    with open(config.record, "rb") as f:
         records = [(c.topic, json.loads(m.data)) for _s, c, m in make_reader(f).iter_messages()]
     assert [r["outcome"] for t, r in records if t.endswith("/exchange")][:1] == ["ok"]
     fixes = [r for t, r in records if t.endswith("/fix")]

@@ -27,9 +27,9 @@ def test_stepped_mission_matches_the_batch_simulator(tmp_path):
     assert s["steps"] == SCENARIO.steps
     assert s["errors"] == 0 and s["refusals"] == 0 and s["converged"]
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
-    names = sorted(p.name for p in runner.fleet.recordings())
-    assert names == sorted([f"node-{n}.mcap" for n in SCENARIO.node_ids]
-                           + [f"robot-{r}.mcap" for r in SCENARIO.robot_ids])
+    names = sorted(p.name.split("_")[1] for p in runner.fleet.recordings())  # one per process
+    assert names == sorted([f"node-{n}" for n in SCENARIO.node_ids]
+                           + [f"robot-{r}" for r in SCENARIO.robot_ids])
     assert s["latency_p50_s"] > 0 and s["bytes_up_mean"] > 0
 
 
