@@ -33,8 +33,8 @@ from adapters.mavlink_session import (
     message_id,
 )
 from adapters.trn import TrnSource
-from protocol.keys import robot_trn
 from protocol.config import MissionConfig
+from protocol.keys import robot_trn
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,378 @@
+"""The secured Zenoh of a deployed fleet: config fragments for mutual TLS or username/password,
+the fleet's access-control list, and session helpers that turn Zenoh's silent refusals into
+sentences.
+
+Key layout the ACL is written for (``B = pheronet/<mission>``)::
+
+    B/node/<node>/exchange/<robot>   queryable of the node; the robot id is the LAST chunk, so
+                                     the ACL binds a robot's authenticated identity to the only
+                                     exchange keys it may query, and the node server checks
+                                     that the request's robot id equals that chunk
+    B/node/<node>/status             queryable of the node, read by robots and operators
+    B/node/<node>/sync, /replica     anti-entropy queryable and replication puts between nodes
+    B/node/<node>/alive              liveliness token of the node
+    B/robot/<robot>/alive, /step     liveliness token and stepped-clock acks of the robot
+    B/clock                          stepped clock, put by an operator (the mission runner)
+
+Identities: in ``mtls`` mode every process presents a certificate of the fleet CA whose common
+name is its id; in ``password`` mode robots and operators log in with a username (their id)
+and password over tcp/, and nodes still link to each other over mutual TLS, because Zenoh's
+username/password authenticates only the side that connects: a node could not tell which node
+it connected to, and the default-deny ACL would drop that link (measured with 1.10).
+
+The ACL is enforced by each node's embedded router (default deny). Ingress rules say what a
+subject may send, egress rules what it may receive:
+
+- robot r: query ``node/*/exchange/r`` and ``node/*/status``; put, declare liveliness and
+  subscribe under ``robot/r/**`` (its TRN estimates, ``robot/r/trn``, come from a process of
+  the same vehicle and identity); subscribe to the clock; watch nodes' liveliness.
+- node n: everything on its own ``node/n/**``; subscribe, query and watch liveliness anywhere
+  in the mission (its router forwards its clients' interests); relay robots' puts and tokens
+  and the clock. It serves, replies and publishes node keys only under its own. Nodes receive
+  everything of the mission.
+- operator o (mission runner, monitoring): subscribe to and watch everything of the mission,
+  query status, put the clock.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import socket
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import zenoh
+
+from protocol.config import ConfigError
+
+log = logging.getLogger(__name__)
+
+AuthMode = Literal["mtls", "password"]
+Kind = Literal["robot", "node", "operator"]
+Flow = Literal["ingress", "egress"]
+
+MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+            "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+"""Every message kind Zenoh 1.x access control filters."""
+
+_READ = ("declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query")
+
+
+class SecurityError(ConfigError):
+    """Root of this module's errors: a secured session that cannot work, said in one sentence."""
+
+
+class LoginRefused(SecurityError):
+    """A Zenoh session could not open: a refused login, a wrong endpoint or a busy port."""
+
+
+class AccessDenied(SecurityError):
+    """The fleet ACL forbids this operation; Zenoh would drop it without a word."""
+
+
+class IdentityMismatch(SecurityError):
+    """A request claims a robot id other than the one its key (and so its login) carries."""
+
+
+# ---------------------------------------------------------------- keys and identity checks
+
+def _base(mission: str) -> str:
+    return f"pheronet/{mission}"
+
+
+def exchange_key(mission: str, node: str, robot: str) -> str:
+    """``pheronet/<mission>/node/<node>/exchange/<robot>``: the key layout this ACL is for."""
+    return f"{_base(mission)}/node/{node}/exchange/{robot}"
+
+
+def exchange_requester(key: str) -> str:
+    """The robot id of an exchange key (its last chunk); raises :class:`IdentityMismatch` for a
+    key that does not end in ``exchange/<robot>``."""
+    chunks = str(key).split("/")
+    if len(chunks) < 2 or chunks[-2] != "exchange" or not chunks[-1] or "*" in chunks[-1]:
+        raise IdentityMismatch(f"{key} is not an exchange key ending in exchange/<robot>")
+    return chunks[-1]
+
+
+def check_requester(key: str, robot_id: str) -> None:
+    """The identity check of the node server: the robot id inside an exchange request must be
+    the robot chunk of the key it was queried on, which the fleet ACL only lets that robot's
+    login query. Raises :class:`IdentityMismatch` naming both ids."""
+    on_key = exchange_requester(key)
+    if robot_id != on_key:
+        raise IdentityMismatch(
+            f"an exchange on {key} claims to come from robot {robot_id!r}, but the fleet ACL "
+            f"admits only robot {on_key!r} on that key: refusing to act as {robot_id!r}")
+
+
+# ---------------------------------------------------------------- the access-control list
+
+def _rule(rule_id: str, flow: Flow, messages: Iterable[str], keys: Iterable[str]) -> dict[str, Any]:
+    return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": list(messages),
+            "key_exprs": list(keys)}
+
+
+def rules_for(kind: Kind, mission: str, ident: str) -> list[dict[str, Any]]:
+    """The ACL rules of one identity (see the module docstring); pure, so a process can check
+    its own permissions without the fleet's ACL file."""
+    b = _base(mission)
+    p = f"{kind}-{ident}"
+    if kind == "robot":
+        mine = [f"{b}/node/*/exchange/{ident}", f"{b}/node/*/status"]
+        own = [f"{b}/robot/{ident}/**"]
+        return [
+            _rule(f"{p}-query", "ingress", ["query"], mine),
+            _rule(f"{p}-publish", "ingress", ["put", "liveliness_token"], own),
+            _rule(f"{p}-subscribe", "ingress", ["declare_subscriber"], [f"{b}/clock", *own]),
+            _rule(f"{p}-watch-nodes", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+                  [f"{b}/node/*/alive"]),
+            _rule(f"{p}-replies", "egress", ["reply", "declare_queryable"], mine),
+            _rule(f"{p}-receive", "egress", ["put"], [f"{b}/clock", *own]),
+            _rule(f"{p}-receive-nodes", "egress", ["liveliness_token"], [f"{b}/node/*/alive"]),
+            _rule(f"{p}-its-subscribers", "egress", ["declare_subscriber"], own),
+        ]
+    if kind == "node":
+        return [
+            _rule(f"{p}-own", "ingress", MESSAGES, [f"{b}/node/{ident}/**"]),
+            _rule(f"{p}-read", "ingress", _READ, [f"{b}/**"]),
+            _rule(f"{p}-relay", "ingress", ["put", "liveliness_token"], [f"{b}/robot/**", f"{b}/clock"]),
+            _rule(f"{p}-receive", "egress", MESSAGES, [f"{b}/**"]),
+        ]
+    if kind == "operator":
+        return [
+            _rule(f"{p}-watch", "ingress",
+                  ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], [f"{b}/**"]),
+            _rule(f"{p}-status", "ingress", ["query"], [f"{b}/node/*/status"]),
+            _rule(f"{p}-clock", "ingress", ["put"], [f"{b}/clock"]),
+            _rule(f"{p}-receive", "egress", MESSAGES, [f"{b}/**"]),
+        ]
+    raise ValueError(f"unknown identity kind {kind!r}")
+
+
+def subject_for(kind: Kind, ident: str, auth: AuthMode) -> dict[str, Any]:
+    """How a router recognises the identity: its certificate's common name, or (robots and
+    operators in password mode) its username."""
+    by = "usernames" if auth == "password" and kind != "node" else "cert_common_names"
+    return {"id": f"{kind}-{ident}", by: [ident]}
+
+
+def fleet_acl(mission: str, robots: Sequence[str], nodes: Sequence[str], operators: Sequence[str] = (),
+              auth: AuthMode = "mtls") -> dict[str, Any]:
+    """The ``access_control`` section every node router of the fleet loads: default deny, one
+    policy per identity."""
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    members: list[tuple[Kind, str]] = ([("robot", r) for r in robots] + [("node", n) for n in nodes]
+                                       + [("operator", o) for o in operators])
+    for kind, ident in members:
+        mine = rules_for(kind, mission, ident)
+        rules += mine
+        subjects.append(subject_for(kind, ident, auth))
+        policies.append({"id": f"{kind}-{ident}", "rules": [r["id"] for r in mine],
+                         "subjects": [f"{kind}-{ident}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def acl_allows(rules: Iterable[dict[str, Any]], flow: Flow, message: str, key: str) -> bool:
+    """Whether allow ``rules`` (of one subject) admit ``message`` on ``key``: as Zenoh decides,
+    a rule admits a key expression its own key expressions include."""
+    target = zenoh.KeyExpr(key)
+    matching = [r for r in rules if flow in r["flows"] and message in r["messages"]
+                and any(zenoh.KeyExpr(k).includes(target) for k in r["key_exprs"])]
+    if any(r.get("permission") == "deny" for r in matching):
+        return False
+    return any(r.get("permission", "allow") == "allow" for r in matching)
+
+
+@dataclass(frozen=True)
+class Permissions:
+    """What one identity may do under the fleet ACL; lets a process refuse, with a sentence, an
+    operation its router would drop silently."""
+
+    who: str
+    rules: tuple[dict[str, Any], ...]
+
+    @classmethod
+    def of(cls, kind: Kind, mission: str, ident: str) -> Permissions:
+        return cls(f"{kind} {ident}", tuple(rules_for(kind, mission, ident)))
+
+    def allows(self, message: str, key: str, flow: Flow = "ingress") -> bool:
+        return acl_allows(self.rules, flow, message, key)
+
+    def allowed_keys(self, message: str, flow: Flow = "ingress") -> list[str]:
+        return [k for r in self.rules if flow in r["flows"] and message in r["messages"]
+                for k in r["key_exprs"]]
+
+    def check(self, message: str, key: str) -> None:
+        """Raise :class:`AccessDenied` unless this identity may send ``message`` on ``key``."""
+        if not self.allows(message, key):
+            allowed = ", ".join(self.allowed_keys(message)) or "nothing"
+            raise AccessDenied(
+                f"{self.who} may not {message} on {key}: the fleet ACL lets {self.who} {message} "
+                f"only on {allowed}, and the node's router would drop it without a reply")
+
+
+# ---------------------------------------------------------------- Zenoh config fragments
+
+def _b64(pem: bytes) -> str:
+    return base64.b64encode(pem).decode("ascii")
+
+
+def tls_fragment(ca_pem: bytes, cert_pem: bytes, key_pem: bytes, *, listens: bool,
+                 protocols: Sequence[str] = ("tls",)) -> dict[str, Any]:
+    """Mutual TLS with the fleet CA, certificate and key inline (base64), so that the config
+    file alone is the process's credential. ``listens``: also serve TLS (node routers).
+    ``protocols`` whitelists link protocols, so a tcp/ endpoint fails at open, not silently."""
+    tls: dict[str, Any] = {
+        "root_ca_certificate_base64": _b64(ca_pem),
+        "enable_mtls": True,
+        "verify_name_on_connect": True,
+        "connect_certificate_base64": _b64(cert_pem),
+        "connect_private_key_base64": _b64(key_pem),
+    }
+    if listens:
+        tls["listen_certificate_base64"] = _b64(cert_pem)
+        tls["listen_private_key_base64"] = _b64(key_pem)
+    return {"transport": {"link": {"protocols": list(protocols), "tls": tls}}}
+
+
+def usrpwd_fragment(user: str, password: str, dictionary_file: Path | None = None) -> dict[str, Any]:
+    """Username/password login; a router also names its dictionary (``user:password`` lines)."""
+    usrpwd: dict[str, Any] = {"user": user, "password": password}
+    if dictionary_file is not None:
+        usrpwd["dictionary_file"] = str(dictionary_file)
+    return {"transport": {"auth": {"usrpwd": usrpwd}}}
+
+
+def merge(*fragments: dict[str, Any]) -> dict[str, Any]:
+    """Deep-merge config fragments (later ones win on leaves; lists are replaced)."""
+    out: dict[str, Any] = {}
+    for frag in fragments:
+        for k, v in frag.items():
+            if isinstance(v, dict) and isinstance(out.get(k), dict):
+                out[k] = merge(out[k], v)
+            else:
+                out[k] = v
+    return out
+
+
+def dumps_json5(doc: dict[str, Any], header: str = "") -> str:
+    """JSON (valid JSON5) with ``//`` comment lines on top: loadable by ``zenoh.Config.from_file``
+    when the file name ends in ``.json5``, as ``protocol.settings.zenoh_config(base_file=...)``
+    does."""
+    lines = [f"// {line}".rstrip() for line in header.splitlines()]
+    return "\n".join([*lines, json.dumps(doc, indent=2, sort_keys=False), ""])
+
+
+def to_config(doc: dict[str, Any]) -> zenoh.Config:
+    """A ``zenoh.Config`` from a dict of fragments (each top-level section inserted as JSON)."""
+    conf = zenoh.Config()
+    for key, value in doc.items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+# ---------------------------------------------------------------- sessions that explain
+
+def open_session_or_explain(conf: zenoh.Config, who: str, *,
+                            connect_timeout_s: float | None = None) -> zenoh.Session:
+    """``zenoh.open(conf)``, or :class:`LoginRefused` with a sentence naming the likely cause
+    (Zenoh only says "Unable to connect"). ``connect_timeout_s`` bounds how long a client keeps
+    retrying its routers before giving up (``connect/timeout_ms``)."""
+    if connect_timeout_s is not None:
+        conf.insert_json5("connect/timeout_ms", str(max(1, int(connect_timeout_s * 1000))))
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise LoginRefused(explain_open_failure(conf, who, str(exc))) from None
+
+
+def _get(conf: zenoh.Config, key: str) -> Any:
+    try:
+        return json.loads(conf.get_json(key))
+    except (zenoh.ZError, ValueError, TypeError):
+        return None
+
+
+def endpoint_address(endpoint: str) -> tuple[str, str, int] | None:
+    """``("tls", "10.0.0.1", 7447)`` from ``tls/10.0.0.1:7447#iface=eth0``; None if not IP-like."""
+    proto, _, rest = endpoint.partition("/")
+    rest = rest.split("#", 1)[0].split("?", 1)[0]
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    return proto, host.strip("[]"), int(port)
+
+
+def _answers(host: str, port: int, timeout_s: float = 0.5) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+def explain_open_failure(conf: zenoh.Config, who: str, error: str) -> str:
+    """One sentence on why ``zenoh.open`` failed, probing the endpoints with plain TCP to tell
+    a refused login (something answers) from a router that is away (nothing answers)."""
+    mode = _get(conf, "mode") or "peer"
+    listen = _get(conf, "listen/endpoints") or []
+    connect = _get(conf, "connect/endpoints") or []
+    protocols = _get(conf, "transport/link/protocols")
+    user = _get(conf, "transport/auth/usrpwd/user")
+    short = error.split(" at /")[0].strip()
+    banned = [e for e in [*listen, *connect] if protocols and e.partition("/")[0] not in protocols]
+    if "Unsupported protocol" in error or banned:
+        return (f"{who}: {', '.join(banned) or 'an endpoint'} uses a protocol this config does not "
+                f"allow (it allows {', '.join(protocols or [])}): the secured config admits no "
+                f"other links ({short})")
+    if any(w in error for w in ("listener", "Address already in use", "bind", "Can not create")):
+        return (f"{who}: cannot listen on {', '.join(listen)}: the port is in use or the address "
+                f"is not this machine's ({short})")
+    answered = [e for e in connect if (a := endpoint_address(e)) and _answers(a[1], a[2])]
+    if not answered:
+        where = ", ".join(connect) or "(no connect endpoints)"
+        return (f"{who}: no router answers at {where}: the node server is down, not yet "
+                f"listening, or out of reach ({short})")
+    e = answered[0]
+    proto = e.partition("/")[0]
+    if proto == "tls":
+        cause = ("the node refused the TLS handshake: this process's certificate is missing, "
+                 "not signed by the fleet CA, expired or not yet valid (check the clock), or the "
+                 "node's certificate is from another CA or does not name this address")
+    elif user:
+        cause = (f"the node refused the login of user {user!r}: the password does not match the "
+                 f"node's user dictionary, or the user is not in it")
+    else:
+        cause = ("the node requires a login (username/password or a certificate) and this config "
+                 "presents none")
+    return f"{who}: the router at {e} answers but refused the Zenoh session ({mode} mode): {cause} ({short})"
+
+
+def checked_get(session: zenoh.Session, key: str, *, who: str, timeout_s: float,
+                payload: bytes | None = None, permissions: Permissions | None = None) -> list[zenoh.Reply]:
+    """``session.get`` that does not fail silently: with ``permissions``, a query the fleet ACL
+    forbids raises :class:`AccessDenied` before it is sent; an empty answer is logged with the
+    causes it can have (node away, or a denial the router did not report)."""
+    if permissions is not None:
+        permissions.check("query", key)
+    replies = list(session.get(key, payload=payload, timeout=timeout_s))
+    if not replies:
+        log.warning("%s: no reply on %s within %.1f s: the node is down or out of reach, or its "
+                    "router dropped the query because the access-control list denies it "
+                    "(Zenoh reports neither)", who, key, timeout_s)
+    return replies
+
+
+def checked_put(session: zenoh.Session, key: str, payload: bytes, *, permissions: Permissions | None,
+                **kwargs: Any) -> None:
+    """``session.put`` that refuses, with a sentence, a put the fleet ACL would drop silently."""
+    if permissions is not None:
+        permissions.check("put", key)
+    session.put(key, payload, **kwargs)
