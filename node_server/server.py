@@ -55,13 +55,14 @@ class NodeServer:
         m, me = self.mission, self.node_id
         put = self._tasks.put
         declared = [
-            self.session.declare_queryable(keys.exchange(m, me), lambda q: put(("exchange", q))),
+            self.session.declare_queryable(keys.exchange(m, me, keys.ANY),
+                                           lambda q: put(("exchange", q))),
             self.session.declare_queryable(keys.status(m, me), lambda q: put(("status", q))),
             self.session.declare_queryable(keys.sync(m, me), lambda q: put(("sync", q))),
             self.session.declare_subscriber(keys.replica(m, keys.ANY), self._on_replica),
         ]
         declared.append(self.session.liveliness().declare_token(keys.node_alive(m, me)))
-        log.info("node %s serving %s", me, keys.exchange(m, me))
+        log.info("node %s serving %s", me, keys.exchange(m, me, keys.ANY))
         next_sync = time.monotonic()
         try:
             while not stop.is_set():
@@ -107,9 +108,10 @@ class NodeServer:
     def _exchange(self, query: zenoh.Query) -> None:
         t0 = time.monotonic()
         raw = _payload(query)
-        out = self.state.exchange(raw)
+        out = self.state.exchange(raw, str(query.key_expr))
         reply = encode(out.reply)
-        self._answer(query, keys.exchange, reply)
+        query.reply(query.key_expr, reply)  # the robot's concrete key, never the wildcard
+        query.drop()
         rep = out.reply
         self.recorder.record(self._topic("exchange"), ExchangeRecord(
             side="node", robot_id=str(out.request.get("robot_id", "")), node_id=self.node_id,

@@ -30,6 +30,7 @@ from protocol.messages import (
     WireError,
     decode,
 )
+from protocol.security import IdentityMismatch, check_requester
 from protocol.versions import Ranges, Version, WireVersion
 
 
@@ -136,10 +137,11 @@ class NodeState:
 
     # -- the exchange ----------------------------------------------------------------------
 
-    def exchange(self, raw: bytes) -> ExchangeOutcome:
-        """One robot exchange (Section 4.2, Algorithm 2 with delta semantics). Bad input gets
-        an ``error`` reply and a robot outside the proximity gate a ``refused`` one; neither
-        changes anything."""
+    def exchange(self, raw: bytes, key: str | None = None) -> ExchangeOutcome:
+        """One robot exchange (Section 4.2, Algorithm 2 with delta semantics), queried on
+        ``key``. Bad input, or a robot id other than the key's (one robot uploading as
+        another), gets an ``error`` reply and a robot outside the proximity gate a ``refused``
+        one; neither changes anything."""
         self.exchanges += 1
         try:
             req = decode(raw, ExchangeRequest)
@@ -149,6 +151,11 @@ class NodeState:
         request = req.model_dump(mode="json")
         try:
             self._admit(req.mission, req.robot_id)
+            if key is not None:
+                try:
+                    check_requester(key, req.robot_id)
+                except IdentityMismatch as exc:
+                    raise WireError("identity", str(exc)) from None
             for r, ranges in req.have.items():
                 why = Ranges(ranges).check()
                 if why:

@@ -6,7 +6,10 @@ All keys live under ``pheronet/<mission>/``. Queryables reply on their own concr
 ========================================  ===========  =====================================
 key                                       kind         who
 ========================================  ===========  =====================================
-``node/<node>/exchange``                  queryable    node server; robots' exchanges
+``node/<node>/exchange/<robot>``          queryable    node server (on ``exchange/*``); a robot
+                                                       queries its own key only: the fleet ACL
+                                                       binds the key to the robot's login and
+                                                       the node checks the request's robot id
 ``node/<node>/status``                    queryable    node server; status for anyone
 ``node/<node>/sync``                      queryable    node server; anti-entropy from peers
 ``node/<node>/replica``                   put (BLOCK)  node server; deltas it applied first
@@ -27,8 +30,9 @@ def _base(mission: str) -> str:
     return f"{ROOT}/{mission}"
 
 
-def exchange(mission: str, node: str) -> str:
-    return f"{_base(mission)}/node/{node}/exchange"
+def exchange(mission: str, node: str, robot: str) -> str:
+    """Robot ``robot``'s exchanges with node ``node``; the robot id is the last chunk."""
+    return f"{_base(mission)}/node/{node}/exchange/{robot}"
 
 
 def status(mission: str, node: str) -> str:

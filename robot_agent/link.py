@@ -32,7 +32,7 @@ class Link:
 
     def exchange(self, node_id: str, payload: bytes, timeout_s: float) -> bytes | None:
         """The node's reply payload, or None if none came within ``timeout_s``."""
-        for reply in self.session.get(keys.exchange(self.mission, node_id), payload=payload,
+        for reply in self.session.get(keys.exchange(self.mission, node_id, self.robot_id), payload=payload,
                                       timeout=timeout_s):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()

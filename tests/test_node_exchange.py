@@ -36,8 +36,9 @@ def at_node(node, dx_m=0.0) -> Fix:
     return Fix(x_m=node["x_m"] + dx_m, y_m=node["y_m"], age_s=0.1)
 
 
-def exchange(swarm, payload: bytes) -> ExchangeReply:
-    raw = swarm.query(keys.exchange(SCENARIO.mission, "n01"), payload, timeout_s=5)
+def exchange(swarm, payload: bytes, robot: str = "r01") -> ExchangeReply:
+    """The exchange as ``robot`` queries it: on its own key ``.../exchange/<robot>``."""
+    raw = swarm.query(keys.exchange(SCENARIO.mission, "n01", robot), payload, timeout_s=5)
     assert raw is not None, "no reply"
     return decode(raw, ExchangeReply)
 
@@ -64,7 +65,8 @@ def test_exchange_applies_each_delta_once_and_answers_what_the_robot_lacks(node)
     d2 = WireDelta(robot_id="r02", seq=1, cells=[CELL + 2], values=[1.0])
     reply = exchange(swarm, request(at_node(n, 3.0), [d2], robot_id="r02",
                                     have={"r02": [(1, 1)]},
-                                    targets=[TargetReport(target_id="t1", x_m=1, y_m=2, step=3)]))
+                                    targets=[TargetReport(target_id="t1", x_m=1, y_m=2, step=3)]),
+                     robot="r02")
     assert reply.outcome == "ok" and reply.map_version == 2
     got = {(c, v) for d in reply.download.deltas for c, v in zip(d.cells, d.values, strict=True)}
     got |= set(zip(reply.download.cells, reply.download.values, strict=True))
@@ -122,6 +124,9 @@ BAD_INPUTS = {
     "cell on the +inf border": (_with("deltas.0.cells", [0]), "invalid"),
     "bad version ranges": (_with("have", {"r01": [[5, 2]]}), "invalid"),
     "another robot's delta": (_with("deltas.0.robot_id", "r02"), "invalid"),
+    # a well-formed request of r02's, sent on r01's key: one robot uploading as another
+    "uploading as another robot": (json.dumps({**_good(), "robot_id": "r02", "deltas": [
+        {**_good()["deltas"][0], "robot_id": "r02"}]}).encode(), "identity"),
 }
 
 

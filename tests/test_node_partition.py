@@ -21,7 +21,7 @@ def _exchange(swarm, node, robot_id, seq, cell) -> ExchangeReply:
                           have={robot_id: [(1, seq)]},
                           deltas=[WireDelta(robot_id=robot_id, seq=s, cells=[cell + s],
                                             values=[1.0]) for s in range(1, seq + 1)])
-    raw = swarm.query(keys.exchange(SCENARIO.mission, node["id"]), encode(req), timeout_s=5)
+    raw = swarm.query(keys.exchange(SCENARIO.mission, node["id"], robot_id), encode(req), timeout_s=5)
     assert raw is not None
     return decode(raw, ExchangeReply)
 
