@@ -18,6 +18,7 @@ from node_server.store import Store, StoreError, mission_fingerprint
 from protocol.config import ConfigError, load_document, load_mission
 from protocol.records import MissionRecord, topic
 from protocol.settings import load_settings, open_session, zenoh_config
+from protocol.systemd import setup_logging
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -37,8 +38,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    setup_logging(logging.INFO if args.verbose else logging.WARNING)  # journal levels under systemd
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

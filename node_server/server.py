@@ -30,6 +30,7 @@ from protocol.records import (
     map_grid,
     topic,
 )
+from protocol.systemd import Watchdog, notify_ready, notify_stopping
 
 log = logging.getLogger("node_server")
 
@@ -63,9 +64,12 @@ class NodeServer:
         ]
         declared.append(self.session.liveliness().declare_token(keys.node_alive(m, me)))
         log.info("node %s serving %s", me, keys.exchange(m, me, keys.ANY))
+        notify_ready(f"node {me} serving")
+        watchdog = Watchdog.from_env()
         next_sync = time.monotonic()
         try:
             while not stop.is_set():
+                watchdog.ping()  # only a loop that turns keeps systemd's watchdog fed
                 now = time.monotonic()
                 if now >= next_sync:
                     self._ask_peers()
@@ -78,6 +82,7 @@ class NodeServer:
                 self._handle(kind, item)
                 self._maybe_record_map()
         finally:
+            notify_stopping(f"node {me} stopping")
             for d in reversed(declared):
                 d.undeclare()
             self._maybe_record_map(force=True)

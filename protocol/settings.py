@@ -12,6 +12,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from protocol.config import ConfigError, describe_validation_error, load_document
+from protocol.security import open_session_or_explain
 
 S = TypeVar("S", bound=BaseModel)
 
@@ -65,9 +66,6 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
 
 
 def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:
-    """Open a Zenoh session, turning Zenoh's generic failure into a message that says what."""
-    try:
-        return zenoh.open(conf)
-    except zenoh.ZError as exc:
-        raise ConfigError(f"cannot open the Zenoh session of {what} (endpoint in use, "
-                          f"unreachable router or refused login?): {exc}") from None
+    """Open a Zenoh session; Zenoh's generic failure becomes a sentence naming the likely
+    cause (``protocol.security.open_session_or_explain``)."""
+    return open_session_or_explain(conf, what)

@@ -17,6 +17,7 @@ from adapters.sim import ScaledClock, SimTarget, SimVehicle
 from protocol.config import ConfigError, MissionConfig, load_document, load_mission
 from protocol.records import MissionRecord, topic
 from protocol.settings import load_settings, open_session, zenoh_config
+from protocol.systemd import notify_stopping, setup_logging
 from robot_agent.agent import Agent, AgentError
 from robot_agent.config import AgentConfig
 from robot_agent.link import Link, RealTimeClock, SteppedClock
@@ -56,7 +57,7 @@ def build_adapter(config: AgentConfig, clock) -> VehicleAdapter:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING)
+    setup_logging(logging.INFO if args.verbose else logging.WARNING)  # journal levels under systemd
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -101,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 agent.run(stop)
             finally:
+                notify_stopping(f"robot {config.robot_id} stopping")
                 agent.shutdown()
                 adapter.close()
                 link.close()

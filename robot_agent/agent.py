@@ -39,6 +39,7 @@ from protocol.records import (
     map_grid,
     topic,
 )
+from protocol.systemd import Watchdog, notify_ready
 from robot_agent.config import AgentConfig
 from robot_agent.fsm import REPORT, SEARCH, Brain, Plan
 from robot_agent.ledger import Ledger
@@ -83,6 +84,7 @@ class Agent:
         self._exchanges = 0
         self._state = SEARCH
         self._holding = ""
+        self.watchdog = Watchdog.from_env()
 
     def _topic(self, kind: str) -> str:
         return topic("robot", self.robot_id, kind)
@@ -94,6 +96,7 @@ class Agent:
         fix = self._trusted_fix(stop, None)
         if fix is None:
             return
+        notify_ready(f"robot {self.robot_id} monitoring")
         i, j = (int(v) for v in self.grid.cell_of(fix.x_m, fix.y_m))
         if not self.grid.accessible[i, j]:
             raise AgentError(f"start position ({fix.x_m:.1f}, {fix.y_m:.1f}) m is outside the AOI")
@@ -119,7 +122,7 @@ class Agent:
             self._detect()
             self.clock.stepped(self.step)
         while self.clock.wait():  # hold: keep acknowledging the clock until stopped
-            pass
+            self.watchdog.ping()
 
     # -- moving ----------------------------------------------------------------------------
 
@@ -153,8 +156,10 @@ class Agent:
         return wp
 
     def _trusted_fix(self, stop: threading.Event, wp: Waypoint | None) -> PositionFix | None:
-        """Wait for a trusted fix (at ``wp``, if given); None once stopped."""
+        """Wait for a trusted fix (at ``wp``, if given); None once stopped. Holding for a fix
+        or a commandable vehicle still feeds the watchdog: a restart would not help there."""
         while not stop.is_set():
+            self.watchdog.ping()
             if not self.clock.wait():
                 return None
             status = self.adapter.status()

@@ -199,3 +199,42 @@ def test_a_real_process_notifies_and_logs_for_the_journal(systemd, tmp_path):
     assert [m for m, _ in got] == [["READY=1", "STATUS=up"], ["WATCHDOG=1"], ["STOPPING=1"]]
     assert {pid for _, pid in got} == {child.pid}
     assert err_path.read_text().splitlines() == ["<6>child: starting", "<4>child: stopping"]
+
+
+def test_node_server_tells_systemd_ready_feeds_the_watchdog_and_says_stopping(tmp_path):
+    """The real node-server under a fake systemd: READY=1 once it serves, WATCHDOG=1 from its
+    main loop, STOPPING=1 on SIGTERM, exit 0."""
+    import signal
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    (tmp_path / "mission.toml").write_text(
+        'mission = "sd"\naoi = [[0, 0], [100, 0], [100, 100], [0, 100]]\ncell_m = 10\n'
+        'nodes = [{ id = "n1", x_m = 50, y_m = 50 }]\n')
+    (tmp_path / "node.toml").write_text(
+        f'node_id = "n1"\nmission_file = "mission.toml"\nfleet = ["r1"]\n'
+        f'listen = ["tcp/127.0.0.1:{port}"]\nconnect = []\nstate_dir = "state"\n')
+    fake = FakeSystemd(str(tmp_path / "notify.sock"))
+    env = {**os.environ, **fake.env, "WATCHDOG_USEC": "400000"}
+    env.pop("WATCHDOG_PID", None)
+    proc = subprocess.Popen([sys.executable, "-m", "node_server", "--config", str(tmp_path / "node.toml")],
+                            cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        seen: list[str] = []
+        while "READY=1" not in seen:
+            seen += fake.receive()[0]
+        while "WATCHDOG=1" not in seen:
+            seen += fake.receive()[0]
+        proc.send_signal(signal.SIGTERM)
+        while "STOPPING=1" not in seen:
+            seen += fake.receive()[0]
+        assert proc.wait(timeout=30) == 0, proc.stderr.read().decode()[-500:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        fake.close()
