@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -18,7 +16,7 @@ from node_server.store import Store, StoreError, mission_fingerprint
 from protocol.config import ConfigError, load_document, load_mission
 from protocol.records import MissionRecord, topic
 from protocol.settings import load_settings, open_session, zenoh_config
-from protocol.systemd import setup_logging
+from protocol.systemd import setup_logging, stop_on_signals
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -39,9 +37,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     setup_logging(logging.INFO if args.verbose else logging.WARNING)  # journal levels under systemd
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
         config = load_settings(NodeConfig, args.config, {
             "node_id": args.node_id, "mission_file": args.mission_file,

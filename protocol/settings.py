@@ -6,15 +6,44 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from protocol.config import ConfigError, describe_validation_error, load_document
+from protocol.config import ConfigError, Frozen, describe_validation_error, load_document
+from protocol.recording import Recorder
 from protocol.security import open_session_or_explain
 
 S = TypeVar("S", bound=BaseModel)
+
+
+class ProcessSettings(Frozen):
+    """What the settings of every pheronet process hold: its mission, its Zenoh base config,
+    its state directory and its recordings."""
+
+    mission_file: Path
+    zenoh_config: Path | None = None
+    """Optional JSON5 Zenoh config (TLS, credentials, ACLs) under the settings above."""
+    state_dir: Path = Path("state")
+    record: Path | None = None
+    """One MCAP file, no rotation (tests, short runs); by default the process records to
+    ``record_dir`` instead."""
+    record_dir: Path | None = None
+    """Directory of this process's MCAP files, one per process named by mission, process id
+    and start time, rotated hourly or at 512 MiB (default: ``state_dir``; under systemd the
+    unit's LogsDirectory)."""
+
+    def identity(self) -> tuple[Literal["robot", "node"], str]:
+        """``("robot", robot_id)`` or ``("node", node_id)``."""
+        raise NotImplementedError
+
+    def open_recorder(self, mission: str) -> Recorder:
+        """The process's MCAP recorder (see ``record`` and ``record_dir``)."""
+        if self.record is not None:
+            return Recorder(self.record)
+        kind, process_id = self.identity()
+        return Recorder.for_process(self.record_dir or self.state_dir, mission, kind, process_id)
 
 
 def load_settings(model: type[S], path: Path | None, overrides: dict[str, Any]) -> S:

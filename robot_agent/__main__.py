@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -17,7 +15,7 @@ from adapters.sim import ScaledClock, SimTarget, SimVehicle
 from protocol.config import ConfigError, MissionConfig, load_document, load_mission
 from protocol.records import MissionRecord, topic
 from protocol.settings import load_settings, open_session, zenoh_config
-from protocol.systemd import notify_stopping, setup_logging
+from protocol.systemd import notify_stopping, setup_logging, stop_on_signals
 from robot_agent.agent import Agent, AgentError
 from robot_agent.config import AgentConfig
 from robot_agent.link import Link, RealTimeClock, SteppedClock
@@ -58,9 +56,7 @@ def build_adapter(config: AgentConfig, clock) -> VehicleAdapter:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     setup_logging(logging.INFO if args.verbose else logging.WARNING)  # journal levels under systemd
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
         config = load_settings(AgentConfig, args.config, {
             "robot_id": args.robot_id, "mission_file": args.mission_file, "connect": args.connect,

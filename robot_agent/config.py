@@ -14,19 +14,13 @@ Example::
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Annotated, Literal
+from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from adapters.mavlink_config import MavlinkConfig
-from protocol.recording import Recorder
-
-Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
-
-
-class Frozen(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+from protocol.config import Frozen, Identifier
+from protocol.settings import ProcessSettings
 
 
 class SimTargetSpec(Frozen):
@@ -48,20 +42,10 @@ class SimSettings(Frozen):
     targets: list[SimTargetSpec] = []
 
 
-class AgentConfig(Frozen):
+class AgentConfig(ProcessSettings):
     robot_id: Identifier
-    mission_file: Path
     connect: list[str] = Field(min_length=1)
     """Zenoh routers of the node servers, tried in order (client mode)."""
-    zenoh_config: Path | None = None
-    state_dir: Path = Path("state")
-    record: Path | None = None
-    """One MCAP file, no rotation (tests, short runs); by default the process records to
-    ``record_dir`` instead."""
-    record_dir: Path | None = None
-    """Directory of this process's MCAP files, one per process named by mission, robot id
-    and start time, rotated hourly or at 512 MiB (default: ``state_dir``; under systemd the
-    unit's LogsDirectory)."""
     seed: int = 0
     adapter: Literal["sim", "mavlink"] = "sim"
     sim: SimSettings | None = None
@@ -86,9 +70,5 @@ class AgentConfig(Frozen):
     record_map: bool = True
     """Record the robot's map (foxglove.Grid) after each report."""
 
-    def open_recorder(self, mission: str) -> Recorder:
-        """The process's MCAP recorder (see ``record`` and ``record_dir``)."""
-        if self.record is not None:
-            return Recorder(self.record)
-        return Recorder.for_process(self.record_dir or self.state_dir, mission, "robot",
-                                    self.robot_id)
+    def identity(self) -> tuple[Literal["robot", "node"], str]:
+        return "robot", self.robot_id
