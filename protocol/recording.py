@@ -162,7 +162,8 @@ class Recorder:
         with self._lock:
             if self._closed:
                 raise RecordingError(f"{self.path}: record({topic!r}) after close()")
-            if isinstance(message, MissionRecord) and self._mission is None:
+            first = isinstance(message, MissionRecord) and self._mission is None
+            if first:
                 self._remember_mission(topic, message)
             elif self._seq == 0:
                 log.warning(
@@ -177,8 +178,8 @@ class Recorder:
             if self._foxglove and self._frame is not None and isinstance(message, FixRecord):
                 fix = location_fix(self._frame, message, now)
                 self._write(_sibling(topic, "location"), type(fix), fix.model_dump_json().encode(), now)
-            if self._flush_bytes is not None and self._unflushed >= self._flush_bytes:
-                self._flush_locked()
+            if first or (self._flush_bytes is not None and self._unflushed >= self._flush_bytes):
+                self._flush_locked()  # first: a file killed from now on is a reviewable log
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS (and the disk with ``fsync``)."""
@@ -308,6 +309,7 @@ class Recorder:
         self._open(path)
         if self._mission is not None:
             self._write(self._mission_topic, MissionRecord, self._mission.model_dump_json().encode(), now_ns)
+            self._flush_locked()
 
 
 def _sibling(topic: str, kind: str) -> str:

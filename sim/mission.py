@@ -7,6 +7,10 @@ tick t and waits until every robot has finished it, one cell per tick, the batch
 semantics; with the realtime clock the vehicles drive at ``speed_m_s`` times ``time_scale``
 and the runner waits until each has taken ``steps`` steps. Then SIGTERM to all, and a summary
 computed from the recordings.
+
+``--secure mtls`` (or ``password``) runs the mission's Zenoh as a deployed fleet's
+(docs/DEPLOY.md): credentials for every robot, node and the runner in OUT/credentials, mutual
+TLS or logins, and the fleet ACL enforced by every node's router.
 """
 
 from __future__ import annotations
@@ -39,12 +43,16 @@ STEP_TIMEOUT_S = 120.0
 
 
 class Progress:
-    """The latest step each robot reported (``keys.robot_step``)."""
+    """The latest step each robot reported (``keys.robot_step``).
+
+    One subscriber per robot, on its concrete key: under the fleet ACL a robot learns only of
+    subscriptions within its own keys, and its publisher sends nothing to a wildcard one."""
 
     def __init__(self, session: zenoh.Session, mission: str, robots: list[str]) -> None:
         self.steps = dict.fromkeys(robots, -1)
         self._cond = threading.Condition()
-        self._sub = session.declare_subscriber(keys.robot_step(mission, keys.ANY), self._on)
+        self._subs = [session.declare_subscriber(keys.robot_step(mission, r), self._on)
+                      for r in robots]
 
     def _on(self, sample: zenoh.Sample) -> None:
         try:
@@ -72,7 +80,8 @@ class Progress:
             return sorted(r for r, s in self.steps.items() if s < step)
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
 
 
 class MissionRunner:
@@ -195,6 +204,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", choices=["sim", "mavlink"],
                    help="mavlink: one sim.mavlink_vehicle per robot, driven through the "
                         "MAVLink adapter (realtime clock)")
+    p.add_argument("--secure", choices=["off", "mtls", "password"],
+                   help="authenticate every process as a deployed fleet does (swarm-fleet "
+                        "credentials in OUT/credentials, the fleet ACL); default off")
     p.add_argument("--no-decisions", dest="record_decisions", action="store_const", const=False,
                    help="do not record every law decision (smaller logs)")
     p.add_argument("--out", type=Path, default=Path("runs/mission"),
@@ -244,7 +256,8 @@ def format_summary(s: dict) -> str:
     return "\n".join([
         f"mission {sc['mission']}: {sc['robots']} robots, {sc['nodes']} nodes, "
         f"{sc['width_cells']}x{sc['height_cells']} cells, {s['steps']} steps, {sc['clock']} clock,"
-        f" law {sc['law']}, t_back {sc['t_back']}",
+        f" law {sc['law']}, t_back {sc['t_back']}"
+        + (f", secured ({sc['secure']})" if sc.get("secure", "off") != "off" else ""),
         f"coverage {s['coverage']:.3f}",
         f"exchanges {s['exchanges']} (ok {s['exchanges_ok']}, refused {s['refusals']}, "
         f"errors {s['errors']}, timeouts {s['timeouts']})",

@@ -1,5 +1,6 @@
 """The processes of one simulated mission on this machine: where their files go, which
-loopback ports their routers listen on, how they link, and how to start each one."""
+loopback ports their routers listen on, how they link, how they authenticate (optionally:
+``Scenario.secure``), and how to start each one."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.fleet import FleetFile, FleetNode, init_fleet
 from protocol.geo import LocalFrame
 from sim.mission_procs import Child, ProcessGroup, SwarmClient, endpoint, free_port, write_json
 from sim.mission_scenario import Scenario
@@ -16,33 +18,78 @@ from sim.mission_scenario import Scenario
 class Fleet:
     """Node servers on a ring of router links (each to the previous, the last back to the
     first: one lost node partitions nothing) and robot agents, each a client of one node's
-    router with all the others as fallbacks."""
+    router with all the others as fallbacks.
+
+    Secured (``secure`` "mtls" or "password"): ``swarm-fleet``'s credentials for every robot,
+    node and the runner (operator "runner") in ``credentials/``, each process started with its
+    base config and the endpoints docs/DEPLOY.md gives (mtls: tls/ everywhere; password: robots
+    and the runner log in on tcp/, nodes link over tls/ on a second port). The fleet ACL does
+    not let a node relay another node's declarations, so secured nodes link as a full mesh.
+    """
 
     scenario: Scenario
     root: Path
     procs: ProcessGroup = field(init=False)
     ports: dict[str, int] = field(init=False)
+    """Each node router's port for clients (robots, the runner)."""
+    node_ports: dict[str, int] = field(init=False)
+    """Each node router's port for the other nodes' links (password mode: a tls/ one)."""
+    link_ports: dict[str, int] = field(init=False)
+    """Where the other nodes' routers link to each node: ``node_ports`` unless a test puts a
+    proxy in front of it (tests/helpers_proxy.py)."""
 
     def __post_init__(self) -> None:
         self.root = self.root.resolve()  # the processes' configs name files by absolute path
         self.root.mkdir(parents=True, exist_ok=True)
         self.procs = ProcessGroup(self.root / "logs")
         self._clients: list[SwarmClient] = []
-        self.ports = {n: free_port() for n in self.scenario.node_ids}
-        self.mission_file = write_json(self.root / "mission.json",
-                                       self.scenario.mission_document())
+        sc = self.scenario
+        self.ports = {n: free_port() for n in sc.node_ids}
+        self.node_ports = ({n: free_port() for n in sc.node_ids} if sc.secure == "password"
+                           else dict(self.ports))
+        self.link_ports = dict(self.node_ports)
+        self.mission_file = write_json(self.root / "mission.json", sc.mission_document())
+        self.credentials = self.root / "credentials" if sc.secure != "off" else None
+        if self.credentials is not None:
+            fleet = FleetFile(mission=sc.mission, robots=sc.robot_ids, operators=["runner"],
+                              nodes=[FleetNode(id=n, listen=self.listen(n), connect=self.links(n))
+                                     for n in sc.node_ids])
+            init_fleet(fleet, self.credentials, auth=sc.secure)
+
+    @property
+    def _client_proto(self) -> str:
+        return "tls" if self.scenario.secure == "mtls" else "tcp"
 
     @property
     def endpoints(self) -> list[str]:
-        return [endpoint(self.ports[n]) for n in self.scenario.node_ids]
+        return [endpoint(self.ports[n], self._client_proto) for n in self.scenario.node_ids]
+
+    def listen(self, node_id: str) -> list[str]:
+        eps = [endpoint(self.ports[node_id], self._client_proto)]
+        if self.node_ports[node_id] != self.ports[node_id]:
+            eps.append(endpoint(self.node_ports[node_id], "tls"))
+        return eps
 
     def links(self, node_id: str) -> list[str]:
         ids = self.scenario.node_ids
         k = ids.index(node_id)
-        peers = [] if k == 0 else [ids[k - 1]]
-        if k == len(ids) - 1 and len(ids) > 2:
-            peers.append(ids[0])
-        return [endpoint(self.ports[p]) for p in peers]
+        if self.scenario.secure != "off":
+            peers = ids[:k]
+        else:
+            peers = [] if k == 0 else [ids[k - 1]]
+            if k == len(ids) - 1 and len(ids) > 2:
+                peers.append(ids[0])
+        proto = "tcp" if self.scenario.secure == "off" else "tls"
+        return [endpoint(self.link_ports[p], proto) for p in peers]
+
+    def zenoh_base(self, ident: str) -> Path | None:
+        """The base Zenoh config ``swarm-fleet`` generated for process ``ident`` (None: not
+        secured)."""
+        return None if self.credentials is None else self.credentials / ident / f"zenoh-{ident}.json5"
+
+    def _secured(self, ident: str) -> dict[str, str]:
+        base = self.zenoh_base(ident)
+        return {"zenoh_config": str(base)} if base is not None else {}
 
     def node_state_dir(self, node_id: str) -> Path:
         return self.root / "nodes" / node_id
@@ -51,9 +98,9 @@ class Fleet:
         """Start (or restart, on the same port and state directory) one node server."""
         config = {
             "node_id": node_id, "mission_file": str(self.mission_file),
-            "fleet": self.scenario.robot_ids, "listen": [endpoint(self.ports[node_id])],
+            "fleet": self.scenario.robot_ids, "listen": self.listen(node_id),
             "connect": self.links(node_id) if connect is None else connect,
-            "state_dir": str(self.node_state_dir(node_id)), **settings,
+            "state_dir": str(self.node_state_dir(node_id)), **self._secured(node_id), **settings,
         }
         path = write_json(self.root / "config" / f"{node_id}.json", config)
         return self.procs.start(node_id, "node_server", ["--config", str(path)])
@@ -81,7 +128,7 @@ class Fleet:
                 "time_scale": sc.time_scale, "sensor_range_m": sc.sensor_range_m,
                 "targets": sc.target_positions(),
             },
-            **settings,
+            **self._secured(robot_id), **settings,
         }
         path = write_json(self.root / "config" / f"{robot_id}.json", config)
         return self.procs.start(robot_id, "robot_agent", ["--config", str(path)])
@@ -101,7 +148,8 @@ class Fleet:
 
     def client(self, connect: list[str] | None = None) -> SwarmClient:
         """A Zenoh client of the node routers (opening it waits until one accepts it)."""
-        swarm = SwarmClient(self.scenario.mission, connect or self.endpoints)
+        swarm = SwarmClient(self.scenario.mission, connect or self.endpoints,
+                            self.zenoh_base("runner"))
         self._clients.append(swarm)
         return swarm
 

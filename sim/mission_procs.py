@@ -1,6 +1,7 @@
 """Process and Zenoh plumbing for simulated missions and their tests: free loopback ports,
 real child processes in their own sessions stopped with SIGTERM (SIGKILL after a grace
-period), and a Zenoh client that waits for liveliness tokens and queries node servers."""
+period), optionally restarted when they die (as systemd's ``Restart=on-failure``), and a
+Zenoh client that waits for liveliness tokens and queries node servers."""
 
 from __future__ import annotations
 
@@ -34,8 +35,8 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+def endpoint(port: int, proto: str = "tcp") -> str:
+    return f"{proto}/127.0.0.1:{port}"
 
 
 @dataclass
@@ -52,18 +53,28 @@ class Child:
             return ""
 
 
+RESTART_PREVENT = (0, 2)
+"""Exit codes after which a supervised child is not restarted: a clean stop, a bad config
+(the units' ``RestartPreventExitStatus=2``)."""
+
+
 @dataclass
 class ProcessGroup:
     """Child processes of a mission, each in its own session, its output in ``log_dir``."""
 
     log_dir: Path
     children: dict[str, Child] = field(default_factory=dict)
+    restarts: dict[str, int] = field(default_factory=dict)
+    """Supervised children (see :meth:`supervise`) and how often each was restarted."""
+    _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     def start(self, name: str, module: str, args: Iterable[str]) -> Child:
         """``python -m module args`` in a new session."""
+        return self._spawn(name, [sys.executable, "-m", module, *args])
+
+    def _spawn(self, name: str, argv: list[str]) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name}.log"
-        argv = [sys.executable, "-m", module, *args]
         with open(log_path, "ab") as out:
             popen = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True)
@@ -71,16 +82,37 @@ class ProcessGroup:
         self.children[name] = child
         return child
 
+    def supervise(self, name: str, restart_s: float = 0.5) -> None:
+        """Restart child ``name`` with the same arguments ``restart_s`` after it dies of a
+        signal or a failing exit code, until :meth:`stop`: systemd's ``Restart=on-failure``
+        and ``RestartSec`` (the field units, deploy/systemd)."""
+        self.restarts.setdefault(name, 0)
+        threading.Thread(target=self._supervise, args=(name, restart_s), daemon=True,
+                         name=f"supervise-{name}").start()
+
+    def _supervise(self, name: str, restart_s: float) -> None:
+        while (child := self.children.get(name)) is not None:
+            if child.popen.wait() in RESTART_PREVENT:
+                return
+            time.sleep(restart_s)  # RestartSec: the delay systemd keeps, not a readiness wait
+            with self._lock:
+                if name not in self.restarts or self.children.get(name) is not child:
+                    return  # stopped, or replaced by hand meanwhile
+                self._spawn(name, child.argv)
+                self.restarts[name] += 1
+
     def check_running(self) -> None:
-        """Raise if a child already exited (it failed: it only stops on SIGTERM)."""
-        for c in self.children.values():
+        """Raise if a child already exited (it failed: it only stops on SIGTERM); a supervised
+        child that died is not a failure while its supervisor restarts it."""
+        for c in list(self.children.values()):
             rc = c.popen.poll()
-            if rc is not None:
+            if rc is not None and not (c.name in self.restarts and rc not in RESTART_PREVENT):
                 raise MissionError(f"{c.name} exited with code {rc}: {c.tail()}")
 
     def kill(self, name: str) -> None:
-        """SIGKILL one child (tests of crash recovery) and reap it."""
-        c = self.children.pop(name)
+        """SIGKILL one child (tests of crash recovery) and reap it; a supervised child is then
+        restarted by its supervisor, any other one is forgotten."""
+        c = self.children[name] if name in self.restarts else self.children.pop(name)
         c.popen.kill()
         c.popen.wait()
 
@@ -90,7 +122,11 @@ class ProcessGroup:
     def stop(self, names: Iterable[str] | None = None, grace_s: float = 10.0) -> dict[str, int]:
         """SIGTERM the children (all by default), wait up to ``grace_s``, SIGKILL the rest.
         Returns each one's exit code (negative: killed by that signal)."""
-        chosen = [self.children[n] for n in (names if names is not None else list(self.children))]
+        with self._lock:  # no supervisor restarts what is being stopped
+            names = list(names) if names is not None else list(self.children)
+            for n in names:
+                self.restarts.pop(n, None)
+            chosen = [self.children[n] for n in names]
         for c in chosen:
             if c.popen.poll() is None:
                 c.popen.send_signal(signal.SIGCONT)
@@ -110,9 +146,10 @@ class ProcessGroup:
 class SwarmClient:
     """A Zenoh client of the node routers for the runner and the tests."""
 
-    def __init__(self, mission: str, connect: list[str]) -> None:
+    def __init__(self, mission: str, connect: list[str], base_file: Path | None = None) -> None:
         self.mission = mission
-        self.session = open_session(zenoh_config("client", [], connect), "the mission runner")
+        self.session = open_session(zenoh_config("client", [], connect, base_file),
+                                    "the mission runner")
         self._alive: set[str] = set()
         self._cond = threading.Condition()
         self._sub = self.session.liveliness().declare_subscriber(
@@ -146,6 +183,19 @@ class SwarmClient:
                 self._cond.wait(timeout=min(left, 0.5))
                 if procs is not None:
                     procs.check_running()
+
+    def wait_gone(self, kind: str, ids: Iterable[str], timeout_s: float) -> None:
+        """Block until none of ``ids`` holds its liveliness token any more (the process died,
+        or its link to this client's router was cut); raise MissionError after ``timeout_s``."""
+        gone = set(ids)
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while gone & self.alive(kind):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise MissionError(f"{kind}s still alive after {timeout_s:g} s: "
+                                       f"{sorted(gone & self.alive(kind))}")
+                self._cond.wait(timeout=left)
 
     def query(self, key: str, payload: bytes, timeout_s: float) -> bytes | None:
         """One reply's payload, or None if none came in time."""

@@ -44,6 +44,9 @@ class Scenario(BaseModel):
     adapter (realtime clock; the AOI's corner is tied to ``origin_lat_deg/lon_deg``)."""
     origin_lat_deg: float = 41.934899
     origin_lon_deg: float = 123.653555
+    secure: Literal["off", "mtls", "password"] = "off"
+    """Run the mission's Zenoh as deployed (docs/DEPLOY.md): ``swarm-fleet`` credentials for
+    every process and the fleet ACL, by mutual TLS or passwords; "off": plain tcp/, no login."""
 
     @model_validator(mode="after")
     def _mavlink_runs_in_real_time(self) -> Scenario:

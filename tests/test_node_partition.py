@@ -51,10 +51,7 @@ def test_partition_then_heal_converges(make_fleet):
 
         proxy.cut()
         a.wait_alive("node", ["n01"], timeout_s=5)
-        deadline = time.monotonic() + 10
-        while "n02" in a.alive("node"):  # the cut is seen when n02's token goes
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
+        a.wait_gone("node", ["n02"], timeout_s=10)  # the cut is seen when n02's token goes
         assert _exchange(a, nodes["n01"], "r01", 3, 40).outcome == "ok"
         assert _exchange(b, nodes["n02"], "r02", 2, 60).outcome == "ok"
         sa, sb = a.status("n01"), b.status("n02")

@@ -149,6 +149,15 @@ def test_idle_process_is_flushed_by_the_timer(tmp_path: Path) -> None:
     rec.close()
 
 
+def test_mission_record_is_flushed_at_once(tmp_path: Path) -> None:
+    """A process killed right after it started recording (a node in a crash loop) leaves a
+    log that names its process: the MissionRecord does not wait for the flush timer."""
+    rec = Recorder(tmp_path / "r.mcap", flush_interval_s=None, flush_bytes=None)
+    rec.record("/robot/r1/mission", one_of_each()[0][1])
+    assert open_log(tmp_path / "r.mcap").mission.process_id == "r1"  # before any close
+    rec.close()
+
+
 def test_file_of_a_sigkilled_process_is_readable(tmp_path: Path) -> None:
     path, flushed = killed_recording(tmp_path)
     log = open_log(path)
