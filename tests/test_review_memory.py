@@ -72,9 +72,9 @@ def test_summary_memory_is_bounded(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
-def test_summary_memory_is_bounded_on_hundreds_of_mb(tmp_path: Path, request) -> None:
-    if "slow" not in (request.config.getoption("markexpr") or ""):
-        pytest.skip("generates ~220 MB for ~3 min: run with pytest -m slow")
+def test_summary_memory_is_bounded_on_hundreds_of_mb(tmp_path: Path) -> None:
+    """Generates ~220 MB for ~3 min; deselected by default (pyproject addopts), run with
+    ``pytest -m slow``."""
     numbers = _check(
         tmp_path,
         robots=16,
