@@ -164,16 +164,25 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
 def count_overlap(trace, trace_len, others, lo, hi, own_mark, others_mark, stamp):
     """Eq. 32's counts: ``(|c_overlap|, |c_r|)`` for the robot's cells ``trace[:trace_len]``
     and others' uploads ``others[lo:hi]`` (repeats count once). The marks are scratch arrays
-    over the cell ids, never holding ``stamp`` before the call."""
+    over the cell ids, never holding ``stamp`` before the call (stamps only grow)."""
     for x in range(lo, hi):
         others_mark[others[x]] = stamp
+    return count_overlap_marked(trace, trace_len, others_mark, stamp, own_mark, stamp)
+
+
+@kernel
+def count_overlap_marked(trace, trace_len, others_at, since, own_mark, stamp):
+    """Eq. 32's counts ``(|c_overlap|, |c_r|)`` where c_others is given per cell: cell ``c``
+    is in it if ``others_at[c] >= since`` (the simulator passes each cell's last upload
+    position in its log and the robot's last sync, so a report costs the robot's trace, not
+    what the others uploaded). ``own_mark`` never holds ``stamp`` before the call."""
     own, overlap = 0, 0
     for x in range(trace_len):
         c = trace[x]
         if own_mark[c] != stamp:
             own_mark[c] = stamp
             own += 1
-            if others_mark[c] == stamp:
+            if others_at[c] >= since:
                 overlap += 1
     return overlap, own
 

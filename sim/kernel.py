@@ -4,8 +4,12 @@ Robots act in index order within a step; one uniform variate per robot per step 
 from the world's generator whatever the robot does, so a world's result depends only on its
 seed. A robot's map is kept as counts of deposits (``k > 0`` scales every value alike, and
 no decision or MSE depends on the scale). It equals the network map at the robot's last
-sync plus its own deposits since; at a report it adds what others uploaded in between (the
-field protocol's download), so a step costs the same whatever the size of the map.
+sync plus its own deposits since. The robot keeps only the second part; the first is read
+from the log of uploads, where each entry holds its cell's network value after it and links
+to the cell's previous entry (:func:`_synced_value`): so a report costs the robot's own
+trace, not a download of what the (N - 1) others uploaded meanwhile, and a step costs the
+same whatever the size of the map. The far view's Fenwick trees and the frontier view, which
+read the whole map, are still brought up to date at the report.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from pheromone.fsm import (
     T_BACK,
     TARGET,
     VISIT,
-    count_overlap,
+    count_overlap_marked,
     new_robots,
     reported,
     transition,
@@ -66,7 +70,9 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     :param report_fail_p: chance that an exchange fails (the report step's variate below it):
         the robot searches again and keeps its trace for the next report (0: never).
     :param maps: zeroed ``(N, id_cap)`` robots' maps over compact ids (see below), int32
-        counts, or float64 for ``printed`` (whose uploads are not counts).
+        counts, or float64 for ``printed`` (whose uploads are not counts): each robot's own
+        deposits since its last sync, or for the frontier view (which scans the map) its
+        whole map.
     :param cell_id: ``(m n,)`` int32 all -1; every entry set is -1 again on return.
     :param visits, seen, network: zeroed ``(m n,)``, filled here: ground-truth deposits per
         cell, the step of each cell's last visit plus one (0 never, 1 the start cell), the
@@ -102,7 +108,12 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     log_val = np.ones(n_robots * trace_cap if printed else 1, dtype=maps.dtype)
     log_len = 0
     synced = np.zeros(n_robots, dtype=np.int64)  # how much of the log each robot's map holds
-    others_mark = np.zeros(id_cap, dtype=np.int64)
+    # The log as a history of the network map: each entry's cell value after it, and the
+    # cell's previous entry (-1: none); per cell id its last entry (-1: none).
+    log_prev = np.empty(n_robots * trace_cap, dtype=np.int32)
+    log_cum = np.empty(n_robots * trace_cap, dtype=maps.dtype)
+    cid_last = np.full(id_cap, -1, dtype=np.int32)
+    own_only = view != VIEW_FRONTIER  # maps[r] holds r's deposits since its sync only
     own_mark = np.zeros(id_cap, dtype=np.int64)
     stamp = 0
     # A downloaded cell costs about log m * log n / 4 scattered tree updates, a copy of the
@@ -150,7 +161,13 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                         p_local[k] = np.inf
                     else:
                         cid = cell_id[a * n + b] if keeps_map else -1
-                        p_local[k] = maps[r, cid] if cid >= 0 else 0.0
+                        if cid < 0:
+                            p_local[k] = 0.0
+                        elif own_only:
+                            p_local[k] = maps[r, cid] + _synced_value(cid, synced[r], cid_last,
+                                                                      log_prev, log_cum)
+                        else:
+                            p_local[k] = maps[r, cid]
                     has_zero = has_zero or p_local[k] == 0.0
                 if needs_global and not has_zero:  # Algorithm 4 needs a far view only then
                     found = False
@@ -178,8 +195,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                 overlap, own = 0, 0
                 if ok and dynamic:  # eq. 31-32's counts
                     stamp += 1
-                    overlap, own = count_overlap(trace[r], trace_len[r], log, synced[r],
-                                                 log_len, own_mark, others_mark, stamp)
+                    overlap, own = count_overlap_marked(trace[r], trace_len[r], cid_last,
+                                                        synced[r], own_mark, stamp)
                 reported(ints, floats, r, ok, dynamic, overlap, own, delta_t)
                 if ok and swarm:
                     stamp += 1
@@ -193,10 +210,11 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                         floats[r, K_DIR], floats[r, P_PREV], gain, delta_t)
                     floats[r, P_PREV] = gain
                 if ok:
-                    log_len = _exchange(r, maps, totals, trace, trace_len, log, log_val,
-                                        log_len, synced, id_cell, network, needs_global,
-                                        printed, copy_after, tree, rows, cols, net_tree,
-                                        net_rows, net_cols, net_sums, n, own_mark, stamp + 1)
+                    log_len = _exchange(r, maps, own_only, totals, trace, trace_len, log,
+                                        log_val, log_prev, log_cum, cid_last, log_len, synced,
+                                        id_cell, network, needs_global, printed, copy_after,
+                                        tree, rows, cols, net_tree, net_rows, net_cols,
+                                        net_sums, n, own_mark, stamp + 1)
                     stamp += 1
 
             # Deposit (eq. 19-20) at the cell entered by this step's move (or left by it).
@@ -255,58 +273,77 @@ def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
 
 
 @kernel
-def _exchange(r, maps, totals, trace, trace_len, log, log_val, log_len, synced, id_cell,
-              network, needs_global, printed, copy_after, tree, rows, cols, net_tree, net_rows,
-              net_cols, net_sums, n, own_mark, stamp):
-    """Robot ``r``'s acknowledged exchange in the simulator's log: download the uploads since
-    its last sync, append its own (the trace's deposits; as printed, its whole value at each
-    cell of its trace, once), and mark its map synced. The network map, its Fenwick trees
-    (for a far view) and its running sums follow each upload; the robot's map is then the
-    network's, so its trees are the network's, copied, or updated with the download where
-    that is cheaper. Returns the new log length."""
-    n_others = log_len - synced[r]
+def _synced_value(cid, since, cid_last, log_prev, log_cum):
+    """The network map at cell id ``cid`` as it was at log position ``since`` (a robot's last
+    sync): the value after the cell's last upload before ``since``, found by walking back
+    over its uploads since then (few: a cell is rarely entered by others between one
+    robot's reports)."""
+    x = cid_last[cid]
+    while x >= since:
+        x = log_prev[x]
+    return log_cum[x] if x >= 0 else 0
+
+
+@kernel
+def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_prev, log_cum,
+              cid_last, log_len, synced, id_cell, network, needs_global, printed, copy_after,
+              tree, rows, cols, net_tree, net_rows, net_cols, net_sums, n, own_mark, stamp):
+    """Robot ``r``'s acknowledged exchange in the simulator's log: append its upload (the
+    trace's deposits; as printed, its whole value at each cell of its trace, once), apply it
+    to the network map, its history in the log, its running sums and Fenwick trees (for a
+    far view), and mark the robot's map synced: its map is now the network's. With
+    ``own_only`` that is the log's history, so it drops its own deposits; otherwise it
+    downloads the uploads since its last sync. Its trees are the network's, copied, or
+    updated with the download where that is cheaper. Returns the new log length."""
+    since = synced[r]
     start = log_len
-    if printed:
-        # P_net' = P_net + P_r .* M_trace, P_r' = P_net': take the own deposits out of P_r
-        # (leaving its last sync), log P_r at each traced cell once, and download it all.
+    if printed:  # P_net' = P_net + P_r .* M_trace: P_r at each traced cell, once
         for x in range(trace_len[r]):
             cid = trace[r, x]
             if own_mark[cid] != stamp:
                 own_mark[cid] = stamp
                 log[log_len] = cid
                 log_val[log_len] = maps[r, cid]
+                if own_only:
+                    log_val[log_len] += _synced_value(cid, since, cid_last, log_prev, log_cum)
                 log_len += 1
+    else:
+        for x in range(trace_len[r]):
+            log[log_len] = trace[r, x]
+            log_len += 1
+    for x in range(start, log_len):
+        cid = log[x]
+        log_cum[x] = _upload(network, net_sums, id_cell[cid], log_val[x] if printed else 1,
+                             needs_global, net_tree, net_rows, net_cols, n)
+        log_prev[x] = cid_last[cid]
+        cid_last[cid] = x
+    # P_r = P_net: the deposits since the sync are in it now, and so is what others uploaded
+    if printed:
+        totals[r] -= trace_len[r]
+        for x in range(since, log_len):
+            totals[r] += log_val[x]
+    else:
+        totals[r] += start - since
+    if own_only:
+        for x in range(trace_len[r]):
+            maps[r, trace[r, x]] = 0
+    elif printed:
         for x in range(trace_len[r]):
             maps[r, trace[r, x]] -= 1
-        totals[r] -= trace_len[r]
-        for x in range(synced[r], log_len):
+        for x in range(since, log_len):
             maps[r, log[x]] += log_val[x]
-            totals[r] += log_val[x]
-        for x in range(start, log_len):
-            _upload(network, net_sums, id_cell[log[x]], log_val[x], needs_global, net_tree,
-                    net_rows, net_cols, n)
-        if needs_global:
+    else:
+        for x in range(since, start):
+            maps[r, log[x]] += 1
+    if needs_global:
+        if printed or start - since > copy_after:
             tree[r, :, :] = net_tree
             rows[r, :] = net_rows
             cols[r, :] = net_cols
-    else:
-        for x in range(synced[r], log_len):
-            maps[r, log[x]] += 1
-        if needs_global and n_others > 0 and n_others <= copy_after:
-            for x in range(synced[r], log_len):
+        else:
+            for x in range(since, start):
                 c = id_cell[log[x]]
                 fen_add(tree[r], rows[r], cols[r], c // n, c % n, 1)
-        totals[r] += n_others
-        for x in range(trace_len[r]):
-            cid = trace[r, x]
-            log[log_len] = cid
-            log_len += 1
-            _upload(network, net_sums, id_cell[cid], 1, needs_global, net_tree, net_rows,
-                    net_cols, n)
-        if needs_global and n_others > copy_after:
-            tree[r, :, :] = net_tree
-            rows[r, :] = net_rows
-            cols[r, :] = net_cols
     synced[r] = log_len
     trace_len[r] = 0
     return log_len
@@ -314,13 +351,15 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, log_len, synced, 
 
 @kernel
 def _upload(network, net_sums, c, v, needs_global, net_tree, net_rows, net_cols, n):
-    """``v`` uploaded at flat cell ``c``: the network map, its running sums and trees."""
+    """``v`` uploaded at flat cell ``c``: the network map, its running sums and trees.
+    Returns the cell's new value."""
     old = network[c]
     network[c] = old + v
     net_sums[0] += v
     net_sums[1] += 2.0 * old * v + v * v
     if needs_global:
         fen_add(net_tree, net_rows, net_cols, c // n, c % n, v)
+    return network[c]
 
 
 if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slow)
