@@ -206,6 +206,15 @@ def global_sums(tree, rows, cols, total, i, j, out):
     q_ij, q_ijm, q_imj, q_imjm = fen_quad(tree, i, j)  # all eight regions from these four
     r_i, r_im = fen_band_pair(rows, i)
     c_j, c_jm = fen_band_pair(cols, j)
+    sums_from_prefixes(q_ij, q_ijm, q_imj, q_imjm, r_i, r_im, c_j, c_jm, total, out)
+
+
+@kernel
+def sums_from_prefixes(q_ij, q_ijm, q_imj, q_imjm, r_i, r_im, c_j, c_jm, total, out):
+    """Algorithm 3, step 2's numerators into ``out`` from the map's prefix sums at the robot's
+    cell (i, j): ``q_ij`` over rows 0..i and columns 0..j, ``q_ijm`` to column j-1, ``q_imj``
+    to row i-1, ``q_imjm`` both; ``r_i``, ``r_im`` whole rows 0..i and 0..i-1; ``c_j``,
+    ``c_jm`` whole columns; ``total`` the whole map."""
     out[0] = q_ij
     out[1] = r_i
     out[2] = r_i - q_ijm
@@ -226,9 +235,14 @@ def global_means(tree, rows, cols, total, i, j, p_local, out):
     +inf cells counted as zeros, exactly as printed (1-based ``i x j`` etc.); the centre is
     +inf; steps 3-4 add +inf where ``P_local`` is +inf.
     """
-    m = tree.shape[0] - 1
-    n = tree.shape[1] - 1
     global_sums(tree, rows, cols, total, i, j, out)
+    means_from_sums(tree.shape[0] - 1, tree.shape[1] - 1, i, j, p_local, out)
+
+
+@kernel
+def means_from_sums(m, n, i, j, p_local, out):
+    """Algorithm 3, step 2's division and steps 3-4 on the numerators in ``out``
+    (:func:`global_sums`) for an ``m x n`` map, as :func:`global_means` states them."""
     a = i + 1  # the paper's 1-based indices
     b = j + 1
     up, down, west, east = a, m - a + 1, b, n - b + 1
@@ -267,9 +281,15 @@ def global_means_finite(tree, rows, cols, total, acc, i, j, p_local, out):
     cells: the +inf border no longer counts as zeros, so small regions next to a corner are
     not made to look empty (reading switch ``corners=excluded`` of f_global; law
     ``global-finite``). Each region holds the robot's cell, so no count is 0."""
-    m = tree.shape[0] - 1
-    n = tree.shape[1] - 1
     global_sums(tree, rows, cols, total, i, j, out)
+    finite_means_from_sums(acc, i, j, p_local, out)
+
+
+@kernel
+def finite_means_from_sums(acc, i, j, p_local, out):
+    """:func:`global_means_finite`'s division and steps 3-4 on the numerators in ``out``."""
+    m = acc.shape[0] - 1
+    n = acc.shape[1] - 1
     out[0] = out[0] / region_count(acc, 0, i, 0, j)
     out[1] = out[1] / region_count(acc, 0, i, 0, n - 1)
     out[2] = out[2] / region_count(acc, 0, i, j, n - 1)

@@ -92,6 +92,7 @@ class Setting:
             grid=grid,
             node_cells=lattice_nodes(self.width, self.height, self.nodes),
             start=(self.width // 2 + 1, self.height // 2 + 1),
+            interior=self.width * self.height,  # rectangle_grid's interior is W x H
         )
 
 
@@ -108,11 +109,14 @@ class World:
     grid: Grid
     node_cells: np.ndarray
     start: tuple[int, int]
+    interior: int | None = None
+    """The AOI's cell count where the builder knows it (W x H for a rectangle), else None."""
 
     @cached_property
     def interior_cells(self) -> int:
-        """The AOI's cells (computed once per world, not per run)."""
-        return self.grid.interior_cells
+        """The AOI's cells: known, or counted once per world (at 2000 x 2000 a count of 4 M
+        cells costs as much as 10,000 robot-steps)."""
+        return self.grid.interior_cells if self.interior is None else self.interior
 
     @cached_property
     def accessible_prefix(self) -> np.ndarray:
@@ -196,6 +200,14 @@ class _Buffers(threading.local):
 _buffers = _Buffers()
 
 
+FAR_SCAN_TREE_CELLS = 8_000_000
+"""Past this many cells in the robots' Fenwick trees together (32 MB of int32: more than the
+caches hold), a far view scans instead (``far_scan`` of :func:`sim.kernel.run_world`): each
+download then costs nothing and a deposit one store, where every tree update would miss the
+caches (at 2000 x 2000 a download updates about 121 scattered nodes per cell in each robot's
+16 MB trees)."""
+
+
 def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float = 0.0,
                 grid_buffers: tuple | None = None, visit_log: np.ndarray | None = None) -> tuple:
     """The arguments of :func:`sim.kernel.run_world` for one world. Every grid-sized buffer
@@ -208,7 +220,10 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     dynamic = setting.t_back == "dynamic"
     swarm = setting.t_back == "swarm"
     m, n = world.grid.shape
-    trees = (m + 1, n + 1) if law.needs_global else (1, 1)
+    net_trees = (m + 1, n + 1) if law.needs_global else (1, 1)
+    far_scan = (law.needs_global and not rd.printed and setting.t_back != math.inf
+                and setting.robots * (m + 1) * (n + 1) > FAR_SCAN_TREE_CELLS)
+    trees = (1, 1) if far_scan else net_trees
     dtype = np.float64 if rd.printed else np.int32
     keeps_map = law.visits_nodes or law.needs_global
     id_cap = min(m * n, setting.robots * setting.steps + 1) if keeps_map else 1
@@ -224,11 +239,11 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
         np.zeros((setting.robots, trees[1]), dtype=dtype),
         acc, rd.cycle, rd.deposit_left, rd.printed, float(report_fail_p),
         np.zeros((setting.robots, id_cap), dtype=dtype),
-        np.zeros(trees, dtype=dtype), np.zeros(trees[0], dtype=dtype),
-        np.zeros(trees[1], dtype=dtype),
+        np.zeros(net_trees, dtype=dtype), np.zeros(net_trees[0], dtype=dtype),
+        np.zeros(net_trees[1], dtype=dtype),
         *(grid_buffers or (np.full(m * n, -1, dtype=np.int32), np.zeros(m * n, dtype=np.int32),
                             np.zeros(m * n, dtype=np.int32), np.zeros(m * n, dtype=dtype))),
-        swarm, np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
+        swarm, far_scan, np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
     )
 
 

@@ -19,7 +19,7 @@ import os
 import numpy as np
 
 from pheromone._jit import compile_kernels, kernel
-from pheromone.fenwick import fen_add
+from pheromone.fenwick import fen_add, fen_band_pair, fen_quad
 from pheromone.fsm import (
     COUNT,
     K_DIR,
@@ -40,9 +40,12 @@ from pheromone.laws import (
     VIEW_FRONTIER,
     VIEW_MEANS,
     choose,
+    finite_means_from_sums,
     frontier_view,
     global_means,
     global_means_finite,
+    means_from_sums,
+    sums_from_prefixes,
 )
 from pheromone.motion import step_toward
 from pheromone.tback import evolve_swarm
@@ -53,7 +56,7 @@ __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
 def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                n_robots, steps, t_back_fixed, dynamic, t_back0, delta_t, rng, tree, rows, cols,
                acc, cycle, deposit_left, printed, report_fail_p, maps, net_tree, net_rows,
-               net_cols, cell_id, visits, seen, network, swarm, visit_log):
+               net_cols, cell_id, visits, seen, network, swarm, far_scan, visit_log):
     """Step one world; returns ``(reports, t_back, counts, network_sums, covered)``.
 
     :param accessible: ``(m, n)`` bool, the AOI cells (Algorithm 1).
@@ -79,6 +82,10 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
         network map (deposit counts, as ``maps``).
     :param swarm: t_back evolves on the swarm's history (``pheromone.tback.evolve_swarm``),
         from ``t_back0``; the history window is the number of robots.
+    :param far_scan: the robots keep no Fenwick trees (``tree``, ``rows``, ``cols`` may be any
+        shape): a far view reads the network's trees and corrects them by a scan of what
+        the robot has not downloaded and what it deposited since (:func:`_scan_sums`); for
+        grids where N trees outgrow the caches. Not with ``printed`` (its sums are floats).
     :param visit_log: empty, or ``steps * N`` int32 filled with the flat cell each robot
         entered at each step (index ``t * N + r``), for long-run metrics (idleness, detection).
     :returns: reports per robot, final t_back per robot, ``counts`` (int64: covered cells,
@@ -109,13 +116,20 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     log_len = 0
     synced = np.zeros(n_robots, dtype=np.int64)  # how much of the log each robot's map holds
     # The log as a history of the network map: each entry's cell value after it, and the
-    # cell's previous entry (-1: none); per cell id its last entry (-1: none).
+    # cell's previous entry (-1: none); per cell id its last entry (-1: none) and its value.
     log_prev = np.empty(n_robots * trace_cap, dtype=np.int32)
     log_cum = np.empty(n_robots * trace_cap, dtype=maps.dtype)
     cid_last = np.full(id_cap, -1, dtype=np.int32)
+    cid_net = np.zeros(id_cap, dtype=maps.dtype)
     own_only = view != VIEW_FRONTIER  # maps[r] holds r's deposits since its sync only
     own_mark = np.zeros(id_cap, dtype=np.int64)
     stamp = 0
+    # With far_scan, the cells of the uploads and of the robots' deposits since their sync
+    scan_cap = trace_cap if far_scan else 1
+    log_row = np.empty(n_robots * scan_cap, dtype=np.int32)
+    log_col = np.empty(n_robots * scan_cap, dtype=np.int32)
+    trace_row = np.empty((n_robots, scan_cap), dtype=np.int32)
+    trace_col = np.empty((n_robots, scan_cap), dtype=np.int32)
     # A downloaded cell costs about log m * log n / 4 scattered tree updates, a copy of the
     # network's trees about (m + 1)(n + 1) / 8 (a memcpy, and its pages): the exchange takes
     # the cheaper (past about 300 cells at 200 x 200, 16,000 at 2000 x 2000).
@@ -155,26 +169,34 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
             if state == SEARCH:
                 # P_local (eq. 36; pheromone.fsm.local_block, written out: it runs every step)
                 has_zero = False
+                since = synced[r]
                 for k in range(9):
                     a, b = i + k // 3 - 1, j + k % 3 - 1
+                    cid = cell_id[a * n + b] if keeps_map else -1
                     if not accessible[a, b]:
                         p_local[k] = np.inf
+                    elif cid < 0:
+                        p_local[k] = 0.0
+                    elif own_only:
+                        p_local[k] = maps[r, cid] + _synced_value(cid, since, cid_last, cid_net,
+                                                                  log_prev, log_cum)
                     else:
-                        cid = cell_id[a * n + b] if keeps_map else -1
-                        if cid < 0:
-                            p_local[k] = 0.0
-                        elif own_only:
-                            p_local[k] = maps[r, cid] + _synced_value(cid, synced[r], cid_last,
-                                                                      log_prev, log_cum)
-                        else:
-                            p_local[k] = maps[r, cid]
+                        p_local[k] = maps[r, cid]
                     has_zero = has_zero or p_local[k] == 0.0
                 if needs_global and not has_zero:  # Algorithm 4 needs a far view only then
                     found = False
                     if view == VIEW_FRONTIER:
                         found = frontier_view(accessible, cell_id, maps, r, i, j, p_local,
                                               p_global)
-                    if not found:
+                    if not found and far_scan:
+                        _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, synced[r],
+                                   log_len, trace_row[r], trace_col[r], trace_len[r], totals[r],
+                                   i, j, p_global)
+                        if view == VIEW_MEANS:
+                            means_from_sums(m, n, i, j, p_local, p_global)
+                        else:
+                            finite_means_from_sums(acc, i, j, p_local, p_global)
+                    elif not found:
                         if view == VIEW_MEANS:
                             global_means(tree[r], rows[r], cols[r], totals[r], i, j, p_local,
                                          p_global)
@@ -211,10 +233,12 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                     floats[r, P_PREV] = gain
                 if ok:
                     log_len = _exchange(r, maps, own_only, totals, trace, trace_len, log,
-                                        log_val, log_prev, log_cum, cid_last, log_len, synced,
+                                        log_val, log_prev, log_cum, cid_last, cid_net,
+                                        log_len, synced,
                                         id_cell, network, needs_global, printed, copy_after,
-                                        tree, rows, cols, net_tree, net_rows, net_cols,
-                                        net_sums, n, own_mark, stamp + 1)
+                                        far_scan, log_row, log_col, tree, rows, cols,
+                                        net_tree, net_rows, net_cols, net_sums, n, own_mark,
+                                        stamp + 1)
                     stamp += 1
 
             # Deposit (eq. 19-20) at the cell entered by this step's move (or left by it).
@@ -231,9 +255,12 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                 maps[r, cid] += 1
                 if visits_nodes:
                     trace[r, trace_len[r]] = cid
+                    if far_scan:
+                        trace_row[r, trace_len[r]], trace_col[r, trace_len[r]] = di, dj
                     trace_len[r] += 1
             if needs_global:
-                fen_add(tree[r], rows[r], cols[r], di, dj, 1)
+                if not far_scan:
+                    fen_add(tree[r], rows[r], cols[r], di, dj, 1)
                 totals[r] += 1
             v = visits[c]
             visits[c] = v + 1
@@ -273,21 +300,63 @@ def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
 
 
 @kernel
-def _synced_value(cid, since, cid_last, log_prev, log_cum):
+def _synced_value(cid, since, cid_last, cid_net, log_prev, log_cum):
     """The network map at cell id ``cid`` as it was at log position ``since`` (a robot's last
-    sync): the value after the cell's last upload before ``since``, found by walking back
-    over its uploads since then (few: a cell is rarely entered by others between one
-    robot's reports)."""
+    sync): its value now if no upload touched it since, else the value after its last upload
+    before ``since``, found by walking back over its uploads since then (few: 0.27 a read
+    at 50 robots, t_back 250, on 200 x 200)."""
     x = cid_last[cid]
+    if x < since:
+        return cid_net[cid]
     while x >= since:
         x = log_prev[x]
     return log_cum[x] if x >= 0 else 0
 
 
 @kernel
+def _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, since, log_len, own_row, own_col,
+               own_len, total, i, j, out):
+    """Algorithm 3, step 2's numerators (:func:`pheromone.laws.sums_from_prefixes`) into
+    ``out`` for a robot that keeps no trees (``far_scan``): its map is the network's at its
+    sync plus its deposits since, so each prefix sum at (i, j) is the network's now (its
+    Fenwick trees), less the uploads since the sync (``log_row/col[since:log_len]``, all
+    others'), plus its own deposits (``own_row/col[:own_len]``). Exact integer counts, as
+    its trees would hold them: the same means, bit for bit."""
+    q11, q10, q01, q00 = fen_quad(net_tree, i, j)
+    r1, r0 = fen_band_pair(net_rows, i)
+    c1, c0 = fen_band_pair(net_cols, j)
+    a11, a10, a01, a00, ar1, ar0, ac1, ac0 = _count_prefixes(own_row, own_col, 0, own_len, i, j)
+    b11, b10, b01, b00, br1, br0, bc1, bc0 = _count_prefixes(log_row, log_col, since, log_len,
+                                                             i, j)
+    sums_from_prefixes(q11 + a11 - b11, q10 + a10 - b10, q01 + a01 - b01, q00 + a00 - b00,
+                       r1 + ar1 - br1, r0 + ar0 - br0, c1 + ac1 - bc1, c0 + ac0 - bc0, total,
+                       out)
+
+
+@kernel
+def _count_prefixes(row, col, lo, hi, i, j):
+    """How many of the cells ``(row[x], col[x])``, ``lo <= x < hi``, fall in each prefix
+    region of :func:`pheromone.laws.sums_from_prefixes` at (i, j)."""
+    q11 = q10 = q01 = q00 = r1 = r0 = c1 = c0 = 0
+    for x in range(lo, hi):
+        up1, up0 = int(row[x] <= i), int(row[x] < i)
+        we1, we0 = int(col[x] <= j), int(col[x] < j)
+        q11 += up1 * we1
+        q10 += up1 * we0
+        q01 += up0 * we1
+        q00 += up0 * we0
+        r1 += up1
+        r0 += up0
+        c1 += we1
+        c0 += we0
+    return q11, q10, q01, q00, r1, r0, c1, c0
+
+
+@kernel
 def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_prev, log_cum,
-              cid_last, log_len, synced, id_cell, network, needs_global, printed, copy_after,
-              tree, rows, cols, net_tree, net_rows, net_cols, net_sums, n, own_mark, stamp):
+              cid_last, cid_net, log_len, synced, id_cell, network, needs_global, printed,
+              copy_after, far_scan, log_row, log_col, tree, rows, cols, net_tree, net_rows,
+              net_cols, net_sums, n, own_mark, stamp):
     """Robot ``r``'s acknowledged exchange in the simulator's log: append its upload (the
     trace's deposits; as printed, its whole value at each cell of its trace, once), apply it
     to the network map, its history in the log, its running sums and Fenwick trees (for a
@@ -305,7 +374,8 @@ def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_pre
                 log[log_len] = cid
                 log_val[log_len] = maps[r, cid]
                 if own_only:
-                    log_val[log_len] += _synced_value(cid, since, cid_last, log_prev, log_cum)
+                    log_val[log_len] += _synced_value(cid, since, cid_last, cid_net, log_prev,
+                                                      log_cum)
                 log_len += 1
     else:
         for x in range(trace_len[r]):
@@ -317,6 +387,9 @@ def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_pre
                              needs_global, net_tree, net_rows, net_cols, n)
         log_prev[x] = cid_last[cid]
         cid_last[cid] = x
+        cid_net[cid] = log_cum[x]
+        if far_scan:
+            log_row[x], log_col[x] = id_cell[cid] // n, id_cell[cid] % n
     # P_r = P_net: the deposits since the sync are in it now, and so is what others uploaded
     if printed:
         totals[r] -= trace_len[r]
@@ -335,7 +408,7 @@ def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_pre
     else:
         for x in range(since, start):
             maps[r, log[x]] += 1
-    if needs_global:
+    if needs_global and not far_scan:
         if printed or start - since > copy_after:
             tree[r, :, :] = net_tree
             rows[r, :] = net_rows

@@ -21,7 +21,8 @@ from pheromone.laws import (
 from pheromone.maps import Delta, NetworkMap, delta_since_sync
 from pheromone.readings import READINGS, reading
 from pheromone.tback import evolve_one, p_back
-from sim.batch import Setting, World, run_one, simulate, world_seed
+from sim import batch
+from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
 from sim.sweep import paper_settings, run_sweep
 
 
@@ -160,6 +161,49 @@ def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, la
     assert res.t_back_final_mean == pytest.approx(float(np.mean(ref_t_back)))
     finite = np.isfinite(ref_net)
     np.testing.assert_array_equal(res.network[finite], ref_net[finite])
+
+
+@pytest.mark.parametrize(("law", "t_back", "fail_p"), [
+    ("global", 15, 0.0), ("global", "dynamic", 0.3), ("global", "swarm", 0.0),
+    ("global-finite", "dynamic", 0.0), ("frontier", 15, 0.3),
+])
+def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, fail_p):
+    monkeypatch.setattr(batch, "FAR_SCAN_TREE_CELLS", 0)  # every world scans
+    setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=160,
+                      t_back0=10, delta_t=10)
+    world = setting.world()
+    seed = world_seed(7, setting.key(), 0)
+    assert kernel_args(setting, world, seed)[-2]  # far_scan
+    ref_visits, ref_reports, ref_t_back, ref_net = reference_run(setting, world, seed, fail_p)
+    res = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=fail_p)
+    np.testing.assert_array_equal(res.visits, ref_visits)
+    assert res.reports == sum(ref_reports)
+    assert res.t_back_final_mean == pytest.approx(float(np.mean(ref_t_back)))
+    finite = np.isfinite(ref_net)
+    np.testing.assert_array_equal(res.network[finite], ref_net[finite])
+
+
+@pytest.mark.parametrize("law", ["global", "global-finite"])
+def test_far_view_by_scan_gives_the_results_of_the_trees(monkeypatch, law):
+    """Bigger than the reference can run: 16 robots, 60 x 50 cells, failed exchanges."""
+    setting = Setting(law=law, robots=16, t_back="dynamic", width=60, height=50, nodes=4,
+                      steps=500, t_back0=20, delta_t=20)
+    world = setting.world()
+    seed = world_seed(3, setting.key(), 0)
+    assert not kernel_args(setting, world, seed)[-2]
+    trees = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    monkeypatch.setattr(batch, "FAR_SCAN_TREE_CELLS", 0)
+    scan = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    assert scan.row() == trees.row()
+    np.testing.assert_array_equal(scan.visits, trees.visits)
+    np.testing.assert_array_equal(scan.network, trees.network)
+
+
+@pytest.mark.parametrize(("width", "height"), [(1, 1), (12, 10), (7, 31), (200, 200)])
+def test_a_settings_world_knows_its_interior_as_the_grid_counts_it(width, height):
+    world = Setting(law="local", robots=1, t_back=10, width=width, height=height,
+                    nodes=1).world()
+    assert world.interior_cells == world.grid.interior_cells == width * height
 
 
 def test_a_reading_changes_the_key_only_when_it_is_not_normative():
