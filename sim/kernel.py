@@ -4,12 +4,8 @@ Robots act in index order within a step; one uniform variate per robot per step 
 from the world's generator whatever the robot does, so a world's result depends only on its
 seed. A robot's map is kept as counts of deposits (``k > 0`` scales every value alike, and
 no decision or MSE depends on the scale). It equals the network map at the robot's last
-sync plus its own deposits since. The robot keeps only the second part; the first is read
-from the log of uploads, where each entry holds its cell's network value after it and links
-to the cell's previous entry (:func:`_synced_value`): so a report costs the robot's own
-trace, not a download of what the (N - 1) others uploaded meanwhile, and a step costs the
-same whatever the size of the map. The far view's Fenwick trees and the frontier view, which
-read the whole map, are still brought up to date at the report.
+sync plus its own deposits since; at a report it adds what others uploaded in between (the
+field protocol's download), so a step costs the same whatever the size of the map.
 """
 
 from __future__ import annotations
@@ -73,9 +69,7 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     :param report_fail_p: chance that an exchange fails (the report step's variate below it):
         the robot searches again and keeps its trace for the next report (0: never).
     :param maps: zeroed ``(N, id_cap)`` robots' maps over compact ids (see below), int32
-        counts, or float64 for ``printed`` (whose uploads are not counts): each robot's own
-        deposits since its last sync, or for the frontier view (which scans the map) its
-        whole map.
+        counts, or float64 for ``printed`` (whose uploads are not counts).
     :param cell_id: ``(m n,)`` int32 all -1; every entry set is -1 again on return.
     :param visits, seen, network: zeroed ``(m n,)``, filled here: ground-truth deposits per
         cell, the step of each cell's last visit plus one (0 never, 1 the start cell), the
@@ -115,13 +109,9 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     log_val = np.ones(n_robots * trace_cap if printed else 1, dtype=maps.dtype)
     log_len = 0
     synced = np.zeros(n_robots, dtype=np.int64)  # how much of the log each robot's map holds
-    # The log as a history of the network map: each entry's cell value after it, and the
-    # cell's previous entry (-1: none); per cell id its last entry (-1: none) and its value.
-    log_prev = np.empty(n_robots * trace_cap, dtype=np.int32)
-    log_cum = np.empty(n_robots * trace_cap, dtype=maps.dtype)
+    # Per cell id the log position of its last upload (-1: none): eq. 32's c_others at a
+    # report are the cells whose last upload is past the robot's sync.
     cid_last = np.full(id_cap, -1, dtype=np.int32)
-    cid_net = np.zeros(id_cap, dtype=maps.dtype)
-    own_only = view != VIEW_FRONTIER  # maps[r] holds r's deposits since its sync only
     own_mark = np.zeros(id_cap, dtype=np.int64)
     stamp = 0
     # With far_scan, the cells of the uploads and of the robots' deposits since their sync
@@ -169,19 +159,13 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
             if state == SEARCH:
                 # P_local (eq. 36; pheromone.fsm.local_block, written out: it runs every step)
                 has_zero = False
-                since = synced[r]
                 for k in range(9):
                     a, b = i + k // 3 - 1, j + k % 3 - 1
-                    cid = cell_id[a * n + b] if keeps_map else -1
                     if not accessible[a, b]:
                         p_local[k] = np.inf
-                    elif cid < 0:
-                        p_local[k] = 0.0
-                    elif own_only:
-                        p_local[k] = maps[r, cid] + _synced_value(cid, since, cid_last, cid_net,
-                                                                  log_prev, log_cum)
                     else:
-                        p_local[k] = maps[r, cid]
+                        cid = cell_id[a * n + b] if keeps_map else -1
+                        p_local[k] = maps[r, cid] if cid >= 0 else 0.0
                     has_zero = has_zero or p_local[k] == 0.0
                 if needs_global and not has_zero:  # Algorithm 4 needs a far view only then
                     found = False
@@ -232,9 +216,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                         floats[r, K_DIR], floats[r, P_PREV], gain, delta_t)
                     floats[r, P_PREV] = gain
                 if ok:
-                    log_len = _exchange(r, maps, own_only, totals, trace, trace_len, log,
-                                        log_val, log_prev, log_cum, cid_last, cid_net,
-                                        log_len, synced,
+                    log_len = _exchange(r, maps, totals, trace, trace_len, log, log_val,
+                                        cid_last, log_len, synced,
                                         id_cell, network, needs_global, printed, copy_after,
                                         far_scan, log_row, log_col, tree, rows, cols,
                                         net_tree, net_rows, net_cols, net_sums, n, own_mark,
@@ -300,20 +283,6 @@ def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
 
 
 @kernel
-def _synced_value(cid, since, cid_last, cid_net, log_prev, log_cum):
-    """The network map at cell id ``cid`` as it was at log position ``since`` (a robot's last
-    sync): its value now if no upload touched it since, else the value after its last upload
-    before ``since``, found by walking back over its uploads since then (few: 0.27 a read
-    at 50 robots, t_back 250, on 200 x 200)."""
-    x = cid_last[cid]
-    if x < since:
-        return cid_net[cid]
-    while x >= since:
-        x = log_prev[x]
-    return log_cum[x] if x >= 0 else 0
-
-
-@kernel
 def _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, since, log_len, own_row, own_col,
                own_len, total, i, j, out):
     """Algorithm 3, step 2's numerators (:func:`pheromone.laws.sums_from_prefixes`) into
@@ -353,17 +322,15 @@ def _count_prefixes(row, col, lo, hi, i, j):
 
 
 @kernel
-def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_prev, log_cum,
-              cid_last, cid_net, log_len, synced, id_cell, network, needs_global, printed,
-              copy_after, far_scan, log_row, log_col, tree, rows, cols, net_tree, net_rows,
-              net_cols, net_sums, n, own_mark, stamp):
+def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len, synced,
+              id_cell, network, needs_global, printed, copy_after, far_scan, log_row, log_col,
+              tree, rows, cols, net_tree, net_rows, net_cols, net_sums, n, own_mark, stamp):
     """Robot ``r``'s acknowledged exchange in the simulator's log: append its upload (the
     trace's deposits; as printed, its whole value at each cell of its trace, once), apply it
     to the network map, its history in the log, its running sums and Fenwick trees (for a
-    far view), and mark the robot's map synced: its map is now the network's. With
-    ``own_only`` that is the log's history, so it drops its own deposits; otherwise it
-    downloads the uploads since its last sync. Its trees are the network's, copied, or
-    updated with the download where that is cheaper. Returns the new log length."""
+    far view), download the uploads since its last sync and mark its map synced: its map is
+    now the network's. Its trees (unless ``far_scan``) are the network's, copied, or updated
+    with the download where that is cheaper. Returns the new log length."""
     since = synced[r]
     start = log_len
     if printed:  # P_net' = P_net + P_r .* M_trace: P_r at each traced cell, once
@@ -373,9 +340,6 @@ def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_pre
                 own_mark[cid] = stamp
                 log[log_len] = cid
                 log_val[log_len] = maps[r, cid]
-                if own_only:
-                    log_val[log_len] += _synced_value(cid, since, cid_last, cid_net, log_prev,
-                                                      log_cum)
                 log_len += 1
     else:
         for x in range(trace_len[r]):
@@ -383,29 +347,22 @@ def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_pre
             log_len += 1
     for x in range(start, log_len):
         cid = log[x]
-        log_cum[x] = _upload(network, net_sums, id_cell[cid], log_val[x] if printed else 1,
-                             needs_global, net_tree, net_rows, net_cols, n)
-        log_prev[x] = cid_last[cid]
+        _upload(network, net_sums, id_cell[cid], log_val[x] if printed else 1, needs_global,
+                net_tree, net_rows, net_cols, n)
         cid_last[cid] = x
-        cid_net[cid] = log_cum[x]
         if far_scan:
             log_row[x], log_col[x] = id_cell[cid] // n, id_cell[cid] % n
-    # P_r = P_net: the deposits since the sync are in it now, and so is what others uploaded
+    # P_r = P_net: as printed, its own deposits out and everything since its sync in; else
+    # the others' uploads since its sync in
     if printed:
         totals[r] -= trace_len[r]
-        for x in range(since, log_len):
-            totals[r] += log_val[x]
-    else:
-        totals[r] += start - since
-    if own_only:
-        for x in range(trace_len[r]):
-            maps[r, trace[r, x]] = 0
-    elif printed:
         for x in range(trace_len[r]):
             maps[r, trace[r, x]] -= 1
         for x in range(since, log_len):
             maps[r, log[x]] += log_val[x]
+            totals[r] += log_val[x]
     else:
+        totals[r] += start - since
         for x in range(since, start):
             maps[r, log[x]] += 1
     if needs_global and not far_scan:
@@ -424,15 +381,13 @@ def _exchange(r, maps, own_only, totals, trace, trace_len, log, log_val, log_pre
 
 @kernel
 def _upload(network, net_sums, c, v, needs_global, net_tree, net_rows, net_cols, n):
-    """``v`` uploaded at flat cell ``c``: the network map, its running sums and trees.
-    Returns the cell's new value."""
+    """``v`` uploaded at flat cell ``c``: the network map, its running sums and trees."""
     old = network[c]
     network[c] = old + v
     net_sums[0] += v
     net_sums[1] += 2.0 * old * v + v * v
     if needs_global:
         fen_add(net_tree, net_rows, net_cols, c // n, c % n, v)
-    return network[c]
 
 
 if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slow)
