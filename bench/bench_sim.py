@@ -81,7 +81,9 @@ def worker() -> int:
 # --- the driver ---------------------------------------------------------------------------
 
 class Tree:
-    """A worker process whose imports come from ``path``."""
+    """A worker process whose imports come from ``path``; :meth:`ready` waits until it has
+    compiled or loaded its kernels (apart, so that a caller can close a worker still
+    compiling when it is interrupted)."""
 
     def __init__(self, name: str, path: Path) -> None:
         self.name, self.path = name, path
@@ -89,6 +91,8 @@ class Tree:
         self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--worker"],
                                      cwd=path, env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True)
+
+    def ready(self) -> None:
         self._read()
 
     def _read(self) -> dict:
@@ -144,6 +148,8 @@ def run(args: argparse.Namespace) -> dict:
         trees.append(Tree("head", ROOT))
         if base_path is not None:
             trees.append(Tree("base", base_path))
+        for t in trees:
+            t.ready()
         out: dict = {"base": args.base, "repeat": args.repeat, "throughput": [], "scaling": []}
         for law, t_back in THROUGHPUT:
             job = {"what": "world", "law": law, "t_back": t_back, "robots": 50, "side": 200,
