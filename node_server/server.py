@@ -4,8 +4,9 @@ stages, so that no broken or hostile peer can stall the exchange of the others:
 1. **Ingress** (Zenoh's callbacks, :class:`Ingress`): a query larger than
    ``limits.max_message_bytes`` is answered ``oversized`` at once, unread; one that would
    overflow the bounded queue (``ingress_queue`` queries, ``ingress_queued_bytes`` bytes) is
-   answered ``busy``, and so is a second exchange of a robot that has one in flight. A query
-   that waited longer than ``ingress_deadline_s`` is dropped unanswered: its caller gave up.
+   answered ``busy``, and so is a second exchange of a robot whose first is being served (a
+   newer exchange replaces the robot's older one still queued). A query that waited longer
+   than ``ingress_deadline_s`` is dropped unanswered: its caller gave up.
 2. **Admission** (one thread, :mod:`node_server.admission`): the pure checks, cheapest first;
    a refused request is answered here and never reaches the state.
 3. **State** (the main thread): admitted exchanges, status, sync answers and peers' replicas,
@@ -125,8 +126,11 @@ class Ingress:
         self._items: collections.deque[Pending] = collections.deque()
         self._bytes = 0
         self._in_flight: set[str] = set()
+        """Robots with an exchange queued or being served: one at a time each."""
+        self._queued: dict[str, Pending] = {}
+        """The exchange of each robot still waiting in ``_items`` (not yet taken)."""
         self._cond = threading.Condition()
-        self.busy = self.dropped = self.oversized = 0
+        self.busy = self.dropped = self.oversized = self.superseded = 0
         self.bytes_seen = 0
         """Payload bytes of every query offered (a burst of them is worth a heap trim)."""
 
@@ -142,16 +146,36 @@ class Ingress:
                              f"{size} bytes, more than {self.limits.max_message_bytes}")
             return
         with self._cond:
+            given_up = self._supersede(robot) if robot else None
             why = self._full(size)
-            if not why and robot and robot in self._in_flight:
+            if not why and robot in self._in_flight:
                 why = f"robot {robot} already has an exchange in flight at node {self.node_id}"
             if not why:
+                p = Pending(kind, key, size, time.monotonic(), query=query, robot=robot)
                 if robot:
                     self._in_flight.add(robot)
-                self._push(Pending(kind, key, size, time.monotonic(), query=query, robot=robot))
-                return
-            self.busy += 1
-        self._answer_now(kind, query, Code.BUSY, why)
+                    self._queued[robot] = p
+                self._push(p)
+            else:
+                self.busy += 1
+        if given_up is not None:
+            given_up.drop()  # unanswered, like any query whose caller gave up
+        if why:
+            self._answer_now(kind, query, Code.BUSY, why)
+
+    def _supersede(self, robot: str) -> zenoh.Query | None:
+        """Take out ``robot``'s exchange still waiting in the queue, if any: a robot sends one
+        exchange at a time, so when a newer one arrives (both come at once after the node
+        stalled) the robot gave up on the older one. Left queued it would hold the robot's
+        slot, and the query the robot waits for would be answered ``busy``."""
+        older = self._queued.pop(robot, None)
+        if older is None:
+            return None
+        self._items.remove(older)
+        self._bytes -= older.size
+        self._in_flight.discard(robot)
+        self.superseded += 1
+        return older.query
 
     def offer_sample(self, kind: str, key: str, raw: bytes) -> bool:
         """A peer's replica or sync reply; dropped (False) when the queue is full."""
@@ -185,6 +209,8 @@ class Ingress:
                     return None
                 p = self._items.popleft()
                 self._bytes -= p.size
+                if p.robot:
+                    self._queued.pop(p.robot, None)
                 if p.query is not None and time.monotonic() - p.arrived_s > \
                         self.limits.ingress_deadline_s:
                     self.dropped += 1
@@ -209,7 +235,8 @@ class Ingress:
     def stats(self) -> dict[str, int]:
         with self._cond:
             return {"queued": len(self._items), "queued_bytes": self._bytes, "busy": self.busy,
-                    "dropped": self.dropped, "oversized": self.oversized}
+                    "dropped": self.dropped, "oversized": self.oversized,
+                    "superseded": self.superseded}
 
 
 class NodeServer:
@@ -370,7 +397,7 @@ class NodeServer:
                 assert isinstance(decided, StatusRequest)
                 counts = self.ingress.stats()
                 status = self.state.status(decided).model_copy(update={
-                    **{k: counts[k] for k in ("oversized", "busy", "dropped")},
+                    **{k: counts[k] for k in ("oversized", "busy", "dropped", "superseded")},
                     "sync_asked": sum(self.sync_queries.values()),
                     "sync_answered": self.sync_answered})
                 self._reply(p, encode(status))

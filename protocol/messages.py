@@ -239,6 +239,9 @@ class StatusReply(Message):
     dropped: int = 0
     """Queries dropped unanswered because their caller had given up, and peers' samples
     dropped because the ingress was full."""
+    superseded: int = 0
+    """Exchanges dropped unanswered because a newer one of the same robot arrived while they
+    still waited (a robot sends one at a time: it had given up on the older one)."""
     sync_asked: int = 0
     """Anti-entropy queries this node sent (one per peer per round or ``more`` follow-up)."""
     sync_answered: int = 0
