@@ -208,7 +208,14 @@ def _axis(text: str) -> tuple[str, list]:
 def _sweep_study(args: argparse.Namespace) -> Study:
     """The study a sweep runs: ``--study`` (default the paper's) with the flags applied, or
     the one saved in the ``--resume`` directory."""
-    from sim.study import PAPER_STUDY, StudyError, apply_overrides, load_study_document, parse_study
+    from sim.study import (
+        PAPER_STUDY,
+        StudyError,
+        apply_overrides,
+        load_study_document,
+        parse_study,
+        study_path,
+    )
 
     if args.resume:
         given = [f"--{f.replace('_', '-')}" for f in _STUDY_FLAGS if getattr(args, f) is not None]
@@ -225,7 +232,7 @@ def _sweep_study(args: argparse.Namespace) -> Study:
         except ValueError:
             raise StudyError(f"{path}: not valid JSON") from None
         return parse_study(doc, str(path))
-    path = Path(args.study) if args.study else PAPER_STUDY
+    path = study_path(args.study or PAPER_STUDY)
     doc = load_study_document(path)
     parse_study(doc, str(path))  # the file as written, before the flags change it
     fixed = {f: getattr(args, f) for f in _WORLD_FIELDS if getattr(args, f) is not None}
@@ -359,7 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("sweep", help="a study (default: the paper's Figures 6, 8, 9) over settings x reps")
-    p.add_argument("--study", help="study file (TOML; default deploy/studies/paper.toml)")
+    p.add_argument("--study", help="study file (TOML), or the name of a shipped study: paper "
+                   "(the default, Section 6.1), laws")
     p.add_argument("--resume", metavar="DIR", help="finish the sweep whose output directory is DIR: "
                    "run only the worlds missing from DIR/runs.jsonl, then write every output")
     p.add_argument("--cluster", help="run the worlds on the Dask scheduler at tcp://HOST:PORT, or on a "

@@ -6,7 +6,7 @@ group's settings; the study is the groups one after another. Axis and base names
 Setting's field names, read from the dataclass itself, so a field added there (``reading``,
 say) is a study axis with no change here; values are checked against the field's type and
 then by ``Setting`` itself. ``t_back`` (and any float field) takes ``"inf"``; ``t_back`` also
-``"dynamic"`` (eq. 31-33). The paper's Section 6.1 study is ``deploy/studies/paper.toml``.
+``"dynamic"`` (eq. 31-33). The paper's Section 6.1 study is ``deploy/studies/paper.toml`` (``--study paper``).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import copy
 import dataclasses
 import itertools
 import math
+import sys
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,8 +29,14 @@ from pheromone.errors import PheromoneError
 from protocol.config import ConfigError, describe_validation_error, load_document
 from sim.batch import RunResult, Setting
 
+#: Where the studies shipped with pheronet are: ``deploy/studies`` of a source checkout (an
+#: editable install), and the copy pip installs under ``<prefix>/share/pheronet/studies``
+#: (pyproject's ``data-files``) for any other install.
+SHIPPED_STUDY_DIRS = (Path(__file__).resolve().parent.parent / "deploy" / "studies",
+                      Path(sys.prefix) / "share" / "pheronet" / "studies")
+
 #: The study ``swarm-sim sweep`` runs without ``--study``: Section 6.1, Figures 6, 8 and 9.
-PAPER_STUDY = Path(__file__).resolve().parent.parent / "deploy" / "studies" / "paper.toml"
+PAPER_STUDY = "paper"
 
 #: RunResult fields that are not metrics (identity and maps).
 _NOT_METRICS = {"setting", "rep", "seed", "visits", "network"}
@@ -37,6 +44,20 @@ _NOT_METRICS = {"setting", "rep", "seed", "visits", "network"}
 
 class StudyError(ConfigError):
     """A study file that cannot be run; the message names the field and the value."""
+
+
+def study_path(study: str) -> Path:
+    """``--study``: a study file, or the name of a study shipped with pheronet (``paper``,
+    ``laws``), found in :data:`SHIPPED_STUDY_DIRS`."""
+    path = Path(study)
+    if path.suffix or len(path.parts) > 1:
+        return path
+    for folder in SHIPPED_STUDY_DIRS:
+        if (folder / f"{study}.toml").is_file():
+            return folder / f"{study}.toml"
+    names = sorted({p.stem for d in SHIPPED_STUDY_DIRS if d.is_dir() for p in d.glob("*.toml")})
+    raise StudyError(f"study {study!r}: neither a file nor a shipped study "
+                     f"(shipped: {', '.join(names) or 'none found'})")
 
 
 @cache
@@ -176,7 +197,9 @@ def load_study_document(path: Path) -> dict:
         raise StudyError(str(exc)) from None
 
 
-def load_study(path: Path) -> Study:
+def load_study(study: str | Path) -> Study:
+    """A study file, or a shipped study by name (:func:`study_path`)."""
+    path = study_path(str(study))
     return parse_study(load_study_document(path), str(path))
 
 

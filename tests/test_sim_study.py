@@ -11,7 +11,14 @@ import sys
 import pytest
 
 from sim.cli import main
-from sim.study import PAPER_STUDY, StudyError, apply_overrides, load_study, parse_study
+from sim.study import (
+    PAPER_STUDY,
+    SHIPPED_STUDY_DIRS,
+    StudyError,
+    apply_overrides,
+    load_study,
+    parse_study,
+)
 from sim.sweep import paper_settings, run_sweep
 
 SMALL = {"width": 30, "height": 30, "nodes": 4, "steps": 150}
@@ -32,6 +39,13 @@ def test_paper_study_is_todays_default_sweep():
     assert list(study.settings) == paper_settings()
     assert [s.key() for s in study.settings] == [s.key() for s in paper_settings()]
     assert study.runs == 1050
+
+
+def test_shipped_studies_are_found_by_name_or_as_files():
+    assert load_study("laws").name == "laws"
+    assert load_study(SHIPPED_STUDY_DIRS[0] / "paper.toml").settings == load_study(PAPER_STUDY).settings
+    with pytest.raises(StudyError, match="'nonesuch': neither a file nor a shipped study"):
+        load_study("nonesuch")
 
 
 def test_groups_expand_in_file_order_with_base_and_inf():
@@ -136,6 +150,7 @@ def test_study_file_sweep_reports_its_axes(tmp_path, capsys):
     ("argv", "names"),
     [
         (["--study", "/nonexistent/s.toml"], "/nonexistent/s.toml"),
+        (["--study", "nonesuch"], "shipped: laws, paper"),
         (["--study", "STUDY", "--robots", "0"], "--robots"),
         (["--study", "BAD_AXIS"], "speed"),
         (["--study", "BAD_VALUE"], "robots=0"),
