@@ -66,16 +66,17 @@ def pct(xs: list[float], q: float) -> float:
 def flood_payload(robot: str, size: int) -> bytes:
     """An exchange of ``robot`` from 1 km away (refused at the gate) padded with deltas to
     ``size`` bytes."""
+    def deltas(n: int) -> list[WireDelta]:
+        return [WireDelta(robot_id=robot, seq=s, first_step=s, last_step=s, cells=[CELL],
+                          values=[1.0]) for s in range(1, n + 1)]
+
     n = max(1, size // 60)
     req = ExchangeRequest(mission=SC.mission, robot_id=robot, exchange_id="flood",
-                          fix=Fix(x_m=1000.0, y_m=1000.0, age_s=0.0),
-                          deltas=[WireDelta(robot_id=robot, seq=s + 1, cells=[CELL],
-                                            values=[1.0]) for s in range(n)])
+                          fix=Fix(x_m=1000.0, y_m=1000.0, age_s=0.0), deltas=deltas(n))
     raw = encode(req)
     while len(raw) < size:
         n += max(1, (size - len(raw)) // 40)
-        raw = encode(req.model_copy(update={"deltas": [
-            WireDelta(robot_id=robot, seq=s + 1, cells=[CELL], values=[1.0]) for s in range(n)]}))
+        raw = encode(req.model_copy(update={"deltas": deltas(n)}))
     return raw
 
 
@@ -117,7 +118,8 @@ def run(label: str, baseline_src: Path | None, queries: int, sessions: int, size
                         mission=SC.mission, robot_id="r01", exchange_id=f"l{seq[0]}",
                         fix=Fix(x_m=node["x_m"], y_m=node["y_m"], age_s=0.0),
                         have={"r01": [(1, seq[0])]},
-                        deltas=[WireDelta(robot_id="r01", seq=seq[0], cells=[CELL], values=[1.0])])
+                        deltas=[WireDelta(robot_id="r01", seq=seq[0], first_step=seq[0],
+                                         last_step=seq[0], cells=[CELL], values=[1.0])])
                     t0 = time.monotonic()
                     raw = swarm.query(key, encode(req), timeout_s=5)
                     dt = time.monotonic() - t0

@@ -119,8 +119,10 @@ class Admission:
 
     # -- the robot's exchange ----------------------------------------------------------------
 
-    def exchange(self, key: str, raw: bytes, waited_s: float = 0.0) -> AdmittedExchange | Refusal:
-        """Admit one exchange queried on ``key``, which waited ``waited_s`` at the node."""
+    def exchange(self, key: str, raw: bytes, waited_s: float, now_unix_s: float
+                 ) -> AdmittedExchange | Refusal:
+        """Admit one exchange queried on ``key``, which waited ``waited_s`` at the node, at
+        ``now_unix_s`` (the node's clock)."""
         lim = self.limits
         if len(raw) > lim.max_message_bytes:
             return Refusal(Code.OVERSIZED, f"{len(raw)} bytes, more than {lim.max_message_bytes}",
@@ -154,7 +156,7 @@ class Admission:
             _count_ranges(doc.get("have"), "have", lim.max_version_ranges)
             req = _validate(ExchangeRequest, doc)
             self._check_version(req.have, "have")
-            deltas = self.check_deltas(req.deltas)
+            deltas = self.check_deltas(req.deltas, now_unix_s)
             for d in req.deltas:
                 if d.robot_id != robot:
                     raise WireError(Code.IDENTITY, f"delta {d.robot_id}/{d.seq} is not robot "
@@ -230,19 +232,24 @@ class Admission:
             if why:
                 raise WireError(Code.INVALID, f"{where}.{r}: {why}")
 
-    def check_deltas(self, deltas: list[WireDelta]) -> list[CheckedDelta]:
-        """Each delta on the grid (Algorithm 1) and possible under the deposit law (eq. 19-20):
-        every value a whole number of deposits of ``deposit_k``, none and their total more than
-        ``max_steps_per_delta`` deposits. Raises :class:`WireError` naming the bound."""
+    def check_deltas(self, deltas: list[WireDelta], now_unix_s: float) -> list[CheckedDelta]:
+        """Each delta on the grid (Algorithm 1) and possible under the deposit law (eq. 19-20)
+        in the steps it covers: every value a whole number of deposits of ``deposit_k``, and
+        neither one cell nor the total more than ``deposit_k`` per step of its range; the range
+        within the mission's steps (:meth:`steps_allowed`). Raises :class:`WireError` naming
+        the bound. Whether ranges overlap needs the robot's other deltas: ``NodeState``."""
         out = []
         k = self.mission.deposit_k
         lim = self.limits
-        cap = k * lim.max_steps_per_delta
+        top_step, why_top = self.steps_allowed(now_unix_s)
         for wd in deltas:
             if wd.robot_id not in self.fleet:
                 raise WireError(Code.UNKNOWN_ROBOT, f"delta of robot {wd.robot_id!r}, not in "
                                                     f"this mission's fleet")
             name = f"delta {wd.robot_id}/{wd.seq}"
+            if wd.last_step > top_step:
+                raise WireError(Code.IMPLAUSIBLE, f"{name}: last_step {wd.last_step} is beyond "
+                                                  f"{why_top}")
             delta = wd.to_delta()
             try:
                 delta.validate(self.map_size, self.accessible)
@@ -258,18 +265,35 @@ class Admission:
                     raise WireError(Code.IMPLAUSIBLE, (
                         f"{name}: value {v[i]:.6g} at cell {int(delta.cells[i])} is not a whole "
                         f"positive number of deposits of deposit_k={k:g} (eq. 19-20)"))
+                cap = k * wd.steps
+                span = f"steps {wd.first_step}-{wd.last_step}"
                 top = int(np.argmax(v))
                 if v[top] > cap * (1 + lim.deposit_rel_tol):
                     raise WireError(Code.IMPLAUSIBLE, (
                         f"{name}: {v[top]:.6g} at cell {int(delta.cells[top])} is more than "
-                        f"deposit_k x limits.max_steps_per_delta = {cap:g}"))
+                        f"deposit_k={k:g} per step in its {wd.steps} {span} ({cap:g})"))
                 total = float(v.sum())
                 if total > cap * (1 + lim.deposit_rel_tol):
                     raise WireError(Code.IMPLAUSIBLE, (
-                        f"{name}: total {total:.6g} is more than one deposit per step for "
-                        f"limits.max_steps_per_delta={lim.max_steps_per_delta} steps ({cap:g})"))
+                        f"{name}: total {total:.6g} is more than deposit_k={k:g} per step in its "
+                        f"{wd.steps} {span} ({cap:g})"))
             out.append(CheckedDelta(wd, delta))
         return out
+
+    def steps_allowed(self, now_unix_s: float) -> tuple[int, str]:
+        """The highest step a robot can have reached at ``now_unix_s``, and the bound's name:
+        ``limits.max_step``, or, where the mission states its clock (``step_min_s`` and
+        ``mission_start_unix_s``), the steps its elapsed time allows plus ``step_slack``."""
+        lim = self.limits
+        if lim.step_min_s is None or lim.mission_start_unix_s is None:
+            return lim.max_step, f"limits.max_step={lim.max_step}"
+        elapsed_s = max(0.0, now_unix_s - lim.mission_start_unix_s)
+        clock = int(elapsed_s / lim.step_min_s) + lim.step_slack
+        if clock >= lim.max_step:
+            return lim.max_step, f"limits.max_step={lim.max_step}"
+        return clock, (f"the {clock} steps the mission clock allows ({elapsed_s:.0f} s since "
+                       f"limits.mission_start_unix_s at limits.step_min_s={lim.step_min_s:g} s "
+                       f"per step, plus limits.step_slack={lim.step_slack})")
 
     def _check_sightings(self, sightings: list[Sighting]) -> None:
         for s in sightings:
@@ -308,7 +332,7 @@ class Admission:
             return Refusal.of(exc)
         return req
 
-    def replica(self, key: str, raw: bytes) -> AdmittedReplica | Refusal:
+    def replica(self, key: str, raw: bytes, now_unix_s: float) -> AdmittedReplica | Refusal:
         """Deltas and sightings from the peer named by ``key`` (its replica put, or its sync
         reply): checked like a robot's."""
         try:
@@ -328,7 +352,7 @@ class Admission:
             if rep.outcome != "ok":
                 raise WireError(Code(rep.code) if rep.code in Code._value2member_map_ else
                                 Code.INVALID, f"peer {sender} answered: {rep.reason}")
-            deltas = self.check_deltas(rep.deltas)
+            deltas = self.check_deltas(rep.deltas, now_unix_s)
             self._check_sightings(rep.sightings)
         except WireError as exc:
             return Refusal.of(exc)

@@ -326,12 +326,12 @@ class NodeServer:
         p.raw = raw
         waited = time.monotonic() - p.arrived_s
         if p.kind == "exchange":
-            return self.admission.exchange(p.key, raw, waited)
+            return self.admission.exchange(p.key, raw, waited, time.time())
         if p.kind == "status":
             return self.admission.status(raw)
         if p.kind == "sync":
             return self.admission.sync(raw)
-        return self.admission.replica(p.key, raw)
+        return self.admission.replica(p.key, raw, time.time())
 
     def _refuse(self, p: Pending, r: Refusal) -> None:
         try:

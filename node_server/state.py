@@ -7,10 +7,19 @@ identity, one content: each delta's digest is kept, a resend with the same diges
 duplicate (acknowledged again, applied once), one with another digest a conflict, refused
 (``conflict``), kept in the store and logged at error level: it means a broken or hostile
 sender.
+
+Each delta covers a range of its robot's steps (``WireDelta.first_step..last_step``), which
+admission bounds alone; here, where the robot's other deltas are, its ranges must follow its
+sequence numbers without overlap (the same step deposited twice is physically impossible):
+an exchange that breaks that is refused ``implausible``. Deltas of one robot may arrive in
+any order (from other nodes, resent), so a delta is checked against its neighbours by seq,
+whichever came first.
 """
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import logging
 import math
 import threading
@@ -70,6 +79,10 @@ class NodeState:
         self.map = grid.initial_map()
         self.version = Version()
         self.deltas: dict[Identity, Delta] = {}
+        self.steps: dict[Identity, tuple[int, int]] = {}
+        """Per delta, the robot's steps it covers (first, last)."""
+        self._seqs: dict[str, list[int]] = {}
+        """Per robot, the seqs of its deltas held, sorted (their neighbours, by bisection)."""
         self.digests: dict[Identity, bytes] = {}
         self.sightings: dict[str, Sighting] = {}
         self._per_robot: Counter[str] = Counter()
@@ -80,17 +93,23 @@ class NodeState:
         self.exchanges = self.refusals = self.errors = self.conflicts = 0
         self._count_lock = threading.Lock()  # refusals are counted on the admission thread
         for d in store.deltas():
-            self._apply(d.robot_id, d.seq, d.delta, d.digest)
+            self._apply(d.robot_id, d.seq, d.steps, d.delta, d.digest)
         for s in store.sightings():
             self._add_sighting(s)
 
     # -- the map ---------------------------------------------------------------------------
 
-    def _apply(self, robot_id: str, seq: int, delta: Delta, digest: bytes) -> None:
+    def _apply(self, robot_id: str, seq: int, steps: tuple[int, int], delta: Delta,
+               digest: bytes) -> None:
         delta.add_to(self.map)
         self.version.add(robot_id, seq)
         self.deltas[(robot_id, seq)] = delta
+        self.steps[(robot_id, seq)] = steps
         self.digests[(robot_id, seq)] = digest
+        bisect.insort(self._seqs.setdefault(robot_id, []), seq)
+
+    def _wire(self, ident: Identity) -> WireDelta:
+        return WireDelta.of(*ident, self.deltas[ident], *self.steps[ident])
 
     def _add_sighting(self, s: Sighting) -> None:
         self.sightings[s.key] = s
@@ -106,7 +125,7 @@ class NodeState:
         conflicts: list[Identity] = []
         for c in deltas:
             ident = (c.wire.robot_id, c.wire.seq)
-            digest = delta_digest(c.delta)
+            digest = delta_digest(c.delta, c.wire.first_step, c.wire.last_step)
             held = self.digests.get(ident, seen.get(ident))
             if held is None:
                 fresh.append((c, digest))
@@ -121,6 +140,32 @@ class NodeState:
                           ident[1], via, digest.hex(), held.hex())
         return fresh, conflicts
 
+    def _out_of_order(self, fresh: list[tuple[CheckedDelta, bytes]]) -> list[str]:
+        """Why fresh deltas' step ranges cannot stand beside their robot's other deltas (held,
+        or fresh too): each range must end before the next seq's begins. Only the neighbours
+        by seq are compared; a fresh delta's nearest held ones are found by bisection."""
+        why: list[str] = []
+        by_robot = itertools.groupby(sorted((c.wire.robot_id, c.wire.seq, c.wire.first_step,
+                                             c.wire.last_step) for c, _ in fresh),
+                                     key=lambda t: t[0])
+        for robot, group in by_robot:
+            new = {seq: (first, last) for _, seq, first, last in group}
+            held = self._seqs.get(robot, [])
+            near = set(new)
+            for seq in new:
+                i = bisect.bisect_left(held, seq)
+                near.update(held[max(0, i - 1):i + 1])
+            for a, b in itertools.pairwise(sorted(near)):
+                if a not in new and b not in new:
+                    continue  # two held deltas (checked when they came), not neighbours maybe
+                ra = new.get(a) or self.steps[(robot, a)]
+                rb = new.get(b) or self.steps[(robot, b)]
+                if ra[1] >= rb[0]:
+                    why.append(f"delta {robot}/{b} covers steps {rb[0]}-{rb[1]}, but {robot}/{a}"
+                               f" covers {ra[0]}-{ra[1]}: a robot's step ranges may not overlap"
+                               f" nor go backwards against its seq order")
+        return why
+
     def _commit(self, fresh: list[tuple[CheckedDelta, bytes]], sightings: list[Sighting],
                 via: str) -> tuple[list[WireDelta], list[Sighting]]:
         """Store all in one transaction, then add the new ones to the map and the registry."""
@@ -128,12 +173,14 @@ class NodeState:
         for s in sightings:
             if s.key not in self.sightings and s.key not in {n.key for n in new_sightings}:
                 new_sightings.append(s)
-        stored = self.store.add([StoredDelta(c.wire.robot_id, c.wire.seq, c.delta, digest)
+        stored = self.store.add([StoredDelta(c.wire.robot_id, c.wire.seq, c.wire.first_step,
+                                             c.wire.last_step, c.delta, digest)
                                  for c, digest in fresh], new_sightings, via)
         applied = []
         for (c, digest), new in zip(fresh, stored, strict=True):
             if new:
-                self._apply(c.wire.robot_id, c.wire.seq, c.delta, digest)
+                self._apply(c.wire.robot_id, c.wire.seq, (c.wire.first_step, c.wire.last_step),
+                            c.delta, digest)
                 applied.append(c.wire)
         for s in new_sightings:
             self._add_sighting(s)
@@ -148,7 +195,7 @@ class NodeState:
         if cells.size < delta_cells and self._covers(have):
             return Download(mode="full", cells=cells.tolist(), values=values.tolist())
         return Download.model_construct(
-            mode="deltas", deltas=[WireDelta.of(r, s, self.deltas[(r, s)]) for r, s in missing],
+            mode="deltas", deltas=[self._wire(i) for i in missing],
             cells=[], values=[],
         )
 
@@ -194,6 +241,10 @@ class NodeState:
                 raise WireError(Code.CONFLICT, (
                     f"delta {r}/{s} is already held with other content: one identity, one "
                     f"content; nothing of this exchange was applied ({len(conflicts)} conflicts)"))
+            disorder = self._out_of_order(fresh)
+            if disorder:
+                raise WireError(Code.IMPLAUSIBLE, f"{disorder[0]}; nothing of this exchange was "
+                                                  f"applied")
             new_deltas, new_sightings = self._commit(fresh, adm.sightings, self.node_id)
         except WireError as exc:
             return ExchangeOutcome(self.refusal(Refusal.of(exc, req.exchange_id)), request)
@@ -263,7 +314,7 @@ class NodeState:
             if out and len(d) > budget:
                 more = True
                 break
-            out.append(WireDelta.of(r, s, d))
+            out.append(self._wire((r, s)))
             budget -= len(d)
         known = set(req.sightings)
         sightings = [s for k, s in sorted(self.sightings.items()) if k not in known]
@@ -280,8 +331,13 @@ class NodeState:
 
     def take_replica(self, adm: AdmittedReplica) -> tuple[list[WireDelta], list[Sighting]]:
         """Apply a peer's admitted deltas and sightings, each identity once; a conflicting
-        delta is left out (and recorded), the others applied."""
+        delta is left out (and recorded), the others applied. Step ranges out of order are
+        logged, not refused: the peer admitted the delta (the robot raced two nodes), and
+        refusing it here would keep the two nodes' maps apart for ever."""
         fresh, _ = self._sort(adm.deltas, f"node {adm.sender}")
+        for why in self._out_of_order(fresh):
+            log.warning("node %s: from node %s: %s (applied: the peer admitted it)",
+                        self.node_id, adm.sender, why)
         cap = self.limits.max_sightings_per_robot
         per = Counter(self._per_robot)
         sightings = []

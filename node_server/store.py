@@ -4,8 +4,13 @@ WAL journal with ``synchronous=FULL``: a commit returns only once the delta is o
 what the node acknowledged survives SIGKILL and power loss. The primary key
 ``(robot_id, seq)`` is the delta's identity; ``INSERT OR IGNORE`` makes applying it again a
 no-op whatever node or robot resends it (DESIGN.md, "The exchange"). Each delta keeps the
-digest of its content (:func:`delta_digest`): one identity, one content; a different content
-offered for a held identity is a conflict, kept in ``conflicts`` for the operator.
+digest of its content (:func:`delta_digest`: cells, values and the steps it covers): one
+identity, one content; a different content offered for a held identity is a conflict, kept in
+``conflicts`` for the operator.
+
+The schema is versioned (``meta.schema``); a store of another version is refused at open with
+a sentence saying so: a mission's store is written by one node-server version (its state
+directory is per mission, as the fingerprint check already requires).
 """
 
 from __future__ import annotations
@@ -22,12 +27,16 @@ import numpy as np
 from pheromone.maps import Delta
 from protocol.messages import Sighting
 
+SCHEMA_VERSION = "2"
+"""1: no step ranges (and, before that, no digests); 2: each delta's ``first_step`` and
+``last_step``, covered by its digest."""
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS deltas (
     robot_id TEXT NOT NULL, seq INTEGER NOT NULL,
+    first_step INTEGER NOT NULL, last_step INTEGER NOT NULL,
     cells BLOB NOT NULL, vals BLOB NOT NULL,
-    via_node TEXT NOT NULL, applied_unix_s REAL NOT NULL, digest BLOB,
+    via_node TEXT NOT NULL, applied_unix_s REAL NOT NULL, digest BLOB NOT NULL,
     PRIMARY KEY (robot_id, seq)) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS conflicts (
     robot_id TEXT NOT NULL, seq INTEGER NOT NULL, held BLOB NOT NULL, offered BLOB NOT NULL,
@@ -47,18 +56,26 @@ class StoreError(RuntimeError):
 class StoredDelta:
     robot_id: str
     seq: int
+    first_step: int
+    last_step: int
     delta: Delta
     digest: bytes = b""
 
     def __post_init__(self) -> None:
         if not self.digest:
-            object.__setattr__(self, "digest", delta_digest(self.delta))
+            object.__setattr__(self, "digest", delta_digest(self.delta, self.first_step,
+                                                            self.last_step))
+
+    @property
+    def steps(self) -> tuple[int, int]:
+        return self.first_step, self.last_step
 
 
-def delta_digest(delta: Delta) -> bytes:
-    """The content of a delta in 16 bytes: SHA-256 of its cells (int64 LE) and values (f64 LE),
-    the same on every node whatever path the delta took."""
-    h = hashlib.sha256(np.ascontiguousarray(delta.cells, dtype="<i8").tobytes())
+def delta_digest(delta: Delta, first_step: int, last_step: int) -> bytes:
+    """The content of a delta in 16 bytes: SHA-256 of its step range (two int64 LE), cells
+    (int64 LE) and values (f64 LE), the same on every node whatever path the delta took."""
+    h = hashlib.sha256(np.asarray([first_step, last_step], dtype="<i8").tobytes())
+    h.update(np.ascontiguousarray(delta.cells, dtype="<i8").tobytes())
     h.update(np.ascontiguousarray(delta.values, dtype="<f8").tobytes())
     return h.digest()[:16]
 
@@ -78,15 +95,20 @@ class Store:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.executescript(SCHEMA)
-            columns = {r[1] for r in self._db.execute("PRAGMA table_info(deltas)")}
-            if "digest" not in columns:  # a store of an earlier version: digests computed at load
-                self._db.execute("ALTER TABLE deltas ADD COLUMN digest BLOB")
+            row = self._db.execute("SELECT value FROM meta WHERE key='mission'").fetchone()
+            version = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+            if row is None:
+                self._db.execute("INSERT INTO meta VALUES ('mission', ?), ('schema', ?)",
+                                 (fingerprint, SCHEMA_VERSION))
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: cannot open the store: {exc}") from None
-        row = self._db.execute("SELECT value FROM meta WHERE key='mission'").fetchone()
-        if row is None:
-            self._db.execute("INSERT INTO meta VALUES ('mission', ?)", (fingerprint,))
-        elif row[0] != fingerprint:
+        if row is not None and (version is None or version[0] != SCHEMA_VERSION):
+            raise StoreError(
+                f"{self.path}: a store of schema {version[0] if version else 1}, written by "
+                f"another node-server version (this one writes schema {SCHEMA_VERSION}: deltas "
+                f"with their step ranges); give a fresh state directory"
+            )
+        if row is not None and row[0] != fingerprint:
             raise StoreError(
                 f"{self.path}: holds another mission (fingerprint {row[0]}, this one "
                 f"{fingerprint}); give a fresh state directory"
@@ -103,8 +125,9 @@ class Store:
         try:
             for d in deltas:
                 cur.execute(
-                    "INSERT OR IGNORE INTO deltas VALUES (?, ?, ?, ?, ?, ?, ?)",
-                    (d.robot_id, d.seq, d.delta.cells.astype("<i4").tobytes(),
+                    "INSERT OR IGNORE INTO deltas VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (d.robot_id, d.seq, d.first_step, d.last_step,
+                     d.delta.cells.astype("<i4").tobytes(),
                      d.delta.values.astype("<f8").tobytes(), via_node, now, d.digest),
                 )
                 new.append(cur.rowcount == 1)
@@ -115,7 +138,8 @@ class Store:
                 )
             cur.execute("COMMIT")
         except BaseException:
-            cur.execute("ROLLBACK")
+            if self._db.in_transaction:  # SQLite may have rolled back itself (a full disk)
+                cur.execute("ROLLBACK")
             raise
         return new
 
@@ -130,12 +154,12 @@ class Store:
                 self._db.execute("SELECT robot_id, seq, via FROM conflicts ORDER BY unix_s")]
 
     def deltas(self) -> Iterator[StoredDelta]:
-        for robot_id, seq, cells, vals, digest in self._db.execute(
-            "SELECT robot_id, seq, cells, vals, digest FROM deltas"
+        for robot_id, seq, first, last, cells, vals, digest in self._db.execute(
+            "SELECT robot_id, seq, first_step, last_step, cells, vals, digest FROM deltas"
         ):
             cells_a = np.frombuffer(cells, "<i4").astype(np.int64)
-            yield StoredDelta(robot_id, seq, Delta(cells_a, np.frombuffer(vals, "<f8").copy()),
-                              digest or b"")
+            yield StoredDelta(robot_id, seq, first, last,
+                              Delta(cells_a, np.frombuffer(vals, "<f8").copy()), digest)
 
     def sightings(self) -> list[Sighting]:
         return [

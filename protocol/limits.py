@@ -10,7 +10,7 @@ from there, so this module is the one place a reader sees them all::
     [limits]
     max_fix_age_s = 5.0
     max_depth_m = 300.0
-    max_steps_per_delta = 2000
+    max_step = 20000
 """
 
 from __future__ import annotations
@@ -26,6 +26,10 @@ admission step further requires a cell below the mission grid's size."""
 MAX_LIST = 1_000_000
 """The longest list any wire message may hold at all (cells of one delta, ranges of a
 version): a 1,000 x 1,000 grid; the per-message limits below are tighter."""
+MAX_CALLER_TIMEOUT_S = 600.0
+"""The longest reply timeout a robot may state (``ExchangeHead.timeout_s``): longer than any
+exchange timeout in use (3 s by default), and the node drops a query after its own
+``ingress_deadline_s`` anyway."""
 
 
 class Limits(BaseModel):
@@ -57,10 +61,25 @@ class Limits(BaseModel):
     """A fix may be at most this much older than the newest fix the node already accepted
     from that robot (a replayed old fix is refused ``stale_fix``)."""
 
-    # -- deposits (eq. 19-20): a robot adds deposit_k in one cell per step
-    max_steps_per_delta: int = Field(default=100_000, gt=0, le=MAX_SEQ)
-    """The most steps a robot can take between two sealed deltas (between two exchanges): a
-    delta's total is at most ``deposit_k`` times this, and so is any one cell of it."""
+    # -- deposits (eq. 19-20): a robot adds deposit_k in one cell per step. Each delta names
+    # the steps it covers (first_step..last_step, counted by the robot's ledger): its total,
+    # and so any one cell of it, is at most deposit_k per step of that range; one robot's
+    # ranges may not overlap, nor go backwards against its sequence numbers.
+    max_step: int = Field(default=10_000_000, gt=0, le=MAX_SEQ)
+    """The highest step a robot can reach in one mission: a bound on every delta's range
+    that needs no clock. 10^7 steps of 1 s are 115 days; the paper's missions take 2,000."""
+    step_min_s: float | None = Field(default=None, gt=0)
+    """The shortest time one step can take (a cell's width at the fleet's top speed), with
+    ``mission_start_unix_s``: a delta's ``last_step`` may then be at most the steps the
+    mission's elapsed time allows, plus ``step_slack``. None (the default) turns that check
+    off: under ``swarm-sim mission``'s stepped clock steps follow the runner's ticks as fast
+    as the processes go, and a realtime simulation runs ``time_scale`` times faster than the
+    wall clock, so only a field deployment can state it."""
+    mission_start_unix_s: float | None = Field(default=None, gt=0)
+    """When the mission started (UNIX time, the node's clock): the origin of ``step_min_s``."""
+    step_slack: int = Field(default=100, ge=0, le=MAX_SEQ)
+    """Steps a robot may be ahead of what the mission clock allows: vehicles launched before
+    the declared start, and the nodes' clocks off by up to a minute against it."""
     deposit_rel_tol: float = Field(default=1e-9, ge=0, lt=0.5)
     """A deposit value must be a whole multiple of ``deposit_k`` within this relative error."""
 

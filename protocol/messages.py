@@ -33,6 +33,9 @@ NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Cell = Annotated[int, Field(ge=0, le=MAX_CELL)]
 Seq = Annotated[int, Field(ge=1, le=MAX_SEQ)]
 Step = Annotated[int, Field(ge=0, le=MAX_SEQ)]
+RobotStep = Annotated[int, Field(ge=1, le=MAX_SEQ)]
+"""A step of one robot as its ledger counts them: its n-th deposit is step n (one deposit per
+step, DESIGN.md simulation semantics 4)."""
 
 
 class Code(StrEnum):
@@ -87,27 +90,41 @@ class Message(BaseModel):
 
 
 class WireDelta(Message):
-    """One robot delta with its identity: ``values`` added at flat ``cells``."""
+    """One robot delta with its identity: ``values`` added at flat ``cells``, deposited in the
+    robot's steps ``first_step`` to ``last_step`` (inclusive: the steps since its previous
+    delta), by which a node bounds what the delta may carry (eq. 19-20: ``deposit_k`` per
+    step). The range is part of the delta's content (its digest)."""
 
     robot_id: Identifier
     seq: Seq
+    first_step: RobotStep
+    last_step: RobotStep
     cells: Annotated[list[Cell], Field(max_length=MAX_LIST)]
     values: Annotated[list[NonNegative], Field(max_length=MAX_LIST)]
 
     @model_validator(mode="after")
-    def _same_length(self) -> WireDelta:
+    def _consistent(self) -> WireDelta:
         if len(self.cells) != len(self.values):
             raise ValueError(f"{len(self.cells)} cells but {len(self.values)} values")
+        if self.first_step > self.last_step:
+            raise ValueError(f"steps {self.first_step} to {self.last_step}: the range goes "
+                             f"backwards")
         return self
+
+    @property
+    def steps(self) -> int:
+        """Steps the delta covers."""
+        return self.last_step - self.first_step + 1
 
     def to_delta(self) -> Delta:
         cells = np.asarray(self.cells, dtype=np.int64)
         return Delta(cells, np.asarray(self.values, dtype=np.float64))
 
     @staticmethod
-    def of(robot_id: str, seq: int, delta: Delta) -> WireDelta:
+    def of(robot_id: str, seq: int, delta: Delta, first_step: int, last_step: int) -> WireDelta:
         return WireDelta.model_construct(
-            robot_id=robot_id, seq=seq, cells=delta.cells.tolist(), values=delta.values.tolist()
+            robot_id=robot_id, seq=seq, first_step=first_step, last_step=last_step,
+            cells=delta.cells.tolist(), values=delta.values.tolist()
         )
 
 

@@ -108,7 +108,7 @@ class Agent:
         self.brain = Brain(self.grid, mission.node_cells, mission.law, mission.t_back,
                            mission.t_back_params, mission.deposit_k,
                            np.random.default_rng(config.seed), reading=mission.reading)
-        self.ledger = Ledger(self.robot_id, config.state_dir / "ledger.json")
+        self.ledger = Ledger(self.robot_id, config.state_dir / "ledger.json", mission.deposit_k)
         self.accept_radius_m = config.accept_radius_m or min(self.grid.cell_m / 4,
                                                              mission.gate_radius_m / 2)
         self.initial = self.grid.initial_map()

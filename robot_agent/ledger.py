@@ -6,6 +6,12 @@ an exchange starts; every unacknowledged delta goes with every exchange, so a re
 or timed-out exchange loses nothing and the next visit, at any node, sends it again. The next
 sequence number and the unacknowledged deltas are kept in ``ledger.json`` in the state
 directory (written atomically), so a restarted agent neither loses them nor reuses a number.
+
+Each delta names the robot's steps it covers (``first_step..last_step``), by which a node
+bounds it (``deposit_k`` per step, eq. 19-20). The ledger counts the steps itself, one per
+deposit (a robot deposits once per step), and keeps the count in ``ledger.json``: ranges
+follow the sequence numbers across restarts. Deposits not yet sealed when the agent dies are
+lost, and so are their steps: a range never claims a step twice.
 """
 
 from __future__ import annotations
@@ -22,11 +28,15 @@ from protocol.versions import Version
 
 
 class Ledger:
-    def __init__(self, robot_id: str, path: Path | None) -> None:
+    def __init__(self, robot_id: str, path: Path | None, deposit_k: float = 1.0) -> None:
+        """The ledger of ``path`` (None: in memory); ``deposit_k`` reads a ledger written by an
+        earlier version, whose deltas name no steps (one step per deposit)."""
         self.robot_id = robot_id
         self.path = path
         self.next_seq = 1
-        self.pending: dict[int, Delta] = {}
+        self.next_step = 1
+        """The step the next sealed delta begins with."""
+        self.pending: dict[int, WireDelta] = {}
         self.unsealed: list[int] = []
         self.have = Version()
         """The deltas the robot's map holds (its own since the restart, and downloaded ones)."""
@@ -34,7 +44,13 @@ class Ledger:
             doc = json.loads(path.read_text())
             self.next_seq = int(doc["next_seq"])
             for d in doc["pending"]:
-                self.pending[int(d["seq"])] = WireDelta.model_validate(d).to_delta()
+                if "first_step" not in d:  # a ledger of an earlier version: one step a deposit
+                    steps = max(1, round(sum(d["values"]) / deposit_k))
+                    d = {**d, "first_step": self.next_step, "last_step": self.next_step + steps - 1}
+                wire = WireDelta.model_validate(d)
+                self.pending[wire.seq] = wire
+                self.next_step = max(self.next_step, wire.last_step + 1)
+            self.next_step = max(self.next_step, int(doc.get("next_step", 1)))
 
     def deposited(self, flat_cell: int) -> None:
         self.unsealed.append(flat_cell)
@@ -42,15 +58,18 @@ class Ledger:
     def seal(self, k: float) -> None:
         """Turn the deposits since the last seal into the next delta."""
         if self.unsealed:
-            seq = self.next_seq
-            self.pending[seq] = Delta.from_cells(np.asarray(self.unsealed), k)
+            seq, first = self.next_seq, self.next_step
+            last = first + len(self.unsealed) - 1  # one deposit per step
+            self.pending[seq] = WireDelta.of(self.robot_id, seq,
+                                             Delta.from_cells(np.asarray(self.unsealed), k),
+                                             first, last)
             self.have.add(self.robot_id, seq)
-            self.next_seq += 1
+            self.next_seq, self.next_step = seq + 1, last + 1
             self.unsealed = []
             self.save()
 
     def outgoing(self) -> list[WireDelta]:
-        return [WireDelta.of(self.robot_id, s, d) for s, d in sorted(self.pending.items())]
+        return [d for _, d in sorted(self.pending.items())]
 
     def settle(self, reply: ExchangeReply, initial: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
@@ -68,7 +87,7 @@ class Ledger:
             full = initial.copy()
             full.ravel()[np.asarray(dl.cells, dtype=np.int64)] += np.asarray(dl.values)
             for d in self.pending.values():
-                d.add_to(full)
+                d.to_delta().add_to(full)
             own = self.have.seqs.get(self.robot_id, set())
             self.have = Version.from_wire(reply.version)
             for s in own:
@@ -88,7 +107,7 @@ class Ledger:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_suffix(".tmp")
-        doc = {"next_seq": self.next_seq,
+        doc = {"next_seq": self.next_seq, "next_step": self.next_step,
                "pending": [d.model_dump() for d in self.outgoing()]}
         tmp.write_text(json.dumps(doc))
         with open(tmp, "rb") as f:

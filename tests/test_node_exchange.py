@@ -6,6 +6,7 @@ import json
 import sqlite3
 
 import pytest
+from helpers_wire import wire_delta
 
 from protocol import keys
 from protocol.messages import (
@@ -54,7 +55,7 @@ CELL = 5 * 12 + 5  # an interior cell of the 12 x 12 grid
 
 def test_exchange_applies_each_delta_once_and_answers_what_the_robot_lacks(node):
     _, swarm, n = node
-    d1 = WireDelta(robot_id="r01", seq=1, cells=[CELL, CELL + 1], values=[1.0, 2.0])
+    d1 = wire_delta("r01", 1, [CELL, CELL + 1], [1.0, 2.0])
     reply = exchange(swarm, request(at_node(n), [d1], have={"r01": [(1, 1)]}))
     assert reply.outcome == "ok" and reply.acked == [1] and reply.map_version == 1
     assert reply.download.mode == "deltas" and reply.download.deltas == []
@@ -63,7 +64,7 @@ def test_exchange_applies_each_delta_once_and_answers_what_the_robot_lacks(node)
     assert reply.acked == [1] and reply.map_version == 1
     # Another robot that has nothing gets what it lacks: r01's delta (smaller than the map? the
     # node picks the smaller of the two encodings; both carry the same cells here).
-    d2 = WireDelta(robot_id="r02", seq=1, cells=[CELL + 2], values=[1.0])
+    d2 = wire_delta("r02", 1, [CELL + 2], [1.0])
     reply = exchange(swarm, request(at_node(n, 3.0), [d2], robot_id="r02",
                                     have={"r02": [(1, 1)]},
                                     targets=[TargetReport(target_id="t1", x_m=1, y_m=2, step=3)]),
@@ -81,7 +82,7 @@ def test_exchange_applies_each_delta_once_and_answers_what_the_robot_lacks(node)
 
 def test_outside_the_gate_is_refused_with_a_reason(node):
     _, swarm, n = node
-    d1 = WireDelta(robot_id="r01", seq=1, cells=[CELL], values=[1.0])
+    d1 = wire_delta("r01", 1, [CELL], [1.0])
     reply = exchange(swarm, request(at_node(n, 5.5), [d1]))
     assert reply.outcome == "refused" and reply.code == "outside_gate"
     assert "gate radius 5 m" in reply.reason
@@ -93,7 +94,7 @@ def test_outside_the_gate_is_refused_with_a_reason(node):
 
 def _good() -> dict:
     return json.loads(request(Fix(x_m=0, y_m=0, age_s=0),
-                              [WireDelta(robot_id="r01", seq=1, cells=[CELL], values=[1.0])]))
+                              [wire_delta("r01", 1, [CELL], [1.0])]))
 
 
 def _with(path: str, value) -> bytes:
@@ -145,6 +146,16 @@ BAD_INPUTS = {
     "depth of 1e308": (_with("fix.depth_m", 1e308), "gate"),
     "deposit of 1e300": (_with("deltas.0.values", [1e300]), "implausible"),
     "deposit not a multiple of k": (_with("deltas.0.values", [0.5]), "implausible"),
+    "more than k per step of its range": (_with("deltas.0.values", [20_000.0]), "implausible"),
+    "step range backwards": (_with("deltas.0.first_step", 20_000), "invalid"),
+    "step 0": (_with("deltas.0.first_step", 0), "invalid"),
+    "last_step of 2^53": (_with("deltas.0.last_step", 2**53), "invalid"),
+    "last_step beyond the mission": (_with("deltas.0.last_step", 10**8), "implausible"),
+    "no step range": (json.dumps({**_good(), "deltas": [
+        {k: v for k, v in _good()["deltas"][0].items() if k != "first_step"}]}).encode(),
+        "invalid"),
+    "timeout of 1e9 s": (_with("timeout_s", 1e9), "invalid"),
+    "negative timeout": (_with("timeout_s", -1.0), "invalid"),
     "target at 1.7e308": (_target(1.7e308, 1.7e308), "implausible"),
     "target far outside the AOI": (_target(-1000.0, 50.0), "implausible"),
 }
@@ -173,8 +184,8 @@ def test_each_kind_of_bad_input_gets_an_error_and_changes_nothing(node):
 
 def test_a_different_content_for_a_held_identity_is_a_conflict(node):
     fleet, swarm, n = node
-    d1 = WireDelta(robot_id="r01", seq=1, cells=[CELL], values=[1.0])
-    forged = WireDelta(robot_id="r01", seq=1, cells=[CELL + 1], values=[3.0])
+    d1 = wire_delta("r01", 1, [CELL], [1.0])
+    forged = wire_delta("r01", 1, [CELL + 1], [3.0])
     assert exchange(swarm, request(at_node(n), [d1])).acked == [1]
     reply = exchange(swarm, request(at_node(n), [forged]))
     assert reply.outcome == "error" and reply.code == "conflict" and "r01/1" in reply.reason
@@ -201,3 +212,34 @@ def test_every_error_reply_on_every_key_has_a_code(node):
     raw = swarm.query(keys.sync(m, "n01"), json.dumps(
         {"kind": "sync", "mission": m, "node_id": "n99", "version": {}}).encode(), timeout_s=5)
     assert raw is not None and json.loads(raw)["code"] == "unknown_node"
+
+
+def test_a_robots_deltas_cover_its_steps_in_seq_order_once(node):
+    """Each delta names the steps it covers: at most deposit_k per step of them, one robot's
+    ranges never overlapping, in seq order whatever order the deltas come in; the range is
+    part of the content (another range for a held identity is a conflict)."""
+    _, swarm, n = node
+
+    def delta(seq, first, last, values=(1.0,)):
+        return WireDelta(robot_id="r01", seq=seq, first_step=first, last_step=last,
+                         cells=[CELL + i for i in range(len(values))], values=list(values))
+
+    def send(*deltas):
+        return exchange(swarm, request(at_node(n), deltas))
+
+    assert send(delta(1, 1, 3, (2.0, 1.0))).acked == [1]  # three steps, three deposits
+    reply = send(delta(2, 4, 4, (2.0,)))
+    assert reply.code == "implausible" and "more than deposit_k=1 per step in its 1 steps 4-4" \
+        in reply.reason
+    assert send(delta(3, 10, 12)).acked == [3]  # a gap: steps lost with an agent's crash
+    reply = send(delta(2, 3, 5))  # comes late, and claims step 3 again
+    assert reply.code == "implausible" and "r01/1 covers 1-3" in reply.reason
+    reply = send(delta(2, 4, 10))  # ... or step 10, which delta 3 covers
+    assert reply.code == "implausible" and "r01/3 covers steps 10-12" in reply.reason
+    assert send(delta(2, 4, 9)).acked == [2]  # out of order, and in its place: applied
+    assert send(delta(1, 1, 3, (2.0, 1.0))).acked == [1]  # a resend: a duplicate
+    reply = send(delta(1, 1, 4, (2.0, 1.0)))  # same cells, another range: another content
+    assert reply.code == "conflict"
+    status = swarm.status("n01")
+    assert status.version == {"r01": [(1, 3)]} and status.map_total == 5.0
+    assert status.conflicts == 1

@@ -18,10 +18,11 @@ import time
 
 import numpy as np
 from helpers_proxy import TcpProxy
+from helpers_wire import wire_delta
 
 from protocol import keys
 from protocol.config import load_mission
-from protocol.messages import ExchangeReply, ExchangeRequest, Fix, WireDelta, decode, encode
+from protocol.messages import ExchangeReply, ExchangeRequest, Fix, decode, encode
 from sim.mission_fleet import Fleet
 from sim.mission_procs import SwarmClient, endpoint, free_port
 from sim.mission_scenario import Scenario
@@ -86,7 +87,7 @@ class Robot:
             mission=self.mission, robot_id=self.robot_id, exchange_id=f"x{self.seq}",
             fix=Fix(x_m=self.node["x_m"], y_m=self.node["y_m"], age_s=0.0),
             have={self.robot_id: [(1, self.seq)]},
-            deltas=[WireDelta(robot_id=self.robot_id, seq=self.seq, cells=cells.tolist(),
+            deltas=[wire_delta(self.robot_id, self.seq, cells.tolist(),
                               values=[1.0] * cells.size)])
         t0 = time.monotonic()
         raw = self.swarm.query(keys.exchange(self.mission, self.node["id"], self.robot_id),

@@ -7,9 +7,10 @@ import json
 import time
 
 from helpers_proxy import TcpProxy
+from helpers_wire import wire_delta
 
 from protocol import keys
-from protocol.messages import ExchangeReply, ExchangeRequest, Fix, WireDelta, decode, encode
+from protocol.messages import ExchangeReply, ExchangeRequest, Fix, decode, encode
 from sim.mission_procs import endpoint, free_port
 from sim.mission_scenario import Scenario
 
@@ -20,8 +21,7 @@ def _exchange(swarm, node, robot_id, seq, cell) -> ExchangeReply:
     req = ExchangeRequest(mission=SCENARIO.mission, robot_id=robot_id, exchange_id=f"{seq}",
                           fix=Fix(x_m=node["x_m"], y_m=node["y_m"], age_s=0.0),
                           have={robot_id: [(1, seq)]},
-                          deltas=[WireDelta(robot_id=robot_id, seq=s, cells=[cell + s],
-                                            values=[1.0]) for s in range(1, seq + 1)])
+                          deltas=[wire_delta(robot_id, s, [cell + s], [1.0]) for s in range(1, seq + 1)])
     raw = swarm.query(keys.exchange(SCENARIO.mission, node["id"], robot_id), encode(req), timeout_s=5)
     assert raw is not None
     return decode(raw, ExchangeReply)

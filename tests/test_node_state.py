@@ -14,8 +14,10 @@ from node_server.registry import TargetRegistry
 from node_server.state import NodeState
 from node_server.store import Store
 from protocol.config import ConfigError, load_mission
-from protocol.messages import Code, Sighting, StatusRequest
+from protocol.messages import Code, Sighting, StatusRequest, WireDelta, WireError
 from sim.mission_scenario import Scenario
+
+NOW = 1.8e9  # the node's clock (UNIX s) in the admission checks
 
 SC = Scenario(mission="t-state", width_cells=10, height_cells=10, nodes=1, robots=2)
 
@@ -81,17 +83,17 @@ def test_admission_refuses_before_decoding_the_deltas():
     far = (b'{"kind": "exchange", "mission": "t-state", "robot_id": "r01", "exchange_id": "x", '
            b'"fix": {"x_m": 900, "y_m": 900, "age_s": 0}, "deltas": [' + b'"not a delta", ' * 1000
            + b'"x"]}')
-    got = adm.exchange(key, far)
+    got = adm.exchange(key, far, 0.0, NOW)
     assert isinstance(got, Refusal) and got.code == Code.OUTSIDE_GATE and got.outcome == "refused"
     node = mission.nodes[0]
     stale = far.replace(b'"x_m": 900, "y_m": 900, "age_s": 0',
                         f'"x_m": {node.x_m}, "y_m": {node.y_m}, "age_s": 9.5'.encode())
-    got = adm.exchange(key, stale, waited_s=1.0)  # 9.5 s old + 1 s queued > 10 s
+    got = adm.exchange(key, stale, 1.0, NOW)  # 9.5 s old + 1 s queued > 10 s
     assert isinstance(got, Refusal) and got.code == Code.STALE_FIX and "queued" in got.reason
     ok = stale.replace(b'"age_s": 9.5', b'"age_s": 0.1').replace(
         b'"deltas": [' + b'"not a delta", ' * 1000 + b'"x"]', b'"deltas": []')
-    assert isinstance(adm.exchange(key, ok), AdmittedExchange)
-    assert adm.exchange(key.replace("r01", "r02"), ok).code == Code.IDENTITY
+    assert isinstance(adm.exchange(key, ok, 0.0, NOW), AdmittedExchange)
+    assert adm.exchange(key.replace("r01", "r02"), ok, 0.0, NOW).code == Code.IDENTITY
 
 
 def test_limits_are_read_from_the_mission_file():
@@ -112,8 +114,56 @@ def test_a_large_request_is_refused_on_its_head_alone():
             b'"fix": {"x_m": 900, "y_m": 900, "age_s": 0}, "deltas": [')
     # the rest never ends (read whole, it is malformed): refused by its head, it is not read
     delta = b'{"robot_id": "r01", "seq": 1, "cells": [65], "values": [1.0]}, '
-    got = adm.exchange(key, head + delta * 2000)
+    got = adm.exchange(key, head + delta * 2000, 0.0, NOW)
     assert isinstance(got, Refusal) and got.code == Code.OUTSIDE_GATE
     # a head cut inside the fix is not trusted: the whole request is read (and is malformed)
-    got = adm.exchange(key, head[:120] + b" " * 100_000)
+    got = adm.exchange(key, head[:120] + b" " * 100_000, 0.0, NOW)
     assert isinstance(got, Refusal) and got.code == Code.MALFORMED
+
+
+def _delta(seq: int, first: int, last: int, values: list[float]) -> WireDelta:
+    return WireDelta(robot_id="r01", seq=seq, first_step=first, last_step=last,
+                     cells=[13 + i for i in range(len(values))], values=values)
+
+
+def test_a_delta_carries_at_most_deposit_k_per_step_of_its_range():
+    doc = SC.mission_document()
+    adm = Admission(load_mission({**doc, "deposit_k": 2.0}), "n01", ["r01", "r02"])
+    assert len(adm.check_deltas([_delta(1, 1, 3, [4.0, 2.0])], NOW)) == 1  # 3 steps, 3 deposits
+    for bad, why in [(_delta(1, 1, 2, [4.0, 2.0]), "total 6 is more than deposit_k=2 per step in "
+                                                   "its 2 steps 1-2"),
+                     (_delta(1, 5, 5, [4.0]), "4 at cell 13 is more than deposit_k=2 per step"),
+                     (_delta(1, 1, 10**8, [2.0]), "last_step 100000000 is beyond "
+                                                  "limits.max_step=10000000")]:
+        with pytest.raises(WireError, match=why) as got:
+            adm.check_deltas([bad], NOW)
+        assert got.value.code == Code.IMPLAUSIBLE
+
+
+def test_where_the_mission_states_its_clock_a_range_cannot_run_ahead_of_it():
+    doc = {**SC.mission_document(), "limits": {"step_min_s": 2.0,
+                                               "mission_start_unix_s": NOW - 100.0,
+                                               "step_slack": 10}}
+    adm = Admission(load_mission(doc), "n01", ["r01", "r02"])
+    assert adm.steps_allowed(NOW)[0] == 60  # 100 s at 2 s a step, plus 10
+    assert len(adm.check_deltas([_delta(1, 1, 60, [1.0])], NOW)) == 1
+    with pytest.raises(WireError, match="last_step 61 is beyond the 60 steps the mission clock"):
+        adm.check_deltas([_delta(1, 1, 61, [1.0])], NOW)
+    assert adm.steps_allowed(NOW - 1000.0)[0] == 10  # before the start: only the slack
+
+
+def test_one_robots_step_ranges_follow_its_seqs_whatever_order_they_come_in(state):
+    mission = load_mission(SC.mission_document())
+    adm = Admission(mission, "n01", ["r01", "r02"])
+
+    def offer(*deltas: WireDelta) -> list[str]:
+        checked = adm.check_deltas(list(deltas), NOW)
+        return state._out_of_order([(c, b"") for c in checked])
+
+    state._apply("r01", 5, (50, 59), _delta(5, 50, 59, [1.0]).to_delta(), b"d5")
+    assert offer(_delta(4, 40, 49, [1.0]), _delta(6, 60, 60, [1.0])) == []  # either side
+    assert offer(_delta(9, 100, 100, [1.0])) == []  # gaps are fine (steps lost in a crash)
+    assert "r01/5 covers steps 50-59, but r01/4 covers 45-50" in offer(_delta(4, 45, 50, [1.0]))[0]
+    assert "r01/6 covers steps 55-60" in offer(_delta(6, 55, 60, [1.0]))[0]
+    assert offer(_delta(1, 1, 10, [1.0]), _delta(2, 5, 20, [1.0]))  # within one exchange
+    assert offer(_delta(7, 70, 79, [1.0]), _delta(8, 75, 75, [1.0]))
