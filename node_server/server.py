@@ -5,7 +5,9 @@ stages, so that no broken or hostile peer can stall the exchange of the others:
    ``limits.max_message_bytes`` is answered ``oversized`` at once, unread; one that would
    overflow the bounded queue (``ingress_queue`` queries, ``ingress_queued_bytes`` bytes) is
    answered ``busy``, and so is a second exchange of a robot that has one in flight. A query
-   that waited longer than ``ingress_deadline_s`` is dropped unanswered: its caller gave up.
+   whose caller has given up is dropped unanswered, wherever it waits (ingress, admission,
+   the state's queue): after ``ingress_deadline_s``, or sooner after the exchange's own
+   ``timeout_s`` (the robot's budget, counted from the query's receipt).
 2. **Admission** (one thread, :mod:`node_server.admission`): the pure checks, cheapest first;
    a refused request is answered here and never reaches the state.
 3. **State** (the main thread): admitted exchanges, status, sync answers and peers' replicas,
@@ -25,6 +27,7 @@ from __future__ import annotations
 import collections
 import functools
 import logging
+import math
 import queue
 import threading
 import time
@@ -79,6 +82,14 @@ class Pending:
     query: zenoh.Query | None = None
     raw: bytes | None = None
     robot: str = ""
+    deadline_s: float = math.inf
+    """When (monotonic s) the caller gives up: ``arrived_s`` plus ``ingress_deadline_s``, or
+    plus the caller's own ``timeout_s`` once its head is read, if sooner."""
+
+    def caller_budget(self, timeout_s: float | None) -> None:
+        """The caller said how long it waits (``ExchangeHead.timeout_s``, from receipt)."""
+        if timeout_s is not None:
+            self.deadline_s = min(self.deadline_s, self.arrived_s + timeout_s)
 
 
 class OnceLog:
@@ -148,7 +159,9 @@ class Ingress:
             if not why:
                 if robot:
                     self._in_flight.add(robot)
-                self._push(Pending(kind, key, size, time.monotonic(), query=query, robot=robot))
+                now = time.monotonic()
+                self._push(Pending(kind, key, size, now, query=query, robot=robot,
+                                   deadline_s=now + self.limits.ingress_deadline_s))
                 return
             self.busy += 1
         self._answer_now(kind, query, Code.BUSY, why)
@@ -185,13 +198,21 @@ class Ingress:
                     return None
                 p = self._items.popleft()
                 self._bytes -= p.size
-                if p.query is not None and time.monotonic() - p.arrived_s > \
-                        self.limits.ingress_deadline_s:
-                    self.dropped += 1
-                    self._in_flight.discard(p.robot)
-                    p.query.drop()  # its caller has given up: no reply, no work
-                    continue
-                return p
+                if not self.expired(p):
+                    return p
+
+    def expired(self, p: Pending) -> bool:
+        """True if the caller of ``p`` has given up (``p.deadline_s`` passed): the query is then
+        dropped unanswered and counted, and nothing of it is done."""
+        if p.query is None or time.monotonic() <= p.deadline_s:
+            return False
+        with self._cond:
+            self.dropped += 1
+            self._in_flight.discard(p.robot)
+        log.info("node %s: dropped a %s on %s: its caller gave up %.2f s after sending it",
+                 self.node_id, p.kind, p.key, p.deadline_s - p.arrived_s)
+        p.query.drop()  # no reply, no work
+        return True
 
     def done(self, p: Pending) -> None:
         """The item is answered (or dropped): its robot may send its next exchange."""
@@ -284,7 +305,8 @@ class NodeServer:
                     self._maybe_record_map()
                     self._maybe_trim()
                     continue
-                self._serve(p, decided)
+                if not self.ingress.expired(p):  # waited behind a slow state: perhaps too long
+                    self._serve(p, decided)
                 self._maybe_record_map()
         finally:
             notify_stopping(f"node {me} stopping")
@@ -308,6 +330,10 @@ class NodeServer:
                 continue
             try:
                 decided = self._admit(p)
+                if isinstance(decided, AdmittedExchange):
+                    p.caller_budget(decided.request.timeout_s)
+                    if self.ingress.expired(p):
+                        continue
                 if isinstance(decided, Refusal):
                     self._refuse(p, decided)
                     continue

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from pheromone.maps import Delta
-from protocol.limits import DEFAULT_LIMITS, MAX_CELL, MAX_LIST, MAX_SEQ
+from protocol.limits import DEFAULT_LIMITS, MAX_CALLER_TIMEOUT_S, MAX_CELL, MAX_LIST, MAX_SEQ
 from protocol.versions import WireVersion
 
 MAX_MESSAGE_BYTES = DEFAULT_LIMITS.max_message_bytes
@@ -168,6 +168,10 @@ class ExchangeHead(Message):
     robot_id: Identifier
     exchange_id: Annotated[str, Field(min_length=1, max_length=128)]
     fix: Fix
+    timeout_s: Annotated[float, Field(gt=0, le=MAX_CALLER_TIMEOUT_S)] | None = None
+    """How long the robot waits for the reply, counted by the node from the query's receipt
+    (no clocks compared): a query still queued after that is dropped, never executed late.
+    Optional (a robot of an earlier version sends none: the node's ``ingress_deadline_s``)."""
 
 
 class ExchangeRequest(ExchangeHead):

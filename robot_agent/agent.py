@@ -26,6 +26,7 @@ from adapters.base import (
 )
 from pheromone.errors import InvalidGrid
 from protocol.config import MissionConfig
+from protocol.limits import MAX_CALLER_TIMEOUT_S
 from protocol.messages import (
     Code,
     ExchangeReply,
@@ -383,12 +384,15 @@ class Agent:
                     accuracy_m=max(0.0, fix.accuracy_m),
                     age_s=max(0.0, self.adapter.now_s() - fix.time_s)),
             have=self.ledger.have.to_wire(), deltas=self.ledger.outgoing(), targets=sent_targets)
-        payload = encode(req)
         t0 = time.monotonic()
         deadline = t0 + self.config.exchange_timeout_s
         backoff_s = 0.05
         while True:
-            raw = self.link.exchange(node_id, payload, max(0.1, deadline - time.monotonic()))
+            # The node learns how long this attempt waits (the rest of the exchange timeout):
+            # a query still queued there after that is dropped, not executed unseen.
+            timeout_s = min(max(0.1, deadline - time.monotonic()), MAX_CALLER_TIMEOUT_S)
+            payload = encode(req.model_copy(update={"timeout_s": round(timeout_s, 3)}))
+            raw = self.link.exchange(node_id, payload, timeout_s)
             reply: ExchangeReply | None = None
             outcome: Outcome
             reason = ""

@@ -53,13 +53,16 @@ def good_request(node: dict, seq: int = 7) -> dict[str, Any]:
             "fix": {"x_m": node["x_m"], "y_m": node["y_m"], "depth_m": 0.0, "accuracy_m": 0.5,
                     "age_s": 0.1},
             "have": {"r01": [[1, 1]]},
-            "deltas": [{"robot_id": "r01", "seq": seq, "cells": [CELL], "values": [1.0]}],
+            "timeout_s": 5.0,
+            "deltas": [{"robot_id": "r01", "seq": seq, "first_step": seq, "last_step": seq,
+                        "cells": [CELL], "values": [1.0]}],
             "targets": [{"target_id": "t1", "x_m": 50.0, "y_m": 50.0, "step": 3}]}
 
 
 PATHS = ["mission", "robot_id", "exchange_id", "kind", "fix", "fix.x_m", "fix.y_m", "fix.depth_m",
          "fix.accuracy_m", "fix.age_s", "have", "have.r01", "have.r01.0", "have.r01.0.1",
-         "deltas", "deltas.0", "deltas.0.robot_id", "deltas.0.seq", "deltas.0.cells",
+         "timeout_s", "deltas", "deltas.0", "deltas.0.robot_id", "deltas.0.seq",
+         "deltas.0.first_step", "deltas.0.last_step", "deltas.0.cells",
          "deltas.0.cells.0", "deltas.0.values", "deltas.0.values.0", "targets", "targets.0.x_m",
          "targets.0.y_m", "targets.0.step", "targets.0.target_id", "extra"]
 
@@ -116,7 +119,11 @@ HAND_MADE: list[tuple[str, str, bytes]] = [
     ("sync", "", b'{"kind": "sync", "mission": "t-fuzz", "node_id": "n02", "version": '
                  b'{"r01": [[1, 18446744073709551617]]}}'),
     ("replica", "n02", b'{"kind": "replica", "mission": "t-fuzz", "node_id": "n02", "deltas": '
-                       b'[{"robot_id": "r01", "seq": 99, "cells": [65], "values": [1e300]}]}'),
+                       b'[{"robot_id": "r01", "seq": 99, "first_step": 99, "last_step": 99, '
+                       b'"cells": [65], "values": [1e300]}]}'),
+    ("replica", "n02", b'{"kind": "replica", "mission": "t-fuzz", "node_id": "n02", "deltas": '
+                       b'[{"robot_id": "r01", "seq": 98, "first_step": 98, "last_step": 98, '
+                       b'"cells": [65, 66], "values": [1.0, 1.0]}]}'),
     ("replica", "n01", b"{"),
 ]
 
@@ -203,7 +210,8 @@ def any_case(draw: st.DrawFn, node: dict) -> tuple[str, str, bytes]:
                            "version": draw(st.one_of(wild_value(), st.just({"r01": [[1, 2**63]]}))),
                            "include_map": draw(wild_value(0)),
                            "deltas": draw(st.one_of(wild_value(), st.just(
-                               [{"robot_id": "r01", "seq": 5, "cells": [CELL], "values": [1e300]}])))}
+                               [{"robot_id": "r01", "seq": 5, "first_step": 5, "last_step": 5,
+                                 "cells": [CELL], "values": [1e300]}])))}
     for k in draw(st.lists(st.sampled_from(sorted(doc)), max_size=3)):
         doc.pop(k, None)
     raw = json.dumps(doc, allow_nan=True).encode()
