@@ -157,7 +157,7 @@ class NodeState:
                 near.update(held[max(0, i - 1):i + 1])
             for a, b in itertools.pairwise(sorted(near)):
                 if a not in new and b not in new:
-                    continue  # two held deltas (checked when they came), not neighbours maybe
+                    continue  # two held ones: checked when they came (and maybe not adjacent)
                 ra = new.get(a) or self.steps[(robot, a)]
                 rb = new.get(b) or self.steps[(robot, b)]
                 if ra[1] >= rb[0]:
