@@ -9,12 +9,12 @@ import random
 
 import pytest
 
-from node_server.admission import Admission, AdmittedExchange, Refusal
+from node_server.admission import Admission, AdmittedExchange, AdmittedReplica, Refusal
 from node_server.registry import TargetRegistry
 from node_server.state import NodeState
 from node_server.store import Store
 from protocol.config import ConfigError, load_mission
-from protocol.messages import Code, Sighting, StatusRequest, WireDelta, WireError
+from protocol.messages import Code, Replica, Sighting, StatusRequest, WireDelta, WireError
 from sim.mission_scenario import Scenario
 
 NOW = 1.8e9  # the node's clock (UNIX s) in the admission checks
@@ -167,3 +167,18 @@ def test_one_robots_step_ranges_follow_its_seqs_whatever_order_they_come_in(stat
     assert "r01/6 covers steps 55-60" in offer(_delta(6, 55, 60, [1.0]))[0]
     assert offer(_delta(1, 1, 10, [1.0]), _delta(2, 5, 20, [1.0]))  # within one exchange
     assert offer(_delta(7, 70, 79, [1.0]), _delta(8, 75, 75, [1.0]))
+
+
+def test_a_peers_replica_out_of_step_order_is_applied_and_logged(state, caplog):
+    """The peer admitted it (the robot raced two nodes): refusing it here would keep the two
+    nodes' maps apart for ever; the node says so at warning."""
+    mission = load_mission(SC.mission_document())
+    adm = Admission(mission, "n01", ["r01", "r02"])
+    state._apply("r01", 5, (50, 59), _delta(5, 50, 59, [1.0]).to_delta(), b"d5")
+    overlapping = _delta(6, 55, 60, [1.0])
+    replica = Replica(mission=SC.mission, node_id="n02", deltas=[overlapping])
+    with caplog.at_level("WARNING", logger="node_server"):
+        applied, _ = state.take_replica(AdmittedReplica("n02", replica,
+                                                        adm.check_deltas([overlapping], NOW)))
+    assert [d.seq for d in applied] == [6] and state.steps[("r01", 6)] == (55, 60)
+    assert "from node n02: delta r01/6 covers steps 55-60" in caplog.text
