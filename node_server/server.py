@@ -209,7 +209,7 @@ class Ingress:
         with self._cond:
             self.dropped += 1
             self._in_flight.discard(p.robot)
-        log.info("node %s: dropped a %s on %s: its caller gave up %.2f s after sending it",
+        log.info("node %s: dropped a %s on %s: its caller gave up %.2f s after it arrived",
                  self.node_id, p.kind, p.key, p.deadline_s - p.arrived_s)
         p.query.drop()  # no reply, no work
         return True
