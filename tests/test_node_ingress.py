@@ -31,7 +31,7 @@ def test_a_robots_newer_exchange_replaces_its_older_one_queued_during_a_stall(ma
     swarm.wait_alive("node", ["n01"], timeout_s=20, procs=fleet.procs)
     n = json.loads(fleet.mission_file.read_text())["nodes"][0]
     key = keys.exchange(SCENARIO.mission, "n01", "r01")
-    d1 = WireDelta(robot_id="r01", seq=1, cells=[CELL], values=[1.0])
+    d1 = WireDelta(robot_id="r01", seq=1, first_step=1, last_step=1, cells=[CELL], values=[1.0])
 
     def request(exchange_id: str) -> bytes:
         return encode(ExchangeRequest(mission=SCENARIO.mission, robot_id="r01",
