@@ -58,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
         recorder.record(topic("node", config.node_id, "mission"), MissionRecord(
             process="node", process_id=config.node_id, mission=mission.mission,
             mission_config=doc, started_unix_s=time.time()))
-        with open_session(conf, f"node {config.node_id}") as session:
+        # Every robot of the fleet and every peer may vanish from this router at once.
+        with open_session(conf, f"node {config.node_id}",
+                          links=len(config.fleet) + len(config.connect)) as session:
             NodeServer(config, state, session, recorder).run(stop)
     except ConfigError as exc:
         print(f"node-server: {exc}", file=sys.stderr)

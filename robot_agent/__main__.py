@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         recorder.record(topic("robot", config.robot_id, "mission"), MissionRecord(
             process="robot", process_id=config.robot_id, mission=mission.mission,
             mission_config=doc, started_unix_s=time.time()))
-        with node_session(conf, f"robot {config.robot_id}") as session, \
+        with node_session(conf, f"robot {config.robot_id}", links=len(config.connect)) as session, \
                 control_session(config.sim_control, f"robot {config.robot_id}") as control:
             link = Link(session, mission.mission, config.robot_id, control=control)
             try:

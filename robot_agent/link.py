@@ -37,9 +37,12 @@ ROUTE_WAIT_S = 3.0
 """How long an exchange waits for a route to its node: a link that has just come up needs
 the client's reconnection (Zenoh's retry period, at most 1 s) and the node's token."""
 PROBE_S = 0.3
-"""Timeout of one status probe. The node's token alone is not a route: a client still holds
-its last router (until the lease, 1 s in a netns mission) and sees the node's token through
-it, over a link already gone; a status reply is."""
+"""Timeout of the first status probe, doubled at each unanswered one. The node's token alone
+is not a route: a client still holds its last router (until the lease, 1 s in a netns
+mission) and sees the node's token through it, over a link already gone; a status reply is.
+A probe into a dead link ends when the lease closes it. Doubling, because a loaded node
+answers late: at load average 100 on two cores a fixed 0.3 s went unanswered through whole
+3 s route waits at live nodes (measured, README "Links as at sea")."""
 
 
 class Link:
@@ -85,8 +88,9 @@ class Link:
 
     def wait_route(self, node_id: str, timeout_s: float) -> bool:
         """True once a route to ``node_id`` exists: its token is seen and it answers a status
-        probe (``PROBE_S``); False after ``timeout_s``."""
+        probe (``PROBE_S``, doubling); False after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
+        probe_s = PROBE_S
         probe = encode(StatusRequest(mission=self.mission))
         while True:
             with self._cond:
@@ -96,10 +100,12 @@ class Link:
                         return False
                     self._cond.wait(left)
             # A plain get: an unanswered probe is expected here, not a fault to log.
+            timeout = max(0.05, min(probe_s, deadline - time.monotonic()))
             for reply in self.session.get(keys.status(self.mission, node_id), payload=probe,
-                                          timeout=PROBE_S):
+                                          timeout=timeout):
                 if reply.ok is not None:
                     return True
+            probe_s *= 2
             if time.monotonic() >= deadline:
                 return False
 
@@ -143,11 +149,13 @@ class Link:
 
 
 @contextlib.contextmanager
-def node_session(conf: zenoh.Config, who: str) -> Iterator[zenoh.Session]:
-    """The session to the nodes' routers. Closing it while the link is down (the client
-    reconnecting) times out in zenoh 1.10 (10 s, then an error): that is logged, not
-    raised, since everything the agent must keep is on disk by then (ledger, recording)."""
-    session = open_session(conf, who)
+def node_session(conf: zenoh.Config, who: str, links: int = 1) -> Iterator[zenoh.Session]:
+    """The session to the nodes' routers (``links``: how many nodes it may reach, each link
+    one that can die silently, ``runtime.settings.link_threads``). Closing it while the link
+    is down (the client reconnecting) times out in zenoh 1.10 (10 s, then an error): that is
+    logged, not raised, since everything the agent must keep is on disk by then (ledger,
+    recording)."""
+    session = open_session(conf, who, links=links)
     try:
         yield session
     finally:

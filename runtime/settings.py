@@ -5,6 +5,7 @@ flags, as pydantic-settings orders its sources); and the Zenoh session config th
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -98,7 +99,38 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
     return conf
 
 
-def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
+"""Zenoh's own runtime settings (RON), read once, when the process's first session opens."""
+TCP_LINGER_S = 10
+"""SO_LINGER of every Zenoh TCP link (zenoh 1.10, a compile-time constant of the wheel)."""
+
+
+def link_threads(links: int) -> str:
+    """Zenoh's runtime settings with one RX worker thread per link that may die silently at
+    once, plus two.
+
+    Why: Zenoh closes a TCP link with SO_LINGER ``TCP_LINGER_S``, and closing one whose peer
+    vanished without a FIN (a robot out of radio range, a node cut off) blocks the RX worker
+    thread that closes it until the linger ends, the FIN never being acknowledged. Zenoh's
+    default is two RX threads: two such closes at once and the whole session stalls for up
+    to 10 s, no declarations, no queries, on every link of a node's router (measured, README
+    "Links as at sea"; eclipse-zenoh/zenoh#1101 and #2718). A thread costs about 13 kB resident."""
+    return f"(rx: (worker_threads: {max(2, links + 2)}))"
+
+
+def open_session(conf: zenoh.Config, what: str, *, links: int = 0) -> zenoh.Session:
     """Open a Zenoh session; Zenoh's generic failure becomes a sentence naming the likely
-    cause (``runtime.security.open_session_or_explain``)."""
-    return open_session_or_explain(conf, what)
+    cause (``runtime.security.open_session_or_explain``).
+
+    ``links``: how many of its links may die silently at once (:func:`link_threads`). Zenoh
+    reads its runtime settings once, when the process's first session opens, so that one
+    decides; an operator's ``ZENOH_RUNTIME`` wins. The variable is set only while opening,
+    so that child processes choose their own."""
+    ours = ZENOH_RUNTIME_ENV not in os.environ
+    if ours:
+        os.environ[ZENOH_RUNTIME_ENV] = link_threads(links)
+    try:
+        return open_session_or_explain(conf, what)
+    finally:
+        if ours:
+            del os.environ[ZENOH_RUNTIME_ENV]
