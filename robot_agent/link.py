@@ -122,8 +122,9 @@ class Link:
         finalizes every query pending on a connection when that connection closes, the event
         that also takes the node's token away (measured, tests/test_agent_dead_link.py). A
         node killed closes it at once; a link taken down or a node frozen (SIGSTOP) closes it
-        only at the lease (1 s in a netns mission, Zenoh's 10 s default otherwise): until
-        then the node's token stays too, so nothing here could tell it sooner."""
+        only at the lease the node announces (1 s in a netns mission, otherwise
+        ``runtime.settings.LEASE_MS``, 2 s): until then the node's token stays too, so nothing
+        here could tell it sooner."""
         if not self.wait_route(node_id, self.route_wait_s):
             log.info("%s: no route to node %s in %.1f s: no exchange", self.robot_id, node_id,
                      self.route_wait_s)

@@ -74,6 +74,20 @@ def _is_path(annotation: Any) -> bool:
     return annotation is Path or "Path" in str(annotation)
 
 
+LEASE_MS = 2000
+"""The Zenoh lease every process announces (keep-alive 4 per lease): a peer that hears
+nothing from it for that long drops the link. A peer expires a link by the lease the *other*
+side announced (measured: a client of a frozen router announcing 10 s noticed after 8.7 s,
+of one announcing 1 s after 0.87 s), so a node's lease is how soon its robots leave it when
+it freezes (SIGSTOP, a hung host) for another node's router: within their 3 s exchange
+timeout, which Zenoh's default would outlast."""
+ZENOH_DEFAULT_LEASE_MS = 10000
+OPEN_TIMEOUT_MS = 1000
+"""How long a client's handshake with one router may take (measured: after a frozen first
+router's lease, the client reached the second one 10.05 s later with Zenoh's default, 1.1 s
+with this)."""
+
+
 def zenoh_config(mode: str, listen: list[str], connect: list[str],
                  base_file: Path | None = None) -> zenoh.Config:
     """A Zenoh config with multicast and gossip scouting off and explicit endpoints (DESIGN.md,
@@ -81,11 +95,14 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
 
     Links retry quickly (every 0.1 s rising to 1 s), so that a restarted node or a healed
     partition reconnects within a second; a client does not exit when its router is away.
+    Every link announces ``LEASE_MS`` unless the base file sets a lease of its own.
     """
     try:
         conf = zenoh.Config.from_file(str(base_file)) if base_file else zenoh.Config()
     except zenoh.ZError as exc:
         raise ConfigError(f"{base_file}: not a valid Zenoh config: {exc}") from None
+    if conf.get_json("transport/link/tx/lease") == str(ZENOH_DEFAULT_LEASE_MS):
+        conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
@@ -94,6 +111,9 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
     conf.insert_json5("connect/retry", json.dumps(
         {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
     if mode == "client":
+        # A client reopens its routers one at a time, in order: a frozen one (its kernel
+        # still accepts) would hold the next for Zenoh's 10 s handshake timeout.
+        conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
         conf.insert_json5("connect/timeout_ms", "30000")
         conf.insert_json5("connect/exit_on_failure", "false")
     return conf

@@ -5,9 +5,10 @@ them exactly once. Real node servers; the robot's Link and Agent in this process
 Which failure can be seen: a node killed (SIGKILL) closes its sockets, so the robot's router
 connection ends at once and Zenoh finalizes every query pending on it (the same event takes
 the node's liveliness token away). A node merely stopped (SIGSTOP) keeps its connection open:
-nothing tells it from a slow node until the Zenoh lease expires (10 s by default, 1 s in a
-netns mission), so the test freezes the node first (the query surely in flight, unanswered)
-and then kills it."""
+nothing tells it from a slow node until the lease it announced expires (2 s,
+runtime.settings.LEASE_MS; 1 s in a netns mission), so the first test freezes the node (the
+query surely in flight, unanswered) and then kills it; the second shows the robot leaving a
+frozen node's router for another one's."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from protocol.config import load_document, load_mission
 from protocol.records import MissionRecord, topic
 from robot_agent.config import AgentConfig, SimSettings
 from robot_agent.link import Link
+from runtime.recording import Recorder
 from runtime.settings import open_session, zenoh_config
 from sim.mission_scenario import Scenario
 
@@ -52,10 +54,7 @@ def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
                          connect=fleet.endpoints[:2], state_dir=tmp_path / "r01",
                          record=tmp_path / "r01.mcap",
                          sim=SimSettings(start_x_m=x, start_y_m=y), exchange_timeout_s=TIMEOUT_S)
-    recorder = config.open_recorder(mission.mission)
-    recorder.record(topic("robot", "r01", "mission"), MissionRecord(
-        process="robot", process_id="r01", mission=mission.mission,
-        mission_config=load_document(fleet.mission_file), started_unix_s=time.time()))
+    recorder = _recorder(config, fleet, mission)
     killer: list[threading.Timer] = []
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
         link = Link(session, mission.mission, "r01")
@@ -95,3 +94,53 @@ def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
     assert applied(status) == {("r01", 1)} == log.acked()
     assert_exactly_once({"n02": status}, mission.grid, log, must_hold=log.acked())
     assert status.map_total == 3.0  # every deposit once
+
+
+
+def _recorder(config: AgentConfig, fleet, mission) -> Recorder:
+    """The robot's recorder, opened as the agent's main does (its MissionRecord first)."""
+    recorder = config.open_recorder(mission.mission)
+    recorder.record(topic("robot", "r01", "mission"), MissionRecord(
+        process="robot", process_id="r01", mission=mission.mission,
+        mission_config=load_document(fleet.mission_file), started_unix_s=time.time()))
+    return recorder
+
+
+def test_a_robot_notices_a_frozen_node_within_its_exchange_bounds_and_goes_to_another(
+        make_fleet, tmp_path):
+    """The robot's client holds n01's router when n01 freezes (SIGSTOP: its sockets stay
+    open, nothing says it is gone). By the end of the exchange it then tries with n01 (no
+    route within ``route_wait_s``), the robot knows n01 gone: n01's lease
+    (runtime.settings.LEASE_MS) is shorter; with Zenoh's default 10 s it would still hold
+    the frozen router. The next exchange, with n02, gets there (the client reopens on n02's
+    router past the frozen one) and delivers the delta n01 never got, once."""
+    fleet = make_fleet(SCENARIO)
+    for node_id in ("n01", "n02"):
+        fleet.start_node(node_id)
+    swarm = fleet.client(fleet.endpoints[1:2])  # the test's own view, through n02
+    swarm.wait_alive("node", ["n01", "n02"], timeout_s=20, procs=fleet.procs)
+    mission = load_mission(load_document(fleet.mission_file))
+    n01, n02 = json.loads(fleet.mission_file.read_text())["nodes"][:2]
+    x, y = SCENARIO.start_xy_m()
+    config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file,
+                         connect=fleet.endpoints[:2], state_dir=tmp_path / "r01",
+                         record=tmp_path / "r01.mcap", sim=SimSettings(start_x_m=x, start_y_m=y),
+                         exchange_attempts=1)
+    recorder = _recorder(config, fleet, mission)
+    with open_session(zenoh_config("client", [], config.connect), "test") as session:
+        link = Link(session, mission.mission, "r01")
+        assert link.wait_route("n02", 20.0), "no route to n02 before the freeze"
+        assert [str(k.dst) for k in session.info.links()] == [config.connect[0]]  # n01's
+        agent = agent_with_one_delta(config, mission, link, recorder, x, y)
+        fleet.procs.signal("n01", signal.SIGSTOP)
+        try:
+            assert agent.exchange("n01", _fix(n01["x_m"], n01["y_m"])) == "timeout"
+            assert link.last_seen["n01"] < float("inf"), "n01's token still held"
+            assert list(agent.ledger.pending) == [1]
+            assert agent.exchange("n02", _fix(n02["x_m"], n02["y_m"])) == "ok"
+        finally:
+            fleet.procs.signal("n01", signal.SIGCONT)
+        assert agent.ledger.pending == {}
+        link.close()
+    recorder.close()
+    assert applied(swarm.status("n02", include_map=True)) == {("r01", 1)}
