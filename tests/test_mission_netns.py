@@ -67,6 +67,24 @@ def test_a_robot_linked_only_at_the_node_delivers_every_delta_exactly_once(tmp_p
     assert not netns.namespaces(runner.fleet.prefix)  # type: ignore[attr-defined]
 
 
+REALTIME = GATE.model_copy(update={"mission": "t-ns-rt", "robots": 1, "steps": 40,
+                                   "clock": "realtime", "time_scale": 20.0})
+"""The gate-only link under the realtime clock: the vehicle drives in (scaled) wall time, so
+its link comes up while it closes in on the node, not at a tick the runner waits for."""
+
+
+def test_under_the_realtime_clock_a_robot_linked_only_at_the_node_delivers_exactly_once(
+        tmp_path):
+    runner = MissionRunner(REALTIME, tmp_path / "m")
+    s = runner.run()
+    assert s["steps"] >= REALTIME.steps and s["converged"], format_summary(s)
+    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    assert s["exchanges_ok"] >= 2 and s["errors"] == 0 and s["refusals"] == 0, format_summary(s)
+    log = RobotExchanges.read(runner.fleet.recordings())
+    assert_exactly_once(runner.final_status, _grid(REALTIME), log, must_hold=log.acked())
+    assert _same_maps(runner.final_status)
+
+
 PART = Scenario(mission="t-ns-part", width_cells=16, height_cells=16, nodes=4, robots=2,
                 steps=120, law="local", t_back=6.0, targets=0, record_decisions=False,
                 exchange_timeout_s=1.0, network="netns")
