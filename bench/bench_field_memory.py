@@ -8,8 +8,12 @@ would to systemd, and samples their /proc while the mission runs. Prints per kin
   - resident memory without Zenoh's shared-memory pools, ``RssAnon + RssFile`` of
     /proc/PID/status, at READY (read the moment READY=1 arrives) and the most through the mission;
   - start to READY: from the process's start (/proc/PID/stat) to its READY=1;
+  - the split of that resident memory into RssAnon (private: heaps, stacks) and RssFile
+    (mapped files: libraries, shared between the processes);
   - with ``--pss``: the most summed PSS (/proc/PID/smaps_rollup) of the runner and all its
-    processes at one moment.
+    processes at one moment, and at that moment its split by kind of process (the runner,
+    agents, nodes, any other such as a station) and the share of shared memory (Pss_Shmem:
+    Zenoh's pools, counted here though not in the resident memory above).
 
     .venv/bin/python bench/bench_field_memory.py                      # default mission
     .venv/bin/python bench/bench_field_memory.py --pss -- --paper-scale # check `free -g` first
@@ -30,11 +34,24 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 KINDS = ("robot-agent", "node-server")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass(frozen=True)
+class Rss:
+    """Resident memory of one process from /proc/PID/status, MB."""
+
+    anon_mb: float
+    file_mb: float
+
+    @property
+    def mb(self) -> float:
+        """The target metric: RssAnon + RssFile (not RssShmem: Zenoh's shared-memory pools)."""
+        return self.anon_mb + self.file_mb
 
 
 @dataclass
@@ -42,30 +59,34 @@ class Proc:
     kind: str
     started_s: float  # CLOCK_BOOTTIME seconds
     ready_after_s: float | None = None
-    rss_ready_mb: float | None = None
-    rss_max_mb: float = 0.0
-    samples: list[float] = field(default_factory=list)
+    ready: Rss | None = None
+    peak: Rss = Rss(0.0, 0.0)
+    """The sample with the most RssAnon + RssFile through the mission."""
 
 
-def status_rss_mb(pid: int) -> float | None:
-    """RssAnon + RssFile (not RssShmem: Zenoh's shared-memory pools), MB; None once gone."""
+def status_rss(pid: int) -> Rss | None:
+    """RssAnon and RssFile of ``pid``; None once it is gone."""
     try:
         text = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return None
     kb = {k: int(v.split()[0]) for k, v in (ln.split(":", 1) for ln in text.splitlines())
           if k in ("RssAnon", "RssFile")}
-    return (kb.get("RssAnon", 0) + kb.get("RssFile", 0)) / 1024
+    return Rss(kb.get("RssAnon", 0) / 1024, kb.get("RssFile", 0) / 1024)
 
 
-def pss_mb(pid: int) -> float:
+def pss_mb(pid: int) -> tuple[float, float]:
+    """(Pss, Pss_Shmem) of ``pid``, MB; zeros once it is gone."""
+    pss = shmem = 0.0
     try:
         for ln in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
             if ln.startswith("Pss:"):
-                return int(ln.split()[1]) / 1024
+                pss = int(ln.split()[1]) / 1024
+            elif ln.startswith("Pss_Shmem:"):
+                shmem = int(ln.split()[1]) / 1024
     except OSError:
         pass
-    return 0.0
+    return pss, shmem
 
 
 def started_s(pid: int) -> float | None:
@@ -118,12 +139,12 @@ def listen_ready(sock: socket.socket, procs: dict[int, Proc], lock: threading.Lo
             continue
         pid = next((struct.unpack("iII", p[:12])[0] for lv, ty, p in anc
                     if lv == socket.SOL_SOCKET and ty == socket.SCM_CREDENTIALS), -1)
-        kind, start, rss = kind_of(pid), started_s(pid), status_rss_mb(pid)
+        kind, start, rss = kind_of(pid), started_s(pid), status_rss(pid)
         if kind is None or start is None or rss is None:
             continue
         with lock:
             p = procs.setdefault(pid, Proc(kind, start))
-            p.ready_after_s, p.rss_ready_mb = now - start, rss
+            p.ready_after_s, p.ready = now - start, rss
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,22 +167,29 @@ def main(argv: list[str] | None = None) -> int:
     runner = subprocess.Popen([exe, "mission", "--out", str(tmp / "out"), *args.mission_args],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                               start_new_session=True)
-    pss_peak = 0.0
+    pss_peak: dict[str, list[tuple[float, float]]] = {}
+    """At the moment of the most summed PSS: per kind of process, (Pss, Pss_Shmem) of each."""
     t0 = time.monotonic()
     try:
         while runner.poll() is None:
             pids = descendants(runner.pid)
             if args.pss:
-                pss_peak = max(pss_peak, sum(pss_mb(p) for p in pids))
+                moment: dict[str, list[tuple[float, float]]] = {}
+                for pid in pids:
+                    who = "runner" if pid == runner.pid else kind_of(pid) or "other"
+                    moment.setdefault(who, []).append(pss_mb(pid))
+                if _total(moment) > _total(pss_peak):
+                    pss_peak = moment
             for pid in pids:
                 kind = kind_of(pid)
-                rss = status_rss_mb(pid) if kind else None
+                rss = status_rss(pid) if kind else None
                 if kind is None or rss is None:
                     continue
                 with lock:
                     start = started_s(pid)
                     p = procs.setdefault(pid, Proc(kind, start or 0.0))
-                    p.rss_max_mb = max(p.rss_max_mb, rss)
+                    if rss.mb > p.peak.mb:
+                        p.peak = rss
             time.sleep(args.interval_s)
     finally:
         if runner.poll() is None:
@@ -179,34 +207,57 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 1
     out: dict = {"mission_args": args.mission_args, "wall_s": wall_s, "kinds": {}}
+    med = statistics.median
     for kind in KINDS:
-        ps = [p for p in procs.values() if p.kind == kind and p.rss_ready_mb is not None]
+        ps = [p for p in procs.values() if p.kind == kind and p.ready is not None]
         if not ps:
             continue
-        ready = [p.rss_ready_mb for p in ps if p.rss_ready_mb is not None]
+        ready = [p.ready for p in ps if p.ready is not None]
         after = [p.ready_after_s for p in ps if p.ready_after_s is not None]
-        through = [max(p.rss_max_mb, p.rss_ready_mb or 0.0) for p in ps]
+        through = [max((p.peak, p.ready or p.peak), key=lambda r: r.mb) for p in ps]
         out["kinds"][kind] = {
             "processes": len(ps),
-            "rss_ready_mb_median": statistics.median(ready), "rss_ready_mb_max": max(ready),
-            "rss_mission_mb_median": statistics.median(through), "rss_mission_mb_max": max(through),
-            "ready_s_median": statistics.median(after), "ready_s_max": max(after),
+            "rss_ready_mb_median": med(r.mb for r in ready),
+            "rss_ready_mb_max": max(r.mb for r in ready),
+            "anon_ready_mb_median": med(r.anon_mb for r in ready),
+            "file_ready_mb_median": med(r.file_mb for r in ready),
+            "rss_mission_mb_median": med(r.mb for r in through),
+            "rss_mission_mb_max": max(r.mb for r in through),
+            "anon_mission_mb_median": med(r.anon_mb for r in through),
+            "file_mission_mb_median": med(r.file_mb for r in through),
+            "ready_s_median": med(after), "ready_s_max": max(after),
         }
     if args.pss:
-        out["pss_peak_mb"] = pss_peak
+        out["pss_peak_mb"] = _total(pss_peak)
+        out["pss_peak_by_kind"] = {
+            who: {"processes": len(v), "pss_mb": sum(p for p, _ in v),
+                  "pss_shmem_mb": sum(s for _, s in v), "pss_mb_median": med(p for p, _ in v),
+                  "pss_mb_max": max(p for p, _ in v)}
+            for who, v in sorted(pss_peak.items())}
     if args.json:
         print(json.dumps(out, indent=1))
         return 0
     print(f"swarm-sim mission {' '.join(args.mission_args)}: {wall_s:.1f} s")
-    print("RssAnon+RssFile, MB (median / max over processes); start to READY, s (median / max)")
+    print("RssAnon+RssFile, MB (median / max over processes; anon + file of the median); "
+          "start to READY, s (median / max)")
     for kind, k in out["kinds"].items():
         print(f"  {kind:12} x{k['processes']:<3} at READY {k['rss_ready_mb_median']:6.1f} / "
-              f"{k['rss_ready_mb_max']:6.1f}   through the mission {k['rss_mission_mb_median']:6.1f}"
-              f" / {k['rss_mission_mb_max']:6.1f}   READY after {k['ready_s_median']:.2f} / "
-              f"{k['ready_s_max']:.2f}")
+              f"{k['rss_ready_mb_max']:6.1f} ({k['anon_ready_mb_median']:.1f} + "
+              f"{k['file_ready_mb_median']:.1f})   through the mission "
+              f"{k['rss_mission_mb_median']:6.1f} / {k['rss_mission_mb_max']:6.1f} "
+              f"({k['anon_mission_mb_median']:.1f} + {k['file_mission_mb_median']:.1f})   "
+              f"READY after {k['ready_s_median']:.2f} / {k['ready_s_max']:.2f}")
     if args.pss:
-        print(f"  summed PSS of the mission, peak: {pss_peak / 1024:.2f} GB")
+        print(f"  summed PSS of the mission, peak: {out['pss_peak_mb'] / 1024:.2f} GB; at that "
+              f"moment, MB (sum, of it shared memory; median / max per process):")
+        for who, k in out["pss_peak_by_kind"].items():
+            print(f"    {who:12} x{k['processes']:<3} {k['pss_mb']:7.0f} ({k['pss_shmem_mb']:.0f})"
+                  f"   {k['pss_mb_median']:6.1f} / {k['pss_mb_max']:6.1f}")
     return 0
+
+
+def _total(moment: dict[str, list[tuple[float, float]]]) -> float:
+    return sum(p for v in moment.values() for p, _ in v)
 
 
 if __name__ == "__main__":

@@ -80,6 +80,11 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
 
     Links retry quickly (every 0.1 s rising to 1 s), so that a restarted node or a healed
     partition reconnects within a second; a client does not exit when its router is away.
+
+    Shared memory is off: in the field every process talks to the others across a radio or a
+    cable, never through memory, and on one machine (a simulated mission) each process's
+    16 MiB pool, the peers' pools it maps and a 2 MiB watchdog channel per peer pool cost about
+    40 MB per process (bench/bench_field_memory.py --pss) for messages of a few kB.
     """
     try:
         conf = zenoh.Config.from_file(str(base_file)) if base_file else zenoh.Config()
@@ -88,6 +93,7 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("connect/retry", json.dumps(

@@ -80,3 +80,42 @@ def test_both_units_deny_writable_executable_memory(unit):
     service = lines[lines.index("[Service]"):]
     assert "MemoryDenyWriteExecute=yes" in service
     assert not [ln for ln in lines if "NUMBA" in ln]  # no compile cache any more
+
+
+# A router and a client from runtime.settings.zenoh_config in one process; a 100 kB put (over
+# Zenoh's 3 kB shared-memory threshold) from the client to the router's subscriber; then the
+# Zenoh pools mapped into the process. CONTROL re-enables shared memory on top.
+SHM_PROBE = textwrap.dedent("""
+    import json, sys, threading, zenoh
+    from runtime.settings import zenoh_config
+    from sim.mission_procs import endpoint, free_port
+    ep, got = endpoint(free_port()), threading.Event()
+    def conf(mode, listen, connect):
+        c = zenoh_config(mode, listen, connect)
+        if sys.argv[1] == "control":
+            c.insert_json5("transport/shared_memory/enabled", "true")
+        return c
+    with zenoh.open(conf("router", [ep], [])) as router, \\
+            zenoh.open(conf("client", [], [ep])) as client:
+        sub = router.declare_subscriber("t/big", lambda s: got.set())
+        for _ in range(100):
+            client.put("t/big", b"x" * 100_000)
+            if got.wait(0.1):
+                break
+        pools = {ln.split()[-1] for ln in open("/proc/self/maps") if "/dev/shm/" in ln}
+    print(json.dumps({"delivered": got.is_set(), "pools": sorted(pools)}))
+""")
+
+
+@pytest.mark.parametrize("which", ["ours", "control"])
+def test_field_sessions_map_no_zenoh_shared_memory(which):
+    """Every process's pool (16 MiB), the peers' pools it maps and a watchdog channel per
+    pool cost about 40 MB per process on one machine, for nothing in the field."""
+    out = subprocess.run([sys.executable, "-c", SHM_PROBE, which], capture_output=True,
+                         text=True, timeout=60, check=True, cwd=ROOT).stdout
+    probe = json.loads(out)
+    assert probe["delivered"]
+    if which == "ours":
+        assert probe["pools"] == []
+    else:  # the probe sees pools when shared memory is on
+        assert probe["pools"] and all(p.endswith(".zenoh") for p in probe["pools"])
