@@ -8,21 +8,20 @@ well-known messages by the JSON Schema conventions of its own ``schemas/jsonsche
 a timestamp or duration is ``{"sec", "nsec"}``, bytes are base64 strings, an enum is its
 integer value. :func:`json_schema` applies exactly these conventions to the SDK's descriptors,
 so the field names and types are the SDK's, never a copy that could drift.
+
+The SDK (a 54 MB native library, about 12 MB resident with protobuf) is imported at the first
+schema asked for, not with this module: a field process that records no ``foxglove.*`` message
+(an agent of a mission without a geographic frame) never loads it (issue 10, a lean process).
 """
 
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import foxglove.messages
-from google.protobuf import descriptor_pb2
+if TYPE_CHECKING:
+    from google.protobuf import descriptor_pb2
 
-_F = descriptor_pb2.FieldDescriptorProto
-_INTEGER_TYPES = {
-    _F.TYPE_INT32, _F.TYPE_INT64, _F.TYPE_UINT32, _F.TYPE_UINT64, _F.TYPE_SINT32,
-    _F.TYPE_SINT64, _F.TYPE_FIXED32, _F.TYPE_FIXED64, _F.TYPE_SFIXED32, _F.TYPE_SFIXED64,
-}
 _TIME = {
     "type": "object",
     "title": "time",
@@ -49,6 +48,9 @@ class SchemaNotShipped(LookupError):
 def json_schema(name: str) -> dict[str, Any]:
     """The JSON Schema of the well-known message ``name`` (``"foxglove.Grid"`` or ``"Grid"``),
     derived from the descriptor foxglove-sdk ships for it."""
+    import foxglove.messages
+    from google.protobuf import descriptor_pb2
+
     short = name.removeprefix("foxglove.")
     message = getattr(foxglove.messages, short, None)
     if message is None or not hasattr(message, "get_schema"):
@@ -83,12 +85,13 @@ def _message(full: str, messages: dict, enums: dict) -> dict[str, Any]:
     for field in messages[full].field:
         one = _field(field, messages, enums)
         properties[field.name] = (
-            {"type": "array", "items": one} if field.label == _F.LABEL_REPEATED else one
+            {"type": "array", "items": one} if field.label == field.LABEL_REPEATED else one
         )
     return {"type": "object", "properties": properties}
 
 
 def _field(field: descriptor_pb2.FieldDescriptorProto, messages: dict, enums: dict) -> dict[str, Any]:
+    _F = type(field)  # FieldDescriptorProto, whose class holds the enum values
     t = field.type
     if t == _F.TYPE_MESSAGE:
         name = field.type_name.lstrip(".")
@@ -99,7 +102,9 @@ def _field(field: descriptor_pb2.FieldDescriptorProto, messages: dict, enums: di
                 "oneOf": [{"title": v.name, "const": v.number} for v in enums[name].value]}
     if t in (_F.TYPE_DOUBLE, _F.TYPE_FLOAT):
         return {"type": "number"}
-    if t in _INTEGER_TYPES:
+    if t in (_F.TYPE_INT32, _F.TYPE_INT64, _F.TYPE_UINT32, _F.TYPE_UINT64, _F.TYPE_SINT32,
+             _F.TYPE_SINT64, _F.TYPE_FIXED32, _F.TYPE_FIXED64, _F.TYPE_SFIXED32,
+             _F.TYPE_SFIXED64):
         return {"type": "integer"}
     if t == _F.TYPE_BOOL:
         return {"type": "boolean"}

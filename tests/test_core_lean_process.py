@@ -47,8 +47,8 @@ def test_agent_and_node_import_neither_numba_nor_what_their_mission_may_not_need
     loaded = set(json.loads(out.replace("'", '"')))
     assert {"robot_agent", "node_server", "numpy", "zenoh"} <= loaded  # the probe saw them
     # numba + LLVM (~65 MB), PROJ (only with a geographic origin), pymavlink (only for the
-    # MAVLink adapter).
-    assert not loaded & {"numba", "llvmlite", "pyproj", "pymavlink"}
+    # MAVLink adapter), foxglove-sdk and protobuf (~12 MB, only for a foxglove.* record).
+    assert not loaded & {"numba", "llvmlite", "pyproj", "pymavlink", "foxglove", "google"}
 
 
 def test_a_mission_runs_under_memory_deny_write_execute(tmp_path):
