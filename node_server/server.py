@@ -5,7 +5,7 @@ stages, so that no broken or hostile peer can stall the exchange of the others:
    ``limits.max_message_bytes`` is answered ``oversized`` at once, unread; one that would
    overflow the bounded queue (``ingress_queue`` queries, ``ingress_queued_bytes`` bytes) is
    answered ``busy``, and so is a second exchange of a robot whose first is being served (a
-   newer exchange replaces the robot's older one still queued). A query whose caller has given
+   newer exchange replaces the robot's older one not yet served). A query whose caller has given
    up is dropped unanswered, wherever it waits (ingress, admission, the state's queue): after
    ``ingress_deadline_s``, or sooner after the exchange's own ``timeout_s`` (the robot's
    budget, counted from the query's receipt).
@@ -71,7 +71,7 @@ log = logging.getLogger("node_server")
 TRIM_AFTER_BYTES = 16 * 1024 * 1024
 
 
-@dataclass
+@dataclass(eq=False)  # identity: the ingress finds and removes one query among many
 class Pending:
     """A query (or a peer's sample) waiting at the ingress."""
 
@@ -86,6 +86,10 @@ class Pending:
     deadline_s: float = math.inf
     """When (monotonic s) the caller gives up: ``arrived_s`` plus ``ingress_deadline_s``, or
     plus the caller's own ``timeout_s`` once its head is read, if sooner."""
+    superseded: bool = False
+    """A newer exchange of the same robot arrived: this one's caller gave up on it."""
+    serving: bool = False
+    """The state stage has begun serving it (a newer exchange of its robot is ``busy``)."""
 
     def caller_budget(self, timeout_s: float | None) -> None:
         """The caller said how long it waits (``ExchangeHead.timeout_s``, from receipt)."""
@@ -136,10 +140,8 @@ class Ingress:
         self.node_id, self.mission = node_id, mission
         self._items: collections.deque[Pending] = collections.deque()
         self._bytes = 0
-        self._in_flight: set[str] = set()
-        """Robots with an exchange queued or being served: one at a time each."""
-        self._queued: dict[str, Pending] = {}
-        """The exchange of each robot still waiting in ``_items`` (not yet taken)."""
+        self._current: dict[str, Pending] = {}
+        """Each robot's exchange in the node (queued, admitted or served): one at a time."""
         self._cond = threading.Condition()
         self.busy = self.dropped = self.oversized = self.superseded = 0
         self.bytes_seen = 0
@@ -157,38 +159,37 @@ class Ingress:
                              f"{size} bytes, more than {self.limits.max_message_bytes}")
             return
         with self._cond:
-            given_up = self._supersede(robot) if robot else None
             why = self._full(size)
-            if not why and robot in self._in_flight:
+            older = self._current.get(robot) if robot else None
+            if not why and older is not None and older.serving:
                 why = f"robot {robot} already has an exchange in flight at node {self.node_id}"
             if not why:
+                if older is not None:
+                    self._supersede(older)
                 now = time.monotonic()
                 p = Pending(kind, key, size, now, query=query, robot=robot,
                             deadline_s=now + self.limits.ingress_deadline_s)
                 if robot:
-                    self._in_flight.add(robot)
-                    self._queued[robot] = p
+                    self._current[robot] = p
                 self._push(p)
             else:
                 self.busy += 1
-        if given_up is not None:
-            given_up.drop()  # unanswered, like any query whose caller gave up
         if why:
             self._answer_now(kind, query, Code.BUSY, why)
 
-    def _supersede(self, robot: str) -> zenoh.Query | None:
-        """Take out ``robot``'s exchange still waiting in the queue, if any: a robot sends one
-        exchange at a time, so when a newer one arrives (both come at once after the node
-        stalled) the robot gave up on the older one. Left queued it would hold the robot's
-        slot, and the query the robot waits for would be answered ``busy``."""
-        older = self._queued.pop(robot, None)
-        if older is None:
-            return None
-        self._items.remove(older)
-        self._bytes -= older.size
-        self._in_flight.discard(robot)
+    def _supersede(self, older: Pending) -> None:
+        """A robot sends one exchange at a time, so when a newer one arrives while its older
+        one is still queued or being admitted (both come at once after the node stalled), the
+        robot has given up on the older: it is dropped unanswered, at once if still queued,
+        else at the next stage. Left to run it would hold the robot's slot, and the query the
+        robot waits for would be answered ``busy``. Called with ``_cond`` held."""
+        older.superseded = True
+        older.deadline_s = -math.inf
         self.superseded += 1
-        return older.query
+        if older in self._items:
+            self._items.remove(older)
+            self._bytes -= older.size
+            self.expired(older)
 
     def offer_sample(self, kind: str, key: str, raw: bytes) -> bool:
         """A peer's replica or sync reply; dropped (False) when the queue is full."""
@@ -222,10 +223,17 @@ class Ingress:
                     return None
                 p = self._items.popleft()
                 self._bytes -= p.size
-                if p.robot:
-                    self._queued.pop(p.robot, None)
                 if not self.expired(p):
                     return p
+
+    def serve(self, p: Pending) -> bool:
+        """The state is about to serve ``p``: False if its caller has given up (dropped as by
+        :meth:`expired`); else from now on a newer exchange of its robot waits (``busy``)."""
+        with self._cond:
+            if self.expired(p):
+                return False
+            p.serving = True
+            return True
 
     def expired(self, p: Pending) -> bool:
         """True if the caller of ``p`` has given up (``p.deadline_s`` passed): the query is then
@@ -233,10 +241,11 @@ class Ingress:
         if p.query is None or time.monotonic() <= p.deadline_s:
             return False
         with self._cond:
-            self.dropped += 1
-            self._in_flight.discard(p.robot)
-        log.info("node %s: dropped a %s on %s: its caller gave up %.2f s after it arrived",
-                 self.node_id, p.kind, p.key, p.deadline_s - p.arrived_s)
+            self._release(p)
+            if not p.superseded:
+                self.dropped += 1
+                log.info("node %s: dropped a %s on %s: its caller gave up %.2f s after it "
+                         "arrived", self.node_id, p.kind, p.key, p.deadline_s - p.arrived_s)
         p.query.drop()  # no reply, no work
         return True
 
@@ -244,7 +253,11 @@ class Ingress:
         """The item is answered (or dropped): its robot may send its next exchange."""
         if p.robot:
             with self._cond:
-                self._in_flight.discard(p.robot)
+                self._release(p)
+
+    def _release(self, p: Pending) -> None:
+        if self._current.get(p.robot) is p:
+            del self._current[p.robot]
 
     def _answer_now(self, kind: str, query: zenoh.Query, code: Code, reason: str) -> None:
         try:
@@ -332,7 +345,7 @@ class NodeServer:
                     self._maybe_record_map()
                     self._maybe_trim()
                     continue
-                if not self.ingress.expired(p):  # waited behind a slow state: perhaps too long
+                if self.ingress.serve(p):  # it may have waited behind a slow state too long
                     self._serve(p, decided)
                 self._maybe_record_map()
         finally:
@@ -359,8 +372,8 @@ class NodeServer:
                 decided = self._admit(p)
                 if isinstance(decided, AdmittedExchange):
                     p.caller_budget(decided.request.timeout_s)
-                    if self.ingress.expired(p):
-                        continue
+                if self.ingress.expired(p):  # its budget is known, or it was superseded
+                    continue
                 if isinstance(decided, Refusal):
                     self._refuse(p, decided)
                     continue
