@@ -17,6 +17,13 @@ would to systemd, and samples their /proc while the mission runs. Prints per kin
 
     .venv/bin/python bench/bench_field_memory.py                      # default mission
     .venv/bin/python bench/bench_field_memory.py --pss -- --paper-scale # check `free -g` first
+
+Against another commit, alternately in one session: ``git worktree add /tmp/base REV``, then run
+both from a directory without a checkout (``python -m`` puts the working directory first on
+the children's sys.path, before PYTHONPATH)::
+
+    cd /tmp && PYTHONPATH=/tmp/base $VENV/bin/python $TREE/bench/bench_field_memory.py --pss
+    cd /tmp && $VENV/bin/python $TREE/bench/bench_field_memory.py --pss
 """
 
 from __future__ import annotations
