@@ -10,8 +10,9 @@ integer value. :func:`json_schema` applies exactly these conventions to the SDK'
 so the field names and types are the SDK's, never a copy that could drift.
 
 The SDK (a 54 MB native library, about 12 MB resident with protobuf) is imported at the first
-schema asked for, not with this module: a field process that records no ``foxglove.*`` message
-(an agent of a mission without a geographic frame) never loads it (issue 10, a lean process).
+schema asked for, not with this module (issue 10, a lean process): a field process loads it
+when it records its first ``foxglove.*`` message (a map as ``foxglove.Grid``, a fix as
+``foxglove.LocationFix``), not at start, and one that records none never does.
 """
 
 from __future__ import annotations
