@@ -241,10 +241,10 @@ def memory_mb(pid: int) -> dict[str, float]:
 def test_soak_memory_stays_flat(tmp_path):
     """Every process's memory over a long stepped mission: the last quarter's median within
     +15 % or +30 MB of the second quarter's. Flatness is judged on private memory, VmRSS less
-    RssShmem: on one machine Zenoh moves messages over 3 kB through 16 MB shared-memory pools
-    (``transport/shared_memory``), and VmRSS counts each pool once its pages are touched, a
-    bounded step per peer that a deployment (one process per machine) never sees; both are
-    reported."""
+    RssShmem: pheronet turns Zenoh's shared memory off (``runtime.settings.zenoh_config``), but
+    an operator's base config may turn it on, and then VmRSS counts each 16 MB pool once its
+    pages are touched, a bounded step per peer that a deployment (one process per machine)
+    never sees; both are reported."""
     base = Scenario(mission="t-soak", record_decisions=True)
     tick_s = step_s(load_mission(base.mission_document()), base.speed_m_s)
     scenario = base.model_copy(update={"steps": math.ceil(SOAK_HOURS * 3600 / tick_s)})
