@@ -23,7 +23,13 @@ import numpy as np
 
 from pheromone.errors import InvalidGrid
 from pheromone.grid import Grid, lattice_nodes, rectangle_grid
-from pheromone.laws import LAWS, VIEW_FRONTIER, VIEW_MEANS_FINITE, accessible_prefix
+from pheromone.laws import (
+    LAWS,
+    VIEW_FRONTIER,
+    VIEW_MEANS_FINITE,
+    VIEW_STEER,
+    accessible_prefix,
+)
 from pheromone.metrics import density_mse_from_sums, idleness_from_sums
 from pheromone.readings import reading
 from pheromone.tback import ADAPTIVE
@@ -212,7 +218,8 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     dtype = np.float64 if rd.printed else np.int32
     keeps_map = law.visits_nodes or law.needs_global
     id_cap = min(m * n, setting.robots * setting.steps + 1) if keeps_map else 1
-    acc = (world.accessible_prefix if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER)
+    acc = (world.accessible_prefix
+           if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER)
            else np.zeros((1, 1), dtype=np.int64))
     return (
         world.grid.accessible, world.node_cells, world.start[0], world.start[1],

@@ -344,8 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("run", help="repetitions of one setting")
-    p.add_argument("--law", choices=["local", "global", "random", "global-finite", "frontier"],
-                   default="global")
+    p.add_argument("--law", default="global",
+                   choices=["local", "global", "random", "global-finite", "frontier", "steer"])
     p.add_argument("--robots", type=_positive_int, default=20)
     p.add_argument("--t-back", type=_t_back, default="dynamic", help="steps, inf, dynamic or swarm")
     p.add_argument("--reps", type=_positive_int, default=1)

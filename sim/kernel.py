@@ -18,6 +18,7 @@ from pheromone._jit import compile_kernels, kernel
 from pheromone.fenwick import fen_add
 from pheromone.fsm import (
     COUNT,
+    HEADING,
     K_DIR,
     P_PREV,
     REPORT,
@@ -35,10 +36,12 @@ from pheromone.fsm import (
 from pheromone.laws import (
     VIEW_FRONTIER,
     VIEW_MEANS,
+    VIEW_STEER,
     choose,
     frontier_view,
     global_means,
     global_means_finite,
+    steer_view,
 )
 from pheromone.motion import step_toward
 from pheromone.tback import evolve_swarm
@@ -152,11 +155,16 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                         cid = cell_id[a * n + b] if keeps_map else -1
                         p_local[k] = maps[r, cid] if cid >= 0 else 0.0
                     has_zero = has_zero or p_local[k] == 0.0
-                if needs_global and not has_zero:  # Algorithm 4 needs a far view only then
+                # Algorithm 4 needs a far view only then; steer always
+                if view == VIEW_STEER or (needs_global and not has_zero):
                     found = False
                     if view == VIEW_FRONTIER:
                         found = frontier_view(accessible, cell_id, maps, r, i, j, p_local,
                                               p_global)
+                    elif view == VIEW_STEER:
+                        left = floats[r, T_BACK] - ints[r, COUNT] - 1
+                        found = steer_view(accessible, cell_id, maps, r, i, j, ints[r, HEADING],
+                                           left, nodes, has_zero, p_local, p_global)
                     if not found:
                         if view == VIEW_MEANS:
                             global_means(tree[r], rows[r], cols[r], totals[r], i, j, p_local,
@@ -166,6 +174,7 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                                                 p_local, p_global)
                 k = choose(law, p_local, p_global, u)
                 ints[r, COUNT] += 1
+                ints[r, HEADING] = k
                 ni, nj = i + k // 3 - 1, j + k % 3 - 1
             elif state == VISIT:
                 tg = ints[r, TARGET]

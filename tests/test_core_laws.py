@@ -14,11 +14,13 @@ from pheromone.grid import CENTRE
 from pheromone.laws import (
     FRONTIER_RADIUS,
     LAWS,
+    STEER_LATE,
     accessible_prefix,
     f_global,
     f_local,
     f_local_matlab,
     f_random,
+    f_steer,
     frontier_bruteforce,
     frontier_view,
     global_bruteforce,
@@ -26,6 +28,8 @@ from pheromone.laws import (
     global_means_finite,
     neighbourhood,
     pick_uniform,
+    steer_bruteforce,
+    steer_view,
 )
 from pheromone.readings import READINGS, Reading, reading
 from pheromone.tback import evolve_swarm
@@ -444,7 +448,7 @@ def test_pick_uniform_without_candidates_stays_in_the_centre():
 
 
 def test_law_registry():
-    assert set(LAWS) == {"local", "global", "random", "global-finite", "frontier"}
+    assert set(LAWS) == {"local", "global", "random", "global-finite", "frontier", "steer"}
     assert LAWS["global"].needs_global
     assert not LAWS["local"].needs_global and not LAWS["random"].needs_global
     assert LAWS["local"].visits_nodes and LAWS["global"].visits_nodes
@@ -452,7 +456,7 @@ def test_law_registry():
     for name, law in LAWS.items():
         assert law.name == name
     assert len({law.code for law in LAWS.values()}) == len(LAWS)
-    assert all(LAWS[x].needs_global for x in ("global-finite", "frontier"))
+    assert all(LAWS[x].needs_global for x in ("global-finite", "frontier", "steer"))
 
 
 # --- Laws and views beyond the paper, and the matlab reading of f_local -----------------------
@@ -543,6 +547,75 @@ def test_frontier_heads_for_the_nearest_unvisited_cell_one_ring_at_a_time():
     counts = choose_many(f_global, neighbourhood(p, 5, 6).ravel(), view)
     assert set(np.flatnonzero(counts)) == {6}  # (+1, -1): the one neighbour three rings off
     assert frontier_bruteforce(np.where(p == 0, 1.0, p), 5, 6, FRONTIER_RADIUS) is None
+
+
+@PROPERTY
+@given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]), st.integers(-1, 8),
+       st.sampled_from([INF, 0.0, 3.0, 30.0]))
+def test_steer_view_matches_its_plain_reference(case, zero_share, heading, left):
+    maps, b, i, j = accessible_maps(case)
+    rng = np.random.default_rng(int(maps.size))
+    for k in range(len(b)):
+        p = maps[b[k]].copy()
+        p[np.isfinite(p)] += 1.0
+        p[np.isfinite(p) & (rng.random(p.shape) < zero_share)] = 0.0
+        a, c = int(i[k]), int(j[k])
+        m, n = p.shape
+        nodes = np.argwhere(np.isfinite(p))[[0, -1]].astype(np.int64)
+        loc = neighbourhood(p, a, c).ravel()
+        out = np.full(9, -1.0)
+        found = steer_view(np.isfinite(p), np.arange(m * n, dtype=np.int32),
+                           np.where(np.isfinite(p), p, 0.0).reshape(1, -1), 0, a, c, heading,
+                           left, nodes, bool((loc == 0).any()), loc, out)
+        want = steer_bruteforce(p, a, c, heading, left, nodes, FRONTIER_RADIUS)
+        assert found == (want is not None)
+        if found:
+            np.testing.assert_array_equal(out, want)
+            assert np.isinf(out[CENTRE]) and np.all(np.isinf(out[np.isinf(loc)]))
+
+
+def open_box(size: int) -> np.ndarray:
+    p = np.zeros((size, size))
+    p[[0, -1], :] = INF
+    p[:, [0, -1]] = INF
+    return p
+
+
+def test_steer_takes_a_free_cell_and_ends_its_search_at_a_node():
+    p = open_box(12)
+    p[5, 2:6] = 1.0  # it came east along row 5 to (5, 5)
+    node = np.array([[5, 8]])
+    free = steer_bruteforce(p, 5, 5, 5, INF, node, FRONTIER_RADIUS)
+    assert free is not None
+    assert set(np.flatnonzero(np.isfinite(free))) == {0, 1, 2, 5, 6, 7, 8}
+    # Two steps left: only the free cells from which the node is at most two steps away.
+    late = steer_bruteforce(p, 5, 5, 5, 2.0, node, FRONTIER_RADIUS)
+    assert late is not None
+    assert set(np.flatnonzero(late < STEER_LATE)) == {2, 5, 8}
+    assert late[0] == STEER_LATE + 4 and late[3] == INF  # (4, 4) is 5 steps off; (5, 4) visited
+    counts = choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), late)
+    assert set(np.flatnonzero(counts)) <= {2, 5, 8}
+    # No free cell in time: the one nearest the node.
+    p[4:7, 6] = 1.0
+    boxed = steer_bruteforce(p, 5, 5, 5, 0.0, node, FRONTIER_RADIUS)
+    assert boxed is not None
+    assert set(np.flatnonzero(choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), boxed))) == {
+        2, 5, 8}
+
+
+def test_steer_without_free_neighbours_heads_for_the_nearest_free_cell():
+    p = np.ones((12, 12))
+    p[[0, -1], :] = INF
+    p[:, [0, -1]] = INF
+    p[9, 2:9] = 0.0  # a free row four rings south of (5, 5)
+    nodes = np.array([[1, 1]])
+    view = steer_bruteforce(p, 5, 5, 7, INF, nodes, FRONTIER_RADIUS)
+    assert view is not None
+    # (+1, -1), (+1, 0), (+1, +1) are all three rings off, the rest farther.
+    assert set(np.flatnonzero(choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), view))) <= {
+        6, 7, 8}
+    assert steer_bruteforce(np.where(p == 0, 1.0, p), 5, 5, 7, INF, nodes,
+                            FRONTIER_RADIUS) is None
 
 
 def test_swarm_t_back_starts_from_the_swarm_best_and_steps_by_delta_t():

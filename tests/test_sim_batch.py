@@ -14,9 +14,11 @@ from pheromone.laws import (
     LAWS,
     VIEW_FRONTIER,
     VIEW_MEANS_FINITE,
+    VIEW_STEER,
     frontier_bruteforce,
     global_bruteforce,
     neighbourhood,
+    steer_bruteforce,
 )
 from pheromone.maps import Delta, NetworkMap, delta_since_sync
 from pheromone.readings import READINGS, reading
@@ -41,6 +43,7 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     pos = [world.start] * n_r
     state = ["search"] * n_r
     count = [0] * n_r
+    heading = [-1] * n_r  # the last search move (none yet), which steer keeps
     dynamic = setting.t_back == "dynamic"
     swarm = setting.t_back == "swarm"  # the swarm-level scheme, pheromone.tback.evolve_swarm
     t_back = [setting.t_back0 if dynamic or swarm else float(setting.t_back)] * n_r
@@ -72,11 +75,16 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
                 if law.needs_global:
                     if law.view == VIEW_FRONTIER:
                         p_global = frontier_bruteforce(maps[r], i, j, FRONTIER_RADIUS)
+                    elif law.view == VIEW_STEER:
+                        p_global = steer_bruteforce(maps[r], i, j, heading[r],
+                                                    t_back[r] - count[r] - 1,
+                                                    world.node_cells, FRONTIER_RADIUS)
                     if p_global is None:
                         p_global = global_bruteforce(
                             maps[r], i, j, finite_only=law.view in (VIEW_MEANS_FINITE,
-                                                                    VIEW_FRONTIER))
+                                                                    VIEW_FRONTIER, VIEW_STEER))
                 k = law.choose(p_local, p_global, u)
+                heading[r] = k
                 pos[r] = (i + k // 3 - 1, j + k % 3 - 1)
                 count[r] += 1
             elif state[r] == "visit":
@@ -145,7 +153,8 @@ def test_kernel_matches_reference_semantics(law, t_back):
 @pytest.mark.parametrize("name", sorted(READINGS))
 @pytest.mark.parametrize(("law", "t_back"), [
     ("local", 15), ("global", "dynamic"), ("global-finite", 15), ("frontier", "dynamic"),
-    ("frontier", math.inf), ("frontier", "swarm"), ("random", math.inf),
+    ("frontier", math.inf), ("frontier", "swarm"), ("steer", 15), ("steer", "dynamic"),
+    ("steer", math.inf), ("random", math.inf),
 ])
 def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, law, t_back):
     setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=120,
