@@ -33,7 +33,6 @@ import numpy as np
 from pheromone._jit import kernel
 from pheromone.fenwick import fen_build
 from pheromone.laws import (
-    NO_HEADING,
     VIEW_FRONTIER,
     VIEW_MEANS,
     VIEW_STEER,
@@ -49,11 +48,10 @@ from pheromone.tback import evolve_one, p_back_from_counts
 SEARCH, VISIT, REPORT = 0, 1, 2
 STATE_NAMES = ("search", "visit", "report")
 
-STATE, COUNT, TARGET, REPORTS, HEADING = 0, 1, 2, 3, 4
+STATE, COUNT, TARGET, REPORTS = 0, 1, 2, 3
 """Columns of ``ints``: the state, search steps since the last report (or, when t_back counts
 the whole cycle, the same counter, compared with t_back minus the way back), the target
-node, acknowledged reports, the last search move (``pheromone.laws.NO_HEADING`` before the
-first; the law ``steer`` keeps it)."""
+node, acknowledged reports."""
 T_BACK, K_DIR, P_PREV = 0, 1, 2
 """Columns of ``floats``: t_back, eq. 33's k, the last p_back."""
 
@@ -62,8 +60,7 @@ T_BACK, K_DIR, P_PREV = 0, 1, 2
 def new_robots(n_robots, t_back, visits_nodes):
     """FSM rows of ``n_robots`` robots in SEARCH with t_back(0) = ``t_back`` (inf for a law
     that never visits), k(0) = 1, p_back(0) = 0 (Section 5.2)."""
-    ints = np.zeros((n_robots, 5), dtype=np.int64)
-    ints[:, HEADING] = NO_HEADING
+    ints = np.zeros((n_robots, 4), dtype=np.int64)
     floats = np.zeros((n_robots, 3))
     floats[:, T_BACK] = t_back if visits_nodes else np.inf
     floats[:, K_DIR] = 1.0
@@ -151,8 +148,8 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
             found = frontier_view(accessible, cell_id, values, r, i, j, p_local, p_global)
         elif view == VIEW_STEER:
             left = floats[r, T_BACK] - ints[r, COUNT] - 1
-            found = steer_view(accessible, cell_id, values, r, i, j, ints[r, HEADING], left,
-                               nodes, has_zero, p_local, p_global)
+            found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero,
+                               p_local, p_global)
         if not found:
             if stale[r]:
                 refresh_trees(accessible, id_cell, n_ids, values, r, tree, rows, cols, dense)
@@ -164,7 +161,6 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
                                     p_global)
     k = choose(law, p_local, p_global, u)
     ints[r, COUNT] += 1
-    ints[r, HEADING] = k
     return state, i + k // 3 - 1, j + k % 3 - 1, k, far
 
 

@@ -394,15 +394,13 @@ def neighbourhood(p: np.ndarray, i: int, j: int) -> np.ndarray:
 
 
 
+
 STEER = 6
 """Law code of ``steer`` (:data:`LAWS`): the least of its far view :func:`steer_view`."""
 
 VIEW_STEER = 4
 """The far view of ``steer``: scores for every neighbour, also when some hold no pheromone
 (:func:`steer_view`)."""
-
-NO_HEADING = -1
-"""A robot's heading before its first move (no direction preferred)."""
 
 STEER_LATE = 1000.0
 """The score of a neighbour from which the nearest node is farther than the search time left:
@@ -420,31 +418,6 @@ def f_steer(p_local, p_global, u):
     return pick_equal(p_global, least, u)
 
 
-STEER_RAY = 1.0
-"""What a turn costs against keeping the heading through free cells (see :func:`steer_view`)."""
-
-STEER_OPEN = -0.1
-"""What each free neighbour of a free cell adds to its score: a turn heads into open water,
-away from walls and trails (a robot that followed them would follow everyone's), never
-enough to beat going straight on (8 x 0.1 < :data:`STEER_RAY`)."""
-
-
-@kernel
-def free_degree(accessible, cell_id, values, r, a, b):
-    """How many of the 8 neighbours of cell (a, b) are AOI cells without pheromone in the
-    robot's map. (a, b) is an AOI cell, so never on the grid's edge."""
-    n = accessible.shape[1]
-    count = 0
-    for k in range(9):
-        if k != CENTRE:
-            x, y = a + k // 3 - 1, b + k % 3 - 1
-            if accessible[x, y]:
-                cid = cell_id[x * n + y]
-                if cid < 0 or values[r, cid] == 0:
-                    count += 1
-    return count
-
-
 @kernel
 def way_back(a, b, nodes):
     """Steps (8-connected) from cell (a, b) to its nearest node, the VISIT state's way."""
@@ -453,38 +426,23 @@ def way_back(a, b, nodes):
 
 
 @kernel
-def steer_view(accessible, cell_id, values, r, i, j, heading, left, nodes, has_zero, p_local,
-               out):
-    """``steer``'s far view into ``out``; False if it has none (the caller then reads
-    :func:`global_means_finite`).
+def steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero, p_local, out):
+    """``steer``'s far view into ``out``: ``frontier``'s, with a search that ends at a node.
+    False if it has none (the caller then reads :func:`global_means_finite`).
 
-    ``left``: search steps left after this one (t_back minus steps searched, minus 1; +inf
-    for t_back = inf). A neighbour is *in time* if its nearest node is at most ``left`` steps
-    away: the robot then ends its search at a node, and its search path, not a VISIT over
-    covered water, brings it there. Scores, least first:
-
-    - a neighbour at 0 in time: 0 straight on (``heading``, the last search move), else 1.
-      Algorithm 4 steps 4-10 take a 0-cell at random; keeping the heading through free water
-      makes the robot a ray, not a diffusing walk, so robots that leave one cell apart (no
-      robot knows where the others are between two syncs) end up far from each other, and
-      where it must turn the turn is random;
-    - without one, :func:`frontier_view`'s distance to the nearest 0-cells, doubled, plus 1
-      off the heading (so of several ways the robot keeps its own), for neighbours in time;
-    - any other neighbour, :data:`STEER_LATE` plus its way back.
-    """
+    ``left``: search steps left after this one (t_back minus the steps searched, minus 1;
+    +inf for t_back = inf). A neighbour is *in time* if its nearest node is at most ``left``
+    steps away, so that the search path itself, not a VISIT over covered water, brings the
+    robot to a node when t_back is up. Scores, least first: 0 for a neighbour at 0 (Algorithm
+    4 steps 4-10, one at random), or, without one, :func:`frontier_view`'s distance to the
+    nearest 0-cells; then every neighbour not in time gets :data:`STEER_LATE` plus its way
+    back instead."""
     found = has_zero
     if has_zero:
         for k in range(9):
-            out[k] = np.inf
-            if k != CENTRE and p_local[k] == 0.0:
-                out[k] = (0.0 if k == heading else STEER_RAY)
-                out[k] += STEER_OPEN * free_degree(accessible, cell_id, values, r,
-                                                  i + k // 3 - 1, j + k % 3 - 1)
+            out[k] = 0.0 if k != CENTRE and p_local[k] == 0.0 else np.inf
     else:
         found = frontier_view(accessible, cell_id, values, r, i, j, p_local, out)
-        if found:
-            for k in range(9):
-                out[k] = 2.0 * out[k] + (0.0 if k == heading else STEER_RAY)
     if found and np.isfinite(left):
         for k in range(9):
             if np.isfinite(p_local[k]) and k != CENTRE:
@@ -494,23 +452,19 @@ def steer_view(accessible, cell_id, values, r, i, j, heading, left, nodes, has_z
     return found
 
 
-def steer_bruteforce(p: np.ndarray, i: int, j: int, heading: int, left: float,
-                     nodes: np.ndarray, radius: int) -> np.ndarray | None:
+def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarray,
+                     radius: int) -> np.ndarray | None:
     """:func:`steer_view` written out on a dense map (the reference for tests): None where
     it has no view."""
     loc = neighbourhood(p, i, j).ravel()
-    turns = np.array([0.0 if k == heading else STEER_RAY for k in range(9)])
     if (loc == 0).any():
-        out = np.full(9, np.inf)
-        for k in np.flatnonzero(loc == 0):
-            if k != CENTRE:
-                block = neighbourhood(p, i + k // 3 - 1, j + k % 3 - 1).ravel()
-                out[k] = turns[k] + STEER_OPEN * np.count_nonzero(np.delete(block, CENTRE) == 0)
+        out = np.where(loc == 0, 0.0, np.inf)
+        out[CENTRE] = np.inf
     else:
         far = frontier_bruteforce(p, i, j, radius)
         if far is None:
             return None
-        out = 2.0 * far + turns
+        out = far
     for k in range(9):
         a, b = i + k // 3 - 1, j + k % 3 - 1
         if k != CENTRE and np.isfinite(loc[k]):
@@ -523,5 +477,5 @@ def steer_bruteforce(p: np.ndarray, i: int, j: int, heading: int, left: float,
 
 
 LAWS["steer"] = Law("steer", STEER, VIEW_STEER, True,
-                    "a ray through free cells that ends its search at a node; else toward "
-                    "the nearest free cells (frontier), keeping its heading")
+                    "frontier whose search ends at a node: a neighbour from which the nearest "
+                    "node is farther than the search time left scores last")

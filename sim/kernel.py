@@ -18,7 +18,6 @@ from pheromone._jit import compile_kernels, kernel
 from pheromone.fenwick import fen_add
 from pheromone.fsm import (
     COUNT,
-    HEADING,
     K_DIR,
     P_PREV,
     REPORT,
@@ -163,8 +162,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                                               p_global)
                     elif view == VIEW_STEER:
                         left = floats[r, T_BACK] - ints[r, COUNT] - 1
-                        found = steer_view(accessible, cell_id, maps, r, i, j, ints[r, HEADING],
-                                           left, nodes, has_zero, p_local, p_global)
+                        found = steer_view(accessible, cell_id, maps, r, i, j, left, nodes,
+                                           has_zero, p_local, p_global)
                     if not found:
                         if view == VIEW_MEANS:
                             global_means(tree[r], rows[r], cols[r], totals[r], i, j, p_local,
@@ -174,7 +173,6 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                                                 p_local, p_global)
                 k = choose(law, p_local, p_global, u)
                 ints[r, COUNT] += 1
-                ints[r, HEADING] = k
                 ni, nj = i + k // 3 - 1, j + k % 3 - 1
             elif state == VISIT:
                 tg = ints[r, TARGET]

@@ -550,9 +550,9 @@ def test_frontier_heads_for_the_nearest_unvisited_cell_one_ring_at_a_time():
 
 
 @PROPERTY
-@given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]), st.integers(-1, 8),
+@given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]),
        st.sampled_from([INF, 0.0, 3.0, 30.0]))
-def test_steer_view_matches_its_plain_reference(case, zero_share, heading, left):
+def test_steer_view_matches_its_plain_reference(case, zero_share, left):
     maps, b, i, j = accessible_maps(case)
     rng = np.random.default_rng(int(maps.size))
     for k in range(len(b)):
@@ -565,9 +565,9 @@ def test_steer_view_matches_its_plain_reference(case, zero_share, heading, left)
         loc = neighbourhood(p, a, c).ravel()
         out = np.full(9, -1.0)
         found = steer_view(np.isfinite(p), np.arange(m * n, dtype=np.int32),
-                           np.where(np.isfinite(p), p, 0.0).reshape(1, -1), 0, a, c, heading,
-                           left, nodes, bool((loc == 0).any()), loc, out)
-        want = steer_bruteforce(p, a, c, heading, left, nodes, FRONTIER_RADIUS)
+                           np.where(np.isfinite(p), p, 0.0).reshape(1, -1), 0, a, c, left,
+                           nodes, bool((loc == 0).any()), loc, out)
+        want = steer_bruteforce(p, a, c, left, nodes, FRONTIER_RADIUS)
         assert found == (want is not None)
         if found:
             np.testing.assert_array_equal(out, want)
@@ -585,19 +585,19 @@ def test_steer_takes_a_free_cell_and_ends_its_search_at_a_node():
     p = open_box(12)
     p[5, 2:6] = 1.0  # it came east along row 5 to (5, 5)
     node = np.array([[5, 8]])
-    free = steer_bruteforce(p, 5, 5, 5, INF, node, FRONTIER_RADIUS)
+    free = steer_bruteforce(p, 5, 5, INF, node, FRONTIER_RADIUS)
     assert free is not None
     assert set(np.flatnonzero(np.isfinite(free))) == {0, 1, 2, 5, 6, 7, 8}
     # Two steps left: only the free cells from which the node is at most two steps away.
-    late = steer_bruteforce(p, 5, 5, 5, 2.0, node, FRONTIER_RADIUS)
+    late = steer_bruteforce(p, 5, 5, 2.0, node, FRONTIER_RADIUS)
     assert late is not None
     assert set(np.flatnonzero(late < STEER_LATE)) == {2, 5, 8}
-    assert late[0] == STEER_LATE + 4 and late[3] == INF  # (4, 4) is 5 steps off; (5, 4) visited
+    assert late[0] == late[3] == STEER_LATE + 4  # (4, 4), (5, 4): four steps off, covered or not
     counts = choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), late)
     assert set(np.flatnonzero(counts)) <= {2, 5, 8}
     # No free cell in time: the one nearest the node.
     p[4:7, 6] = 1.0
-    boxed = steer_bruteforce(p, 5, 5, 5, 0.0, node, FRONTIER_RADIUS)
+    boxed = steer_bruteforce(p, 5, 5, 0.0, node, FRONTIER_RADIUS)
     assert boxed is not None
     assert set(np.flatnonzero(choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), boxed))) == {
         2, 5, 8}
@@ -609,12 +609,12 @@ def test_steer_without_free_neighbours_heads_for_the_nearest_free_cell():
     p[:, [0, -1]] = INF
     p[9, 2:9] = 0.0  # a free row four rings south of (5, 5)
     nodes = np.array([[1, 1]])
-    view = steer_bruteforce(p, 5, 5, 7, INF, nodes, FRONTIER_RADIUS)
+    view = steer_bruteforce(p, 5, 5, INF, nodes, FRONTIER_RADIUS)
     assert view is not None
     # (+1, -1), (+1, 0), (+1, +1) are all three rings off, the rest farther.
     assert set(np.flatnonzero(choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), view))) <= {
         6, 7, 8}
-    assert steer_bruteforce(np.where(p == 0, 1.0, p), 5, 5, 7, INF, nodes,
+    assert steer_bruteforce(np.where(p == 0, 1.0, p), 5, 5, INF, nodes,
                             FRONTIER_RADIUS) is None
 
 

@@ -43,7 +43,6 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     pos = [world.start] * n_r
     state = ["search"] * n_r
     count = [0] * n_r
-    heading = [-1] * n_r  # the last search move (none yet), which steer keeps
     dynamic = setting.t_back == "dynamic"
     swarm = setting.t_back == "swarm"  # the swarm-level scheme, pheromone.tback.evolve_swarm
     t_back = [setting.t_back0 if dynamic or swarm else float(setting.t_back)] * n_r
@@ -76,15 +75,13 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
                     if law.view == VIEW_FRONTIER:
                         p_global = frontier_bruteforce(maps[r], i, j, FRONTIER_RADIUS)
                     elif law.view == VIEW_STEER:
-                        p_global = steer_bruteforce(maps[r], i, j, heading[r],
-                                                    t_back[r] - count[r] - 1,
+                        p_global = steer_bruteforce(maps[r], i, j, t_back[r] - count[r] - 1,
                                                     world.node_cells, FRONTIER_RADIUS)
                     if p_global is None:
                         p_global = global_bruteforce(
                             maps[r], i, j, finite_only=law.view in (VIEW_MEANS_FINITE,
                                                                     VIEW_FRONTIER, VIEW_STEER))
                 k = law.choose(p_local, p_global, u)
-                heading[r] = k
                 pos[r] = (i + k // 3 - 1, j + k % 3 - 1)
                 count[r] += 1
             elif state[r] == "visit":
