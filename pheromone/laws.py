@@ -403,9 +403,8 @@ VIEW_STEER = 4
 (:func:`steer_view`)."""
 
 STEER_LATE = 1000.0
-"""The score of a neighbour from which the nearest node is farther than the search time left:
-above any frontier distance, so such cells are taken only when no other is in time, nearest
-the node first."""
+"""The score of a free neighbour from which the nearest node is farther than the search time
+left: taken only when no free neighbour is in time, nearest the node first."""
 
 
 @kernel
@@ -427,29 +426,30 @@ def way_back(a, b, nodes):
 
 @kernel
 def steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero, p_local, out):
-    """``steer``'s far view into ``out``: ``frontier``'s, with a search that ends at a node.
-    False if it has none (the caller then reads :func:`global_means_finite`).
+    """``steer``'s far view into ``out``: ``frontier``'s, with free cells chosen so that the
+    search ends near a node. False if it has none (the caller then reads
+    :func:`global_means_finite`).
 
     ``left``: search steps left after this one (t_back minus the steps searched, minus 1;
-    +inf for t_back = inf). A neighbour is *in time* if its nearest node is at most ``left``
-    steps away, so that the search path itself, not a VISIT over covered water, brings the
-    robot to a node when t_back is up. Scores, least first: 0 for a neighbour at 0 (Algorithm
-    4 steps 4-10, one at random), or, without one, :func:`frontier_view`'s distance to the
-    nearest 0-cells; then every neighbour not in time gets :data:`STEER_LATE` plus its way
-    back instead."""
-    found = has_zero
-    if has_zero:
-        for k in range(9):
-            out[k] = 0.0 if k != CENTRE and p_local[k] == 0.0 else np.inf
-    else:
-        found = frontier_view(accessible, cell_id, values, r, i, j, p_local, out)
-    if found and np.isfinite(left):
-        for k in range(9):
-            if np.isfinite(p_local[k]) and k != CENTRE:
+    +inf for t_back = inf). A free neighbour (at 0) is *in time* if its nearest node is at
+    most ``left`` steps away: taking those, the search path itself, not a VISIT over covered
+    water, brings the robot toward a node when t_back is up. Scores, least first: 0 for a
+    free neighbour in time (Algorithm 4 steps 4-10, one at random), :data:`STEER_LATE` plus
+    its way back for one that is not; without a free neighbour, :func:`frontier_view`'s
+    distance to the nearest free cells. The rule never trades a free cell for a covered one
+    (forcing the robot home over covered cells cut its search short: at t_back 50 it covered
+    0.18 against f_global's 0.31, 10 robots)."""
+    if not has_zero:
+        return frontier_view(accessible, cell_id, values, r, i, j, p_local, out)
+    for k in range(9):
+        out[k] = np.inf
+        if k != CENTRE and p_local[k] == 0.0:
+            out[k] = 0.0
+            if np.isfinite(left):
                 way = way_back(i + k // 3 - 1, j + k % 3 - 1, nodes)
                 if way > left:
                     out[k] = STEER_LATE + way
-    return found
+    return True
 
 
 def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarray,
@@ -457,17 +457,13 @@ def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarr
     """:func:`steer_view` written out on a dense map (the reference for tests): None where
     it has no view."""
     loc = neighbourhood(p, i, j).ravel()
-    if (loc == 0).any():
-        out = np.where(loc == 0, 0.0, np.inf)
-        out[CENTRE] = np.inf
-    else:
-        far = frontier_bruteforce(p, i, j, radius)
-        if far is None:
-            return None
-        out = far
+    if not (loc == 0).any():
+        return frontier_bruteforce(p, i, j, radius)
+    out = np.where(loc == 0, 0.0, np.inf)
+    out[CENTRE] = np.inf
     for k in range(9):
         a, b = i + k // 3 - 1, j + k % 3 - 1
-        if k != CENTRE and np.isfinite(loc[k]):
+        if k != CENTRE and loc[k] == 0:
             d2 = ((nodes - [a, b]) ** 2).sum(axis=1)
             near = nodes[int(np.argmin(d2))]  # the first of equals, as nearest_node
             way = max(abs(int(near[0]) - a), abs(int(near[1]) - b))
@@ -477,5 +473,4 @@ def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarr
 
 
 LAWS["steer"] = Law("steer", STEER, VIEW_STEER, True,
-                    "frontier whose search ends at a node: a neighbour from which the nearest "
-                    "node is farther than the search time left scores last")
+                    "frontier whose free cells are chosen so that the search ends near a node")

@@ -592,15 +592,14 @@ def test_steer_takes_a_free_cell_and_ends_its_search_at_a_node():
     late = steer_bruteforce(p, 5, 5, 2.0, node, FRONTIER_RADIUS)
     assert late is not None
     assert set(np.flatnonzero(late < STEER_LATE)) == {2, 5, 8}
-    assert late[0] == late[3] == STEER_LATE + 4  # (4, 4), (5, 4): four steps off, covered or not
+    assert late[0] == STEER_LATE + 4 and late[3] == INF  # (4, 4) four steps off; (5, 4) covered
     counts = choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), late)
-    assert set(np.flatnonzero(counts)) <= {2, 5, 8}
-    # No free cell in time: the one nearest the node.
+    assert_uniform_over(counts, {2, 5, 8})
+    # No free cell in time: the free ones nearest the node, never a covered one.
     p[4:7, 6] = 1.0
     boxed = steer_bruteforce(p, 5, 5, 0.0, node, FRONTIER_RADIUS)
     assert boxed is not None
-    assert set(np.flatnonzero(choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), boxed))) == {
-        2, 5, 8}
+    assert_uniform_over(choose_many(f_steer, neighbourhood(p, 5, 5).ravel(), boxed), {1, 7})
 
 
 def test_steer_without_free_neighbours_heads_for_the_nearest_free_cell():
