@@ -18,6 +18,7 @@ import numpy as np
 from pheromone._jit import kernel
 from pheromone.fenwick import Fenwick2D, fen_band_pair, fen_quad
 from pheromone.grid import CENTRE
+from pheromone.motion import nearest_node
 
 
 @kernel
@@ -138,6 +139,8 @@ def choose(law, p_local, p_global, u):
         return f_global(p_local, p_global, u)
     if law == LOCAL_MATLAB:
         return f_local_matlab(p_local, p_global, u)
+    if law == STEER:
+        return f_steer(p_local, p_global, u)
     return f_random(p_local, p_global, u)
 
 
@@ -388,3 +391,86 @@ def neighbourhood(p: np.ndarray, i: int, j: int) -> np.ndarray:
             if 0 <= a < m and 0 <= b < n:
                 out[da + 1, db + 1] = p[a, b]
     return out
+
+
+
+
+STEER = 6
+"""Law code of ``steer`` (:data:`LAWS`): the least of its far view :func:`steer_view`."""
+
+VIEW_STEER = 4
+"""The far view of ``steer``: scores for every neighbour, also when some hold no pheromone
+(:func:`steer_view`)."""
+
+STEER_LATE = 1000.0
+"""The score of a free neighbour from which the nearest node is farther than the search time
+left: taken only when no free neighbour is in time, nearest the node first."""
+
+
+@kernel
+def f_steer(p_local, p_global, u):
+    """The neighbour with the least score in ``p_global`` (:func:`steer_view`), ties at
+    random; the centre if every score is +inf."""
+    least = least_of(p_global)
+    if not np.isfinite(least):
+        return CENTRE
+    return pick_equal(p_global, least, u)
+
+
+@kernel
+def way_back(a, b, nodes):
+    """Steps (8-connected) from cell (a, b) to its nearest node, the VISIT state's way."""
+    t = nearest_node(a, b, nodes)
+    return max(abs(nodes[t, 0] - a), abs(nodes[t, 1] - b))
+
+
+@kernel
+def steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero, p_local, out):
+    """``steer``'s far view into ``out``: ``frontier``'s, with free cells chosen so that the
+    search ends near a node. False if it has none (the caller then reads
+    :func:`global_means_finite`).
+
+    ``left``: search steps left after this one (t_back minus the steps searched, minus 1;
+    +inf for t_back = inf). A free neighbour (at 0) is *in time* if its nearest node is at
+    most ``left`` steps away: taking those, the search path itself, not a VISIT over covered
+    water, brings the robot toward a node when t_back is up. Scores, least first: 0 for a
+    free neighbour in time (Algorithm 4 steps 4-10, one at random), :data:`STEER_LATE` plus
+    its way back for one that is not; without a free neighbour, :func:`frontier_view`'s
+    distance to the nearest free cells. The rule never trades a free cell for a covered one
+    (forcing the robot home over covered cells cut its search short: at t_back 50 it covered
+    0.18 against f_global's 0.31, 10 robots)."""
+    if not has_zero:
+        return frontier_view(accessible, cell_id, values, r, i, j, p_local, out)
+    for k in range(9):
+        out[k] = np.inf
+        if k != CENTRE and p_local[k] == 0.0:
+            out[k] = 0.0
+            if np.isfinite(left):
+                way = way_back(i + k // 3 - 1, j + k % 3 - 1, nodes)
+                if way > left:
+                    out[k] = STEER_LATE + way
+    return True
+
+
+def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarray,
+                     radius: int) -> np.ndarray | None:
+    """:func:`steer_view` written out on a dense map (the reference for tests): None where
+    it has no view."""
+    loc = neighbourhood(p, i, j).ravel()
+    if not (loc == 0).any():
+        return frontier_bruteforce(p, i, j, radius)
+    out = np.where(loc == 0, 0.0, np.inf)
+    out[CENTRE] = np.inf
+    for k in range(9):
+        a, b = i + k // 3 - 1, j + k % 3 - 1
+        if k != CENTRE and loc[k] == 0:
+            d2 = ((nodes - [a, b]) ** 2).sum(axis=1)
+            near = nodes[int(np.argmin(d2))]  # the first of equals, as nearest_node
+            way = max(abs(int(near[0]) - a), abs(int(near[1]) - b))
+            if way > left:
+                out[k] = STEER_LATE + way
+    return out
+
+
+LAWS["steer"] = Law("steer", STEER, VIEW_STEER, True,
+                    "frontier whose free cells are chosen so that the search ends near a node")
