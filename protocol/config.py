@@ -73,7 +73,7 @@ class MissionConfig(Frozen):
     deposit_k: float = Field(default=1.0, gt=0)
     law: str = "global"
     """A behaviour law of ``pheromone.laws.LAWS`` (local, global, random, global-finite,
-    frontier)."""
+    frontier, steer)."""
     reading: str = "normative"
     """A named reading of the paper (``pheromone.readings``): normative, matlab, ..."""
     t_back: float | Literal["dynamic"] = "dynamic"

@@ -347,12 +347,13 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from pheromone.laws import LAWS
+
     parser = OneLineParser(prog="swarm-sim", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("run", help="repetitions of one setting")
-    p.add_argument("--law", default="global",
-                   choices=["local", "global", "random", "global-finite", "frontier", "steer"])
+    p.add_argument("--law", default="global", choices=list(LAWS))
     p.add_argument("--robots", type=_positive_int, default=20)
     p.add_argument("--t-back", type=_t_back, default="dynamic", help="steps, inf, dynamic or swarm")
     p.add_argument("--reps", type=_positive_int, default=1)
