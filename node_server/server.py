@@ -4,8 +4,11 @@ stages, so that no broken or hostile peer can stall the exchange of the others:
 1. **Ingress** (Zenoh's callbacks, :class:`Ingress`): a query larger than
    ``limits.max_message_bytes`` is answered ``oversized`` at once, unread; one that would
    overflow the bounded queue (``ingress_queue`` queries, ``ingress_queued_bytes`` bytes) is
-   answered ``busy``, and so is a second exchange of a robot that has one in flight. A query
-   that waited longer than ``ingress_deadline_s`` is dropped unanswered: its caller gave up.
+   answered ``busy``, and so is a second exchange of a robot whose first is being served (a
+   newer exchange replaces the robot's older one not yet served). A query whose caller has given
+   up is dropped unanswered, wherever it waits (ingress, admission, the state's queue): after
+   ``ingress_deadline_s``, or sooner after the exchange's own ``timeout_s`` (the robot's
+   budget, counted from the query's receipt).
 2. **Admission** (one thread, :mod:`node_server.admission`): the pure checks, cheapest first;
    a refused request is answered here and never reaches the state.
 3. **State** (the main thread): admitted exchanges, status, sync answers and peers' replicas,
@@ -25,6 +28,7 @@ from __future__ import annotations
 import collections
 import functools
 import logging
+import math
 import queue
 import threading
 import time
@@ -67,7 +71,7 @@ log = logging.getLogger("node_server")
 TRIM_AFTER_BYTES = 16 * 1024 * 1024
 
 
-@dataclass
+@dataclass(eq=False)  # identity: the ingress finds and removes one query among many
 class Pending:
     """A query (or a peer's sample) waiting at the ingress."""
 
@@ -79,6 +83,18 @@ class Pending:
     query: zenoh.Query | None = None
     raw: bytes | None = None
     robot: str = ""
+    deadline_s: float = math.inf
+    """When (monotonic s) the caller gives up: ``arrived_s`` plus ``ingress_deadline_s``, or
+    plus the caller's own ``timeout_s`` once its head is read, if sooner."""
+    superseded: bool = False
+    """A newer exchange of the same robot arrived: this one's caller gave up on it."""
+    serving: bool = False
+    """The state stage has begun serving it (a newer exchange of its robot is ``busy``)."""
+
+    def caller_budget(self, timeout_s: float | None) -> None:
+        """The caller said how long it waits (``ExchangeHead.timeout_s``, from receipt)."""
+        if timeout_s is not None:
+            self.deadline_s = min(self.deadline_s, self.arrived_s + timeout_s)
 
 
 class OnceLog:
@@ -124,9 +140,10 @@ class Ingress:
         self.node_id, self.mission = node_id, mission
         self._items: collections.deque[Pending] = collections.deque()
         self._bytes = 0
-        self._in_flight: set[str] = set()
+        self._current: dict[str, Pending] = {}
+        """Each robot's exchange in the node (queued, admitted or served): one at a time."""
         self._cond = threading.Condition()
-        self.busy = self.dropped = self.oversized = 0
+        self.busy = self.dropped = self.oversized = self.superseded = 0
         self.bytes_seen = 0
         """Payload bytes of every query offered (a burst of them is worth a heap trim)."""
 
@@ -143,15 +160,36 @@ class Ingress:
             return
         with self._cond:
             why = self._full(size)
-            if not why and robot and robot in self._in_flight:
+            older = self._current.get(robot) if robot else None
+            if not why and older is not None and older.serving:
                 why = f"robot {robot} already has an exchange in flight at node {self.node_id}"
             if not why:
+                if older is not None:
+                    self._supersede(older)
+                now = time.monotonic()
+                p = Pending(kind, key, size, now, query=query, robot=robot,
+                            deadline_s=now + self.limits.ingress_deadline_s)
                 if robot:
-                    self._in_flight.add(robot)
-                self._push(Pending(kind, key, size, time.monotonic(), query=query, robot=robot))
-                return
-            self.busy += 1
-        self._answer_now(kind, query, Code.BUSY, why)
+                    self._current[robot] = p
+                self._push(p)
+            else:
+                self.busy += 1
+        if why:
+            self._answer_now(kind, query, Code.BUSY, why)
+
+    def _supersede(self, older: Pending) -> None:
+        """A robot sends one exchange at a time, so when a newer one arrives while its older
+        one is still queued or being admitted (both come at once after the node stalled), the
+        robot has given up on the older: it is dropped unanswered, at once if still queued,
+        else at the next stage. Left to run it would hold the robot's slot, and the query the
+        robot waits for would be answered ``busy``. Called with ``_cond`` held."""
+        older.superseded = True
+        older.deadline_s = -math.inf
+        self.superseded += 1
+        if older in self._items:
+            self._items.remove(older)
+            self._bytes -= older.size
+            self.expired(older)
 
     def offer_sample(self, kind: str, key: str, raw: bytes) -> bool:
         """A peer's replica or sync reply; dropped (False) when the queue is full."""
@@ -185,19 +223,41 @@ class Ingress:
                     return None
                 p = self._items.popleft()
                 self._bytes -= p.size
-                if p.query is not None and time.monotonic() - p.arrived_s > \
-                        self.limits.ingress_deadline_s:
-                    self.dropped += 1
-                    self._in_flight.discard(p.robot)
-                    p.query.drop()  # its caller has given up: no reply, no work
-                    continue
-                return p
+                if not self.expired(p):
+                    return p
+
+    def serve(self, p: Pending) -> bool:
+        """The state is about to serve ``p``: False if its caller has given up (dropped as by
+        :meth:`expired`); else from now on a newer exchange of its robot waits (``busy``)."""
+        with self._cond:
+            if self.expired(p):
+                return False
+            p.serving = True
+            return True
+
+    def expired(self, p: Pending) -> bool:
+        """True if the caller of ``p`` has given up (``p.deadline_s`` passed): the query is then
+        dropped unanswered and counted, and nothing of it is done."""
+        if p.query is None or time.monotonic() <= p.deadline_s:
+            return False
+        with self._cond:
+            self._release(p)
+            if not p.superseded:
+                self.dropped += 1
+                log.info("node %s: dropped a %s on %s: its caller gave up %.2f s after it "
+                         "arrived", self.node_id, p.kind, p.key, p.deadline_s - p.arrived_s)
+        p.query.drop()  # no reply, no work
+        return True
 
     def done(self, p: Pending) -> None:
         """The item is answered (or dropped): its robot may send its next exchange."""
         if p.robot:
             with self._cond:
-                self._in_flight.discard(p.robot)
+                self._release(p)
+
+    def _release(self, p: Pending) -> None:
+        if self._current.get(p.robot) is p:
+            del self._current[p.robot]
 
     def _answer_now(self, kind: str, query: zenoh.Query, code: Code, reason: str) -> None:
         try:
@@ -209,7 +269,8 @@ class Ingress:
     def stats(self) -> dict[str, int]:
         with self._cond:
             return {"queued": len(self._items), "queued_bytes": self._bytes, "busy": self.busy,
-                    "dropped": self.dropped, "oversized": self.oversized}
+                    "dropped": self.dropped, "oversized": self.oversized,
+                    "superseded": self.superseded}
 
 
 class NodeServer:
@@ -284,7 +345,8 @@ class NodeServer:
                     self._maybe_record_map()
                     self._maybe_trim()
                     continue
-                self._serve(p, decided)
+                if self.ingress.serve(p):  # it may have waited behind a slow state too long
+                    self._serve(p, decided)
                 self._maybe_record_map()
         finally:
             notify_stopping(f"node {me} stopping")
@@ -308,6 +370,10 @@ class NodeServer:
                 continue
             try:
                 decided = self._admit(p)
+                if isinstance(decided, AdmittedExchange):
+                    p.caller_budget(decided.request.timeout_s)
+                if self.ingress.expired(p):  # its budget is known, or it was superseded
+                    continue
                 if isinstance(decided, Refusal):
                     self._refuse(p, decided)
                     continue
@@ -326,12 +392,12 @@ class NodeServer:
         p.raw = raw
         waited = time.monotonic() - p.arrived_s
         if p.kind == "exchange":
-            return self.admission.exchange(p.key, raw, waited)
+            return self.admission.exchange(p.key, raw, waited, time.time())
         if p.kind == "status":
             return self.admission.status(raw)
         if p.kind == "sync":
             return self.admission.sync(raw)
-        return self.admission.replica(p.key, raw)
+        return self.admission.replica(p.key, raw, time.time())
 
     def _refuse(self, p: Pending, r: Refusal) -> None:
         try:
@@ -370,7 +436,7 @@ class NodeServer:
                 assert isinstance(decided, StatusRequest)
                 counts = self.ingress.stats()
                 status = self.state.status(decided).model_copy(update={
-                    **{k: counts[k] for k in ("oversized", "busy", "dropped")},
+                    **{k: counts[k] for k in ("oversized", "busy", "dropped", "superseded")},
                     "sync_asked": sum(self.sync_queries.values()),
                     "sync_answered": self.sync_answered})
                 self._reply(p, encode(status))

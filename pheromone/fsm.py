@@ -35,10 +35,12 @@ from pheromone.fenwick import fen_build
 from pheromone.laws import (
     VIEW_FRONTIER,
     VIEW_MEANS,
+    VIEW_STEER,
     choose,
     frontier_view,
     global_means,
     global_means_finite,
+    steer_view,
 )
 from pheromone.motion import nearest_node, step_toward
 from pheromone.tback import evolve_one, p_back_from_counts
@@ -124,7 +126,7 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
 
     Returns ``(state, ni, nj, k, far)``: the state after the transitions, the cell to move
     to, the law's choice ``k`` (-1 unless SEARCH) and whether ``p_global`` holds the far view
-    it read (Algorithm 4 reads it only when no neighbour is at 0). ``p_local`` and
+    it read (Algorithm 4 reads it only when no neighbour is at 0, ``steer`` always). ``p_local`` and
     ``p_global`` (9 values each) are filled for the caller's decision records.
 
     ``tree``, ``rows``, ``cols``, ``totals``: the robots' Fenwick trees of their maps (for a
@@ -139,13 +141,15 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
         ni, nj = step_toward(i, j, nodes[t, 0], nodes[t, 1], accessible)
         return state, ni, nj, -1, False
     has_zero = local_block(accessible, cell_id, values, r, i, j, p_local)
-    far = False
-    if view != 0 and not has_zero:
-        far = True
+    far = view == VIEW_STEER or (view != 0 and not has_zero)
+    if far:
+        found = False
         if view == VIEW_FRONTIER:
             found = frontier_view(accessible, cell_id, values, r, i, j, p_local, p_global)
-        else:
-            found = False
+        elif view == VIEW_STEER:
+            left = floats[r, T_BACK] - ints[r, COUNT] - 1
+            found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero,
+                               p_local, p_global)
         if not found:
             if stale[r]:
                 refresh_trees(accessible, id_cell, n_ids, values, r, tree, rows, cols, dense)

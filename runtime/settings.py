@@ -5,6 +5,7 @@ flags, as pydantic-settings orders its sources); and the Zenoh session config th
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -73,6 +74,20 @@ def _is_path(annotation: Any) -> bool:
     return annotation is Path or "Path" in str(annotation)
 
 
+LEASE_MS = 2000
+"""The Zenoh lease every process announces (keep-alive 4 per lease): a peer that hears
+nothing from it for that long drops the link. A peer expires a link by the lease the *other*
+side announced (measured: a client of a frozen router announcing 10 s noticed after 8.7 s,
+of one announcing 1 s after 0.87 s), so a node's lease is how soon its robots leave it when
+it freezes (SIGSTOP, a hung host) for another node's router: within their 3 s exchange
+timeout, which Zenoh's default would outlast."""
+ZENOH_DEFAULT_LEASE_MS = 10000
+OPEN_TIMEOUT_MS = 1000
+"""How long a client's handshake with one router may take (measured: after a frozen first
+router's lease, the client reached the second one 10.05 s later with Zenoh's default, 1.1 s
+with this)."""
+
+
 def zenoh_config(mode: str, listen: list[str], connect: list[str],
                  base_file: Path | None = None) -> zenoh.Config:
     """A Zenoh config with multicast and gossip scouting off and explicit endpoints (DESIGN.md,
@@ -80,25 +95,68 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
 
     Links retry quickly (every 0.1 s rising to 1 s), so that a restarted node or a healed
     partition reconnects within a second; a client does not exit when its router is away.
+    Every link announces ``LEASE_MS`` unless the base file sets a lease of its own.
+
+    Shared memory is off: in the field every process talks to the others across a radio or a
+    cable, never through memory, and on one machine (a simulated mission) each process's
+    16 MiB pool, the peers' pools it maps and a 2 MiB watchdog channel per peer pool cost about
+    40 MB per process (bench/bench_field_memory.py --pss) for messages of a few kB.
     """
     try:
         conf = zenoh.Config.from_file(str(base_file)) if base_file else zenoh.Config()
     except zenoh.ZError as exc:
         raise ConfigError(f"{base_file}: not a valid Zenoh config: {exc}") from None
+    if conf.get_json("transport/link/tx/lease") == str(ZENOH_DEFAULT_LEASE_MS):
+        conf.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
     conf.insert_json5("connect/retry", json.dumps(
         {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}))
     if mode == "client":
+        # A client reopens its routers one at a time, in order: a frozen one (its kernel
+        # still accepts) would hold the next for Zenoh's 10 s handshake timeout.
+        conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
         conf.insert_json5("connect/timeout_ms", "30000")
         conf.insert_json5("connect/exit_on_failure", "false")
     return conf
 
 
-def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
+"""Zenoh's own runtime settings (RON), read once, when the process's first session opens."""
+TCP_LINGER_S = 10
+"""SO_LINGER of every Zenoh TCP link (zenoh 1.10, a compile-time constant of the wheel)."""
+
+
+def link_threads(links: int) -> str:
+    """Zenoh's runtime settings with one RX worker thread per link that may die silently at
+    once, plus two.
+
+    Why: Zenoh closes a TCP link with SO_LINGER ``TCP_LINGER_S``, and closing one whose peer
+    vanished without a FIN (a robot out of radio range, a node cut off) blocks the RX worker
+    thread that closes it until the linger ends, the FIN never being acknowledged. Zenoh's
+    default is two RX threads: two such closes at once and the whole session stalls for up
+    to 10 s, no declarations, no queries, on every link of a node's router (measured, README
+    "Links as at sea"; eclipse-zenoh/zenoh#1101 and #2718). A thread costs about 13 kB resident."""
+    return f"(rx: (worker_threads: {max(2, links + 2)}))"
+
+
+def open_session(conf: zenoh.Config, what: str, *, links: int = 0) -> zenoh.Session:
     """Open a Zenoh session; Zenoh's generic failure becomes a sentence naming the likely
-    cause (``runtime.security.open_session_or_explain``)."""
-    return open_session_or_explain(conf, what)
+    cause (``runtime.security.open_session_or_explain``).
+
+    ``links``: how many of its links may die silently at once (:func:`link_threads`). Zenoh
+    reads its runtime settings once, when the process's first session opens, so that one
+    decides; an operator's ``ZENOH_RUNTIME`` wins. The variable is set only while opening,
+    so that child processes choose their own."""
+    ours = ZENOH_RUNTIME_ENV not in os.environ
+    if ours:
+        os.environ[ZENOH_RUNTIME_ENV] = link_threads(links)
+    try:
+        return open_session_or_explain(conf, what)
+    finally:
+        if ours:
+            del os.environ[ZENOH_RUNTIME_ENV]
