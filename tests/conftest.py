@@ -3,7 +3,9 @@ agents on 127.0.0.1 free ports), stopped in ``finally`` with SIGTERM, then SIGKI
 
 from __future__ import annotations
 
+import json
 import os
+from typing import Any
 
 import pytest
 
@@ -28,6 +30,21 @@ def make_fleet(tmp_path):
     finally:
         for fleet in made:
             fleet.close(grace_s=5.0)
+
+
+@pytest.fixture
+def one_node(make_fleet):
+    """``one_node(scenario) -> (fleet, swarm client, node n01's entry of the mission file)``:
+    node n01 of ``scenario`` running and seen alive by the client."""
+
+    def start(scenario: Scenario) -> tuple[Fleet, Any, dict]:
+        fleet = make_fleet(scenario)
+        fleet.start_node("n01")
+        swarm = fleet.client()
+        swarm.wait_alive("node", ["n01"], timeout_s=20, procs=fleet.procs)
+        return fleet, swarm, json.loads(fleet.mission_file.read_text())["nodes"][0]
+
+    return start
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -40,20 +40,29 @@ def _fix(x_m, y_m) -> PositionFix:
     return PositionFix(x_m=x_m, y_m=y_m, depth_m=0.0, accuracy_m=0.0, time_s=0.0, source="sim")
 
 
-def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
-        make_fleet, tmp_path):
+def two_nodes_and_r01(make_fleet, tmp_path, view: slice = slice(None), **agent_settings):
+    """Nodes n01 and n02 running and seen alive by a client of the routers ``view``
+    (endpoints), the mission, the two nodes' entries of the mission file, and robot r01's
+    config (linked to both routers, starting at the scenario's start) with ``agent_settings``."""
     fleet = make_fleet(SCENARIO)
     for node_id in ("n01", "n02"):
         fleet.start_node(node_id)
-    swarm = fleet.client()
+    swarm = fleet.client(fleet.endpoints[view])
     swarm.wait_alive("node", ["n01", "n02"], timeout_s=20, procs=fleet.procs)
     mission = load_mission(load_document(fleet.mission_file))
-    n01, n02 = json.loads(fleet.mission_file.read_text())["nodes"][:2]
     x, y = SCENARIO.start_xy_m()
     config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file,
                          connect=fleet.endpoints[:2], state_dir=tmp_path / "r01",
-                         record=tmp_path / "r01.mcap",
-                         sim=SimSettings(start_x_m=x, start_y_m=y), exchange_timeout_s=TIMEOUT_S)
+                         record=tmp_path / "r01.mcap", sim=SimSettings(start_x_m=x, start_y_m=y),
+                         **agent_settings)
+    return fleet, swarm, mission, json.loads(fleet.mission_file.read_text())["nodes"][:2], config
+
+
+def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
+        make_fleet, tmp_path):
+    fleet, swarm, mission, (n01, n02), config = two_nodes_and_r01(
+        make_fleet, tmp_path, exchange_timeout_s=TIMEOUT_S)
+    x, y = SCENARIO.start_xy_m()
     recorder = _recorder(config, fleet, mission)
     killer: list[threading.Timer] = []
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
@@ -114,18 +123,9 @@ def test_a_robot_notices_a_frozen_node_within_its_exchange_bounds_and_goes_to_an
     (runtime.settings.LEASE_MS) is shorter; with Zenoh's default 10 s it would still hold
     the frozen router. The next exchange, with n02, gets there (the client reopens on n02's
     router past the frozen one) and delivers the delta n01 never got, once."""
-    fleet = make_fleet(SCENARIO)
-    for node_id in ("n01", "n02"):
-        fleet.start_node(node_id)
-    swarm = fleet.client(fleet.endpoints[1:2])  # the test's own view, through n02
-    swarm.wait_alive("node", ["n01", "n02"], timeout_s=20, procs=fleet.procs)
-    mission = load_mission(load_document(fleet.mission_file))
-    n01, n02 = json.loads(fleet.mission_file.read_text())["nodes"][:2]
+    fleet, swarm, mission, (n01, n02), config = two_nodes_and_r01(
+        make_fleet, tmp_path, view=slice(1, 2), exchange_attempts=1)  # the test's view: n02
     x, y = SCENARIO.start_xy_m()
-    config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file,
-                         connect=fleet.endpoints[:2], state_dir=tmp_path / "r01",
-                         record=tmp_path / "r01.mcap", sim=SimSettings(start_x_m=x, start_y_m=y),
-                         exchange_attempts=1)
     recorder = _recorder(config, fleet, mission)
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
         link = Link(session, mission.mission, "r01")

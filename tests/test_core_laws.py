@@ -516,16 +516,22 @@ def test_global_means_finite_leaves_the_border_out_of_the_corner_regions():
     np.testing.assert_allclose(global_bruteforce(p, 1, 1, finite_only=True)[2, 2], 45 / 9)
 
 
-@PROPERTY
-@given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]))
-def test_frontier_view_matches_a_direct_search(case, zero_share):
+def visited_maps(case, zero_share: float):
+    """Each robot's map of a generated case, every AOI cell visited once more and a share
+    ``zero_share`` of them never (pheromone 0), with the robot's cell: (map, i, j)."""
     maps, b, i, j = accessible_maps(case)
     rng = np.random.default_rng(int(maps.size))
     for k in range(len(b)):
         p = maps[b[k]].copy()
         p[np.isfinite(p)] += 1.0
         p[np.isfinite(p) & (rng.random(p.shape) < zero_share)] = 0.0
-        a, c = int(i[k]), int(j[k])
+        yield p, int(i[k]), int(j[k])
+
+
+@PROPERTY
+@given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]))
+def test_frontier_view_matches_a_direct_search(case, zero_share):
+    for p, a, c in visited_maps(case, zero_share):
         m, n = p.shape
         loc = neighbourhood(p, a, c).ravel()
         out = np.full(9, -1.0)
@@ -553,13 +559,7 @@ def test_frontier_heads_for_the_nearest_unvisited_cell_one_ring_at_a_time():
 @given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]),
        st.sampled_from([INF, 0.0, 3.0, 30.0]))
 def test_steer_view_matches_its_plain_reference(case, zero_share, left):
-    maps, b, i, j = accessible_maps(case)
-    rng = np.random.default_rng(int(maps.size))
-    for k in range(len(b)):
-        p = maps[b[k]].copy()
-        p[np.isfinite(p)] += 1.0
-        p[np.isfinite(p) & (rng.random(p.shape) < zero_share)] = 0.0
-        a, c = int(i[k]), int(j[k])
+    for p, a, c in visited_maps(case, zero_share):
         m, n = p.shape
         nodes = np.argwhere(np.isfinite(p))[[0, -1]].astype(np.int64)
         loc = neighbourhood(p, a, c).ravel()

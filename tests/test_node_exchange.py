@@ -25,13 +25,8 @@ SCENARIO = Scenario(mission="t-node", width_cells=10, height_cells=10, nodes=1, 
 
 
 @pytest.fixture
-def node(make_fleet):
-    fleet = make_fleet(SCENARIO)
-    fleet.start_node("n01")
-    swarm = fleet.client()
-    swarm.wait_alive("node", ["n01"], timeout_s=20, procs=fleet.procs)
-    node = json.loads(fleet.mission_file.read_text())["nodes"][0]
-    return fleet, swarm, node
+def node(one_node):
+    return one_node(SCENARIO)
 
 
 def at_node(node, dx_m=0.0) -> Fix:

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import json
 import resource
 import sqlite3
 
@@ -29,13 +28,8 @@ CELL = 5 * 12 + 5  # an interior cell of the 12 x 12 grid
 
 
 @pytest.fixture
-def node(make_fleet):
-    fleet = make_fleet(SCENARIO)
-    fleet.start_node("n01")
-    swarm = fleet.client()
-    swarm.wait_alive("node", ["n01"], timeout_s=20, procs=fleet.procs)
-    node = json.loads(fleet.mission_file.read_text())["nodes"][0]
-    return fleet, swarm, node
+def node(one_node):
+    return one_node(SCENARIO)
 
 
 def request(node: dict, robot: str, seq: int, timeout_s: float | None = None) -> bytes:

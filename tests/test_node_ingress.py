@@ -11,7 +11,6 @@ load).
 
 from __future__ import annotations
 
-import json
 import signal
 import time
 from pathlib import Path
@@ -24,12 +23,8 @@ SCENARIO = Scenario(mission="t-ingress", width_cells=10, height_cells=10, nodes=
 CELL = 5 * 12 + 5  # an interior cell of the 12 x 12 grid
 
 
-def test_a_robots_newer_exchange_replaces_its_older_one_queued_during_a_stall(make_fleet):
-    fleet = make_fleet(SCENARIO)
-    fleet.start_node("n01")
-    swarm = fleet.client()
-    swarm.wait_alive("node", ["n01"], timeout_s=20, procs=fleet.procs)
-    n = json.loads(fleet.mission_file.read_text())["nodes"][0]
+def test_a_robots_newer_exchange_replaces_its_older_one_queued_during_a_stall(one_node):
+    fleet, swarm, n = one_node(SCENARIO)
     key = keys.exchange(SCENARIO.mission, "n01", "r01")
     d1 = WireDelta(robot_id="r01", seq=1, first_step=1, last_step=1, cells=[CELL], values=[1.0])
 

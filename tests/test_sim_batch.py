@@ -130,6 +130,19 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     return visits, reports, t_back, net.pheromone
 
 
+def assert_matches_reference(setting: Setting, world, seed: int, fail_p: float):
+    """The compiled kernel's world equals the plain reference's, cell for cell."""
+    ref_visits, ref_reports, ref_t_back, ref_net = reference_run(setting, world, seed, fail_p)
+    res = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=fail_p)
+    np.testing.assert_array_equal(res.visits, ref_visits)
+    assert res.reports == sum(ref_reports)
+    assert res.t_back_final_mean == pytest.approx(float(np.mean(ref_t_back)))
+    finite = np.isfinite(ref_net)
+    assert res.network is not None
+    np.testing.assert_array_equal(res.network[finite], ref_net[finite])
+    return res
+
+
 @pytest.mark.parametrize("law", ["local", "global", "random"])
 @pytest.mark.parametrize("t_back", [15, "dynamic", "swarm", math.inf])
 def test_kernel_matches_reference_semantics(law, t_back):
@@ -137,13 +150,7 @@ def test_kernel_matches_reference_semantics(law, t_back):
                       t_back0=10, delta_t=10)
     world = setting.world()
     seed = world_seed(7, setting.key(), 0)
-    ref_visits, ref_reports, ref_t_back, ref_net = reference_run(setting, world, seed)
-    res = run_one(setting, world, 0, seed, keep_maps=True)
-    np.testing.assert_array_equal(res.visits, ref_visits)
-    assert res.reports == sum(ref_reports)
-    assert res.t_back_final_mean == pytest.approx(float(np.mean(ref_t_back)))
-    finite = np.isfinite(ref_net)
-    np.testing.assert_array_equal(res.network[finite], ref_net[finite])
+    res = assert_matches_reference(setting, world, seed, 0.0)
     if law != "random" and t_back != math.inf:
         assert res.reports > 0
 
@@ -160,13 +167,7 @@ def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, la
     world = setting.world()
     seed = world_seed(7, setting.key(), 0)
     fail_p = 0.3 if name == "normative" else 0.0
-    ref_visits, ref_reports, ref_t_back, ref_net = reference_run(setting, world, seed, fail_p)
-    res = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=fail_p)
-    np.testing.assert_array_equal(res.visits, ref_visits)
-    assert res.reports == sum(ref_reports)
-    assert res.t_back_final_mean == pytest.approx(float(np.mean(ref_t_back)))
-    finite = np.isfinite(ref_net)
-    np.testing.assert_array_equal(res.network[finite], ref_net[finite])
+    assert_matches_reference(setting, world, seed, fail_p)
 
 
 @pytest.mark.parametrize(("law", "t_back", "fail_p"), [
@@ -180,13 +181,7 @@ def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, 
     world = setting.world()
     seed = world_seed(7, setting.key(), 0)
     assert kernel_args(setting, world, seed)[-2]  # far_scan
-    ref_visits, ref_reports, ref_t_back, ref_net = reference_run(setting, world, seed, fail_p)
-    res = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=fail_p)
-    np.testing.assert_array_equal(res.visits, ref_visits)
-    assert res.reports == sum(ref_reports)
-    assert res.t_back_final_mean == pytest.approx(float(np.mean(ref_t_back)))
-    finite = np.isfinite(ref_net)
-    np.testing.assert_array_equal(res.network[finite], ref_net[finite])
+    assert_matches_reference(setting, world, seed, fail_p)
 
 
 @pytest.mark.parametrize("law", ["global", "global-finite"])
