@@ -334,11 +334,13 @@ class Agent:
             self._state = state
 
     def deposit(self, cell: tuple[int, int]) -> None:
-        """Eq. 19-20 at ``cell``, recorded, and kept for the next delta."""
+        """Eq. 19-20 after the step into ``cell``, recorded, and kept for the next delta. The
+        record names the cell the pheromone went to: the one left under ``deposit=left``."""
         flat = self.brain.deposit(cell)
         self.ledger.deposited(flat)
+        i, j = divmod(flat, self.brain.n)
         self.recorder.record(self._topic("deposit"), DepositRecord(
-            robot_id=self.robot_id, step=self.step, cell_i=cell[0], cell_j=cell[1],
+            robot_id=self.robot_id, step=self.step, cell_i=i, cell_j=j,
             k=self.mission.deposit_k))
 
     def _detect(self) -> None:

@@ -13,8 +13,12 @@ from pheromone.laws import LAWS
 from pheromone.maps import Delta, NetworkMap
 from pheromone.tback import TBackParams
 from protocol.config import ConfigError, load_mission
+from protocol.records import MissionRecord, topic
+from robot_agent.agent import Agent
+from robot_agent.config import AgentConfig
 from robot_agent.fsm import REPORT, SEARCH, VISIT, Brain
 from sim.batch import Setting, run_one
+from sim.mission_summary import robot_records
 
 
 def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
@@ -123,3 +127,30 @@ def test_the_mission_config_carries_the_law_and_reading_the_agent_runs():
                      ({"reading": "printed-algorithm2"}, "batch simulator only")):
         with pytest.raises(ConfigError, match=why):
             load_mission({**MISSION, **bad})
+
+
+@pytest.mark.parametrize("reading", ["normative", "deposit-left"])
+def test_the_agents_deposit_record_names_the_cell_the_pheromone_went_to(tmp_path, reading):
+    """Recorded as the agent does (a real MCAP file read back): under ``deposit=left`` the
+    pheromone of a step goes to the cell it left (eq. 1-2 read so), and so does the record."""
+    mission = load_mission({**MISSION, "reading": reading})
+    config = AgentConfig(robot_id="r01", mission_file=tmp_path / "mission.json",
+                         connect=["tcp/127.0.0.1:7447"], state_dir=tmp_path / "r01",
+                         record=tmp_path / "r01.mcap")  # never opened: no link in this test
+    recorder = config.open_recorder(mission.mission)
+    recorder.record(topic("robot", "r01", "mission"), MissionRecord(
+        process="robot", process_id="r01", mission=mission.mission, mission_config=MISSION,
+        started_unix_s=0.0))
+    agent = Agent(config, mission, None, None, None, recorder)  # type: ignore[arg-type]
+    cell, left, entered = (5, 5), [], []
+    for _ in range(3):
+        plan = agent.brain.plan(cell)
+        left.append(cell)
+        cell = plan.cell
+        entered.append(cell)
+        agent.deposit(cell)
+    recorder.close()
+    records = [(rec["cell_i"], rec["cell_j"])
+               for _k, rec, _t in robot_records(tmp_path / "r01.mcap", {"deposit"})]
+    assert records == (left if reading == "deposit-left" else entered)
+    assert [divmod(c, agent.brain.n) for c in agent.brain.trace] == records
