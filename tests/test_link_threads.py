@@ -6,6 +6,7 @@ processes a runner starts afterwards."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -17,7 +18,11 @@ SCENARIO = Scenario(mission="t-rx-threads", width_cells=10, height_cells=10, nod
 def _rx_threads(pid: int) -> int:
     """Threads of process ``pid`` named as Zenoh's RX runtime names its workers."""
     task = Path(f"/proc/{pid}/task")
-    return sum((task / t / "comm").read_text().startswith("rx-") for t in os.listdir(task))
+    names = []
+    for t in os.listdir(task):
+        with contextlib.suppress(FileNotFoundError):  # a thread (not Zenoh's RX) that ended
+            names.append((task / t / "comm").read_text())
+    return sum(name.startswith("rx-") for name in names)
 
 
 def _started(fleet) -> None:

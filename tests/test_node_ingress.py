@@ -11,16 +11,28 @@ load).
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import time
 from pathlib import Path
 
 from protocol import keys
-from protocol.messages import ExchangeReply, ExchangeRequest, Fix, WireDelta, decode, encode
+from protocol.messages import (
+    ExchangeReply,
+    ExchangeRequest,
+    Fix,
+    StatusRequest,
+    WireDelta,
+    decode,
+    encode,
+)
 from sim.mission_scenario import Scenario
 
 SCENARIO = Scenario(mission="t-ingress", width_cells=10, height_cells=10, nodes=1, robots=1)
 CELL = 5 * 12 + 5  # an interior cell of the 12 x 12 grid
+BACKLOG = 40
+"""Status queries sent to the stopped node ahead of the robot's (below ``ingress_queue``)."""
 
 
 def test_a_robots_newer_exchange_replaces_its_older_one_queued_during_a_stall(one_node):
@@ -34,18 +46,27 @@ def test_a_robots_newer_exchange_replaces_its_older_one_queued_during_a_stall(on
                                       fix=Fix(x_m=n["x_m"], y_m=n["y_m"], age_s=0.1)))
 
     fleet.procs.signal("n01", signal.SIGSTOP)
+    pid = fleet.procs.children["n01"].popen.pid
+    wait_until(lambda: all_stopped(pid), "the node's threads never all stopped")
     port = fleet.ports["n01"]
     try:
+        # Other work queued first (status queries), as at a node that stalled with a backlog:
+        # the robot's older exchange is then still waiting when its newer one arrives.
+        backlog = [swarm.session.get(keys.status(SCENARIO.mission, "n01"), timeout=10,
+                                     payload=encode(StatusRequest(mission=SCENARIO.mission)))
+                   for _ in range(BACKLOG)]
         # The robot's first try times out against the stopped node (its query stays in the
         # node's socket); the robot then tries again with the same unacknowledged delta.
         assert swarm.query(key, request("old"), timeout_s=0.3) is None
         queued = bytes_waiting(port)
         newer = request("new")
         pending = swarm.session.get(key, payload=newer, timeout=10)
-        wait_until(lambda: bytes_waiting(port) >= queued + len(newer))
+        wait_until(lambda: bytes_waiting(port) >= queued + len(newer),
+                   "the newer query never reached the node's socket")
     finally:
         fleet.procs.signal("n01", signal.SIGCONT)
     replies = [r.ok.payload.to_bytes() for r in pending if r.ok is not None]
+    assert all(any(r.ok is not None for r in b) for b in backlog), "a status got no reply"
     assert replies, "the newer exchange got no reply"
     reply = decode(replies[0], ExchangeReply)
     assert (reply.outcome, reply.code, reply.exchange_id) == ("ok", "", "new"), reply
@@ -67,8 +88,19 @@ def bytes_waiting(port: int) -> int:
     return total
 
 
-def wait_until(ready, timeout_s: float = 10.0) -> None:
+def all_stopped(pid: int) -> bool:
+    """Every thread of ``pid`` is stopped (state T): a SIGSTOP takes effect thread by thread,
+    and a query sent before the last one stopped could still be read and served."""
+    task = Path(f"/proc/{pid}/task")
+    states = []
+    for t in os.listdir(task):
+        with contextlib.suppress(FileNotFoundError):  # a thread that ended meanwhile
+            states.append((task / t / "stat").read_text().rsplit(")", 1)[1].split()[0])
+    return all(state in ("T", "t") for state in states)
+
+
+def wait_until(ready, what: str, timeout_s: float = 10.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not ready():
-        assert time.monotonic() < deadline, "the newer query never reached the node's socket"
+        assert time.monotonic() < deadline, what
         time.sleep(0.01)
