@@ -20,8 +20,10 @@ from sim.mission_procs import free_port
 from sim.mission_scenario import Scenario
 
 STATION_FLAGS = ["--poll-s", "0.3", "--map-period-s", "1"]
-PACE_S = 0.03
-"""Wall time added to each tick, so that a small mission spans many telemetry periods."""
+PACE_S = 0.06
+"""Wall time added to each tick, so that a small mission spans many telemetry periods (1 s)
+after the station has started: at 0.03 s a run on a quiet machine (120 ticks, 3.6 s) left
+the station, which takes a second or two to start, with only two fixes of one robot."""
 
 
 LAYOUT = Path(__file__).parents[1] / "deploy" / "foxglove-layout.json"
