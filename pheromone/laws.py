@@ -70,6 +70,15 @@ def least_of(values):
 
 
 @kernel
+def pick_least_finite(values, u):
+    """A random one of the least of ``values`` (9); the centre if every one is +inf."""
+    least = least_of(values)
+    if not np.isfinite(least):
+        return CENTRE
+    return pick_equal(values, least, u)
+
+
+@kernel
 def f_local(p_local, p_global, u):
     """Eq. 23-24: the neighbour (centre included) with the least pheromone; ties at random."""
     return pick_equal(p_local, least_of(p_local), u)
@@ -83,10 +92,7 @@ def f_global(p_local, p_global, u):
     for k in range(9):
         if p_local[k] == 0.0:
             return pick_equal(p_local, 0.0, u)
-    least = least_of(p_global)
-    if not np.isfinite(least):
-        return CENTRE
-    return pick_equal(p_global, least, u)
+    return pick_least_finite(p_global, u)
 
 
 @kernel
@@ -431,10 +437,7 @@ left: taken only when no free neighbour is in time, nearest the node first."""
 def f_steer(p_local, p_global, u):
     """The neighbour with the least score in ``p_global`` (:func:`steer_view`), ties at
     random; the centre if every score is +inf."""
-    least = least_of(p_global)
-    if not np.isfinite(least):
-        return CENTRE
-    return pick_equal(p_global, least, u)
+    return pick_least_finite(p_global, u)
 
 
 @kernel
