@@ -6,8 +6,11 @@ import argparse
 import json
 import logging
 import sys
+import threading
 import time
 from pathlib import Path
+
+import zenoh
 
 from node_server.config import NodeConfig
 from node_server.server import NodeServer
@@ -15,8 +18,12 @@ from node_server.state import NodeState
 from node_server.store import Store, StoreError, mission_fingerprint
 from protocol.config import ConfigError, load_document, load_mission
 from protocol.records import MissionRecord, topic
-from runtime.settings import load_settings, open_session, zenoh_config
+from runtime.recording import Recorder
+from runtime.settings import announced_lease_s, load_settings, open_session, zenoh_config
+from runtime.stall import StallWatch
 from runtime.systemd import setup_logging, stop_on_signals
+
+log = logging.getLogger("node_server")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -32,6 +39,31 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--anti-entropy-s", type=float)
     p.add_argument("-v", "--verbose", action="store_true")
     return p.parse_args(argv)
+
+
+STALL_SHARE = 0.75
+"""A stall longer than this share of the node's lease may have expired its links at its
+peers (each hears from it every quarter lease): then the node reopens its session."""
+
+
+def serve(config: NodeConfig, state: NodeState, conf: zenoh.Config, recorder: Recorder,
+          stop: threading.Event) -> None:
+    """Serve on a router session until ``stop``; reopen the session, with the same state, after
+    the process did not run for most of its lease (``runtime.stall``: Zenoh 1.10.2's routers
+    do not reliably learn again a router that resumes after its links expired)."""
+    # Every robot of the fleet and every peer may vanish from this router at once.
+    links = len(config.fleet) + len(config.connect)
+    telemetry = None
+    with StallWatch(STALL_SHARE * announced_lease_s(conf)) as stall:
+        while not stop.is_set():
+            with open_session(conf, f"node {config.node_id}", links=links) as session:
+                server = NodeServer(config, state, session, recorder, telemetry=telemetry)
+                server.run(stop, until=stall.stalled)
+                telemetry = server.telemetry
+            if stall.stalled.is_set() and not stop.is_set():
+                log.warning("node %s did not run for %.1f s, longer than %g %% of its lease: "
+                            "its session is reopened so that its peers learn it again",
+                            config.node_id, stall.take(), 100 * STALL_SHARE)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,10 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         recorder.record(topic("node", config.node_id, "mission"), MissionRecord(
             process="node", process_id=config.node_id, mission=mission.mission,
             mission_config=doc, started_unix_s=time.time()))
-        # Every robot of the fleet and every peer may vanish from this router at once.
-        with open_session(conf, f"node {config.node_id}",
-                          links=len(config.fleet) + len(config.connect)) as session:
-            NodeServer(config, state, session, recorder).run(stop)
+        serve(config, state, conf, recorder, stop)
     except ConfigError as exc:
         print(f"node-server: {exc}", file=sys.stderr)
         return 1

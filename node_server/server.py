@@ -42,7 +42,7 @@ from node_server import memory
 from node_server.admission import Admission, AdmittedExchange, AdmittedReplica, Refusal
 from node_server.config import NodeConfig
 from node_server.state import NodeState
-from node_server.telemetry import attach_telemetry
+from node_server.telemetry import NodeTelemetryPublisher, attach_telemetry
 from protocol import keys
 from protocol.limits import Limits
 from protocol.messages import (
@@ -275,7 +275,8 @@ class Ingress:
 
 class NodeServer:
     def __init__(self, config: NodeConfig, state: NodeState, session: zenoh.Session,
-                 recorder: Recorder, admission: Admission | None = None) -> None:
+                 recorder: Recorder, admission: Admission | None = None,
+                 telemetry: NodeTelemetryPublisher | None = None) -> None:
         self.config = config
         self.state = state
         self.session = session
@@ -301,15 +302,19 @@ class NodeServer:
         self._trimmed_at_bytes = 0
         self._trimmed_s = 0.0
         self._trim_again_s: float | None = None
-        self.telemetry = attach_telemetry(self)  # live health for the shore station (issue 13)
+        # live health for the shore station (issue 13); ``telemetry``: the same node's, before
+        # it reopened its session
+        self.telemetry = attach_telemetry(self, telemetry)
 
     def _topic(self, kind: str) -> str:
         return topic("node", self.node_id, kind)
 
     # -- the stages --------------------------------------------------------------------------
 
-    def run(self, stop: threading.Event) -> None:
-        """Serve until ``stop`` is set."""
+    def run(self, stop: threading.Event, until: threading.Event | None = None) -> None:
+        """Serve until ``stop`` is set, or ``until`` (the session is to be reopened)."""
+        until = until or stop
+        end = threading.Event()  # either of them: the stages' threads stop on it
         m, me = self.mission, self.node_id
         offer = self.ingress.offer_query
         declared: list[Any] = [
@@ -319,9 +324,9 @@ class NodeServer:
             self.session.declare_queryable(keys.sync(m, me), lambda q: offer("sync", q)),
             self.session.declare_subscriber(keys.replica(m, keys.ANY), self._on_replica),
         ]
-        threads = [threading.Thread(target=self._admit_loop, args=(stop,), daemon=True,
+        threads = [threading.Thread(target=self._admit_loop, args=(end,), daemon=True,
                                     name="admission"),
-                   threading.Thread(target=self._egress_loop, args=(stop,), daemon=True,
+                   threading.Thread(target=self._egress_loop, args=(end,), daemon=True,
                                     name="egress")]
         for t in threads:
             t.start()
@@ -331,7 +336,7 @@ class NodeServer:
         watchdog = Watchdog.from_env()
         next_sync = time.monotonic()
         try:
-            while not stop.is_set():
+            while not (stop.is_set() or until.is_set()):
                 watchdog.ping()  # only a loop that turns keeps systemd's watchdog fed
                 now = time.monotonic()
                 if now >= next_sync:
@@ -349,7 +354,9 @@ class NodeServer:
                     self._serve(p, decided)
                 self._maybe_record_map()
         finally:
-            notify_stopping(f"node {me} stopping")
+            end.set()
+            if stop.is_set():
+                notify_stopping(f"node {me} stopping")
             for d in reversed(declared):
                 d.undeclare()
             self._maybe_record_map(force=True)

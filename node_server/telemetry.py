@@ -41,9 +41,8 @@ class NodeTelemetryPublisher:
     def __init__(self, session: zenoh.Session, mission: str, node_id: str, period_s: float,
                  map_version: int = 0, deltas_applied: int = 0) -> None:
         self.tick_s: float | None = period_s
-        self._pub = session.declare_publisher(
-            keys.node_telemetry(mission, node_id),
-            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_LOW)
+        self._key = keys.node_telemetry(mission, node_id)
+        self._pub = self._declare(session)
         self._now: dict[str, Any] = {"node_id": node_id, "map_version": map_version,
                                      "deltas_applied": deltas_applied}
         self._seen: dict[str, RobotSeen] = {}
@@ -51,6 +50,17 @@ class NodeTelemetryPublisher:
         self.sent_bytes = 0
         self.recorder: Recorder | None = None
         """Whose MCAP file's health the telemetry reports (set by ``attach_telemetry``)."""
+
+    def _declare(self, session: zenoh.Session) -> zenoh.Publisher:
+        return session.declare_publisher(self._key, congestion_control=zenoh.CongestionControl.DROP,
+                                         priority=zenoh.Priority.DATA_LOW)
+
+    def rebind(self, session: zenoh.Session) -> None:
+        """Publish on ``session`` from now on (the node reopened its session), keeping the
+        counts so far."""
+        old, self._pub = self._pub, self._declare(session)
+        with contextlib.suppress(zenoh.ZError):
+            old.undeclare()
 
     def write(self, entry: Entry) -> None:
         m, now = entry.message, self._now
@@ -96,12 +106,17 @@ class NodeTelemetryPublisher:
             self._pub.undeclare()
 
 
-def attach_telemetry(server: NodeServer) -> NodeTelemetryPublisher | None:
+def attach_telemetry(server: NodeServer, previous: NodeTelemetryPublisher | None = None
+                     ) -> NodeTelemetryPublisher | None:
     """Publish ``server``'s health (the one call site: ``NodeServer.__init__``); None when its
-    settings turn telemetry off (``telemetry_period_s = None``)."""
+    settings turn telemetry off (``telemetry_period_s = None``). ``previous``: the publisher
+    of the same node before it reopened its session, moved onto the new one."""
     period_s = getattr(server.config, "telemetry_period_s", None)
     if period_s is None:
         return None
+    if previous is not None:
+        previous.rebind(server.session)
+        return previous
     st = server.state
     publisher = NodeTelemetryPublisher(server.session, server.mission, server.node_id, period_s,
                                        map_version=st.version.count(),

@@ -88,6 +88,11 @@ router's lease, the client reached the second one 10.05 s later with Zenoh's def
 with this)."""
 
 
+def announced_lease_s(conf: zenoh.Config) -> float:
+    """The lease ``conf`` announces (``LEASE_MS``, or the operator's base file's), in s."""
+    return float(json.loads(conf.get_json("transport/link/tx/lease"))) / 1000
+
+
 def zenoh_config(mode: str, listen: list[str], connect: list[str],
                  base_file: Path | None = None) -> zenoh.Config:
     """A Zenoh config with multicast and gossip scouting off and explicit endpoints (DESIGN.md,
