@@ -462,7 +462,7 @@ class NodeServer:
         self._record_exchange(p, out.request, out.reply, len(payload))
         if out.new_deltas or out.new_sightings:
             push = Replica(mission=self.mission, node_id=self.node_id, deltas=out.new_deltas,
-                           sightings=out.new_sightings)
+                           sightings=out.new_sightings, reports=out.new_reports)
             self._publish(push)
             self._changed(bool(out.new_sightings))
 
@@ -548,7 +548,7 @@ class NodeServer:
                 self.failures.failed("asking a peer", exc)
 
     def _take_replica(self, p: Pending, adm: AdmittedReplica) -> None:
-        new_d, new_s = self.state.take_replica(adm)
+        new_d, new_s, _ = self.state.take_replica(adm)
         if new_d or new_s:
             rec = ReplicationRecord(node_id=self.node_id, peer_id=adm.sender,
                                     direction="received",

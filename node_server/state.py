@@ -14,6 +14,15 @@ sequence numbers without overlap (the same step deposited twice is physically im
 an exchange that breaks that is refused ``implausible``. Deltas of one robot may arrive in
 any order (from other nodes, resent), so a delta is checked against its neighbours by seq,
 whichever came first.
+
+Swarm t_back (``t_back = "swarm"``, ``pheromone.tback.evolve_swarm``): an exchange that states
+the robot's ``t_back`` adds one report to the swarm's history, tied to the newest delta it
+applied: that t_back and the gain the node measures itself (``pheromone.tback.swarm_gain``:
+cells the exchange's new deltas make new to this node's map, per step they cover), so a robot
+cannot claim a gain its deposits did not make. A report whose t_back exceeds those steps (no
+robot searches longer than it deposits) is not kept. Reports travel with their deltas to the
+other nodes, so each node holds each once, in the order it applied them; the reply carries the
+window of the last reports, one per robot of the fleet, as the batch simulator's window.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ from node_server.admission import AdmittedExchange, AdmittedReplica, CheckedDelt
 from node_server.registry import TargetRegistry
 from node_server.store import Store, StoredDelta, delta_digest
 from pheromone.maps import Delta
+from pheromone.tback import swarm_gain
 from protocol.config import MissionConfig
 from protocol.limits import Limits
 from protocol.messages import (
@@ -43,6 +53,8 @@ from protocol.messages import (
     Sighting,
     StatusReply,
     StatusRequest,
+    SwarmReport,
+    SwarmWindow,
     SyncRequest,
     TargetEntry,
     WireDelta,
@@ -61,6 +73,7 @@ class ExchangeOutcome:
     request: dict
     new_deltas: list[WireDelta] = field(default_factory=list)
     new_sightings: list[Sighting] = field(default_factory=list)
+    new_reports: list[SwarmReport] = field(default_factory=list)
 
 
 class NodeState:
@@ -96,6 +109,13 @@ class NodeState:
             self._apply(d.robot_id, d.seq, d.steps, d.delta, d.digest)
         for s in store.sightings():
             self._add_sighting(s)
+        self.reports: list[SwarmReport] = []
+        """The swarm's t_back history, in the order this node applied it."""
+        self._report_of: dict[Identity, SwarmReport] = {}
+        for rep in store.reports():
+            self._add_report(rep)
+        self.window = len(self.fleet)
+        """Reports a robot gets back: one per robot, the batch simulator's window."""
 
     # -- the map ---------------------------------------------------------------------------
 
@@ -115,6 +135,36 @@ class NodeState:
         self.sightings[s.key] = s
         self._per_robot[s.robot_id] += 1
         self._registry.add(s)
+
+    def _add_report(self, rep: SwarmReport) -> None:
+        self.reports.append(rep)
+        self._report_of[(rep.robot_id, rep.seq)] = rep
+
+    def _report(self, robot_id: str, t_back: float, fresh: list[tuple[CheckedDelta, bytes]]
+                ) -> SwarmReport | None:
+        """The swarm report of an exchange that applies ``fresh``, measured on the map before
+        they are added; None if none is new or ``t_back`` is longer than their steps."""
+        if not fresh:
+            return None
+        steps = sum(c.wire.steps for c, _ in fresh)
+        newest = max(c.wire.seq for c, _ in fresh)
+        if t_back > steps:
+            log.warning("node %s: robot %s states t_back %g for deltas covering %d steps: no "
+                        "swarm report kept (a robot cannot search longer than it deposits)",
+                        self.node_id, robot_id, t_back, steps)
+            return None
+        cells = np.unique(np.concatenate([c.delta.cells for c, _ in fresh]))
+        new = int(np.count_nonzero(self.map.ravel()[cells] == 0))
+        return SwarmReport(robot_id=robot_id, seq=newest, t_back=t_back,
+                           gain=swarm_gain(new, steps))
+
+    def swarm_window(self, robot_id: str, deltas: list[WireDelta]) -> SwarmWindow:
+        """The gain of the report of the robot's newest delta here (None: none held), and the
+        last :attr:`window` reports of the swarm's history."""
+        mine = self._report_of.get((robot_id, max(d.seq for d in deltas))) if deltas else None
+        last = self.reports[-self.window:]
+        return SwarmWindow(gain=mine.gain if mine else None, t_backs=[r.t_back for r in last],
+                           gains=[r.gain for r in last])
 
     def _sort(self, deltas: list[CheckedDelta], via: str
               ) -> tuple[list[tuple[CheckedDelta, bytes]], list[Identity]]:
@@ -167,15 +217,17 @@ class NodeState:
         return why
 
     def _commit(self, fresh: list[tuple[CheckedDelta, bytes]], sightings: list[Sighting],
-                via: str) -> tuple[list[WireDelta], list[Sighting]]:
-        """Store all in one transaction, then add the new ones to the map and the registry."""
+                via: str, reports: list[SwarmReport]
+                ) -> tuple[list[WireDelta], list[Sighting], list[SwarmReport]]:
+        """Store all in one transaction, then add the new ones to the map, the registry and
+        the swarm's history (``reports``: each of one of ``fresh``)."""
         new_sightings: list[Sighting] = []
         for s in sightings:
             if s.key not in self.sightings and s.key not in {n.key for n in new_sightings}:
                 new_sightings.append(s)
         stored = self.store.add([StoredDelta(c.wire.robot_id, c.wire.seq, c.wire.first_step,
                                              c.wire.last_step, c.delta, digest)
-                                 for c, digest in fresh], new_sightings, via)
+                                 for c, digest in fresh], new_sightings, via, reports)
         applied = []
         for (c, digest), new in zip(fresh, stored, strict=True):
             if new:
@@ -184,7 +236,13 @@ class NodeState:
                 applied.append(c.wire)
         for s in new_sightings:
             self._add_sighting(s)
-        return applied, new_sightings
+        new_reports = []
+        for rep in reports:
+            ident = (rep.robot_id, rep.seq)
+            if ident in self.digests and ident not in self._report_of:
+                self._add_report(rep)
+                new_reports.append(rep)
+        return applied, new_sightings, new_reports
 
     def download(self, have: WireVersion) -> Download:
         """What a holder of ``have`` lacks: the missing deltas, or the whole map where that
@@ -245,7 +303,9 @@ class NodeState:
             if disorder:
                 raise WireError(Code.IMPLAUSIBLE, f"{disorder[0]}; nothing of this exchange was "
                                                   f"applied")
-            new_deltas, new_sightings = self._commit(fresh, adm.sightings, self.node_id)
+            report = None if req.t_back is None else self._report(req.robot_id, req.t_back, fresh)
+            new_deltas, new_sightings, new_reports = self._commit(
+                fresh, adm.sightings, self.node_id, [report] if report else [])
         except WireError as exc:
             return ExchangeOutcome(self.refusal(Refusal.of(exc, req.exchange_id)), request)
         with self._count_lock:
@@ -256,8 +316,9 @@ class NodeState:
             node_id=self.node_id, exchange_id=req.exchange_id, outcome="ok",
             acked=[d.seq for d in req.deltas], version=self.version.to_wire(),
             download=self.download(req.have), map_version=self.version.count(),
+            swarm=None if req.t_back is None else self.swarm_window(req.robot_id, req.deltas),
         )
-        return ExchangeOutcome(reply, request, new_deltas, new_sightings)
+        return ExchangeOutcome(reply, request, new_deltas, new_sightings, new_reports)
 
     def refusal(self, r: Refusal) -> ExchangeReply:
         """The reply to a request that was not served (counted as a refusal or an error)."""
@@ -319,7 +380,12 @@ class NodeState:
         known = set(req.sightings)
         sightings = [s for k, s in sorted(self.sightings.items()) if k not in known]
         return Replica(mission=self.mission.mission, node_id=self.node_id, deltas=out,
-                       sightings=sightings, more=more)
+                       sightings=sightings, more=more, reports=self.reports_of(out))
+
+    def reports_of(self, deltas: list[WireDelta]) -> list[SwarmReport]:
+        """The swarm reports held for ``deltas``, to travel with them."""
+        found = (self._report_of.get((d.robot_id, d.seq)) for d in deltas)
+        return [r for r in found if r is not None]
 
     def sync_error(self, r: Refusal) -> Replica:
         return Replica(mission=self.mission.mission, node_id=self.node_id, outcome="error",
@@ -329,11 +395,14 @@ class NodeState:
         return SyncRequest(mission=self.mission.mission, node_id=self.node_id,
                            version=self.version.to_wire(), sightings=sorted(self.sightings))
 
-    def take_replica(self, adm: AdmittedReplica) -> tuple[list[WireDelta], list[Sighting]]:
-        """Apply a peer's admitted deltas and sightings, each identity once; a conflicting
-        delta is left out (and recorded), the others applied. Step ranges out of order are
-        logged, not refused: the peer admitted the delta (the robot raced two nodes), and
-        refusing it here would keep the two nodes' maps apart for ever."""
+    def take_replica(self, adm: AdmittedReplica
+                     ) -> tuple[list[WireDelta], list[Sighting], list[SwarmReport]]:
+        """Apply a peer's admitted deltas, sightings and swarm reports, each identity once; a
+        conflicting delta is left out (and recorded), the others applied, with the reports
+        of those (a report of no delta applied here is dropped: the one it came with is
+        held already, or was refused). Step ranges out of order are logged, not refused: the
+        peer admitted the delta (the robot raced two nodes), and refusing it here would keep
+        the two nodes' maps apart for ever."""
         fresh, _ = self._sort(adm.deltas, f"node {adm.sender}")
         for why in self._out_of_order(fresh):
             log.warning("node %s: from node %s: %s (applied: the peer admitted it)",
@@ -345,4 +414,6 @@ class NodeState:
             if s.key not in self.sightings and per[s.robot_id] < cap:
                 per[s.robot_id] += 1
                 sightings.append(s)
-        return self._commit(fresh, sightings, adm.sender)
+        idents = {(c.wire.robot_id, c.wire.seq) for c, _ in fresh}
+        reports = [r for r in adm.replica.reports if (r.robot_id, r.seq) in idents]
+        return self._commit(fresh, sightings, adm.sender, reports)

@@ -1,4 +1,5 @@
-"""The node's durable store: every applied delta and target sighting, in SQLite.
+"""The node's durable store: every applied delta, target sighting and swarm t_back report, in
+SQLite.
 
 WAL journal with ``synchronous=FULL``: a commit returns only once the delta is on disk, so
 what the node acknowledged survives SIGKILL and power loss. The primary key
@@ -8,9 +9,15 @@ digest of its content (:func:`delta_digest`: cells, values and the steps it cove
 identity, one content; a different content offered for a held identity is a conflict, kept in
 ``conflicts`` for the operator.
 
-The schema is versioned (``meta.schema``); a store of another version is refused at open with
-a sentence saying so: a mission's store is written by one node-server version (its state
-directory is per mission, as the fingerprint check already requires).
+The swarm's t_back history (``reports``) keeps each report once, by the identity of the delta
+it came with, in the order this node applied them (``n``): the order the window a robot gets
+is cut from, the same after a restart.
+
+The schema is versioned (``meta.schema``). A store of schema 2 is migrated at open (it gains
+the empty ``reports`` table: it was written before any report existed); one of another
+version is refused with a sentence saying so: a mission's store is written by one
+node-server version (its state directory is per mission, as the fingerprint check already
+requires).
 """
 
 from __future__ import annotations
@@ -18,18 +25,20 @@ from __future__ import annotations
 import hashlib
 import sqlite3
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from pheromone.maps import Delta
-from protocol.messages import Sighting
+from protocol.messages import Sighting, SwarmReport
 
-SCHEMA_VERSION = "2"
+SCHEMA_VERSION = "3"
 """1: no step ranges (and, before that, no digests); 2: each delta's ``first_step`` and
-``last_step``, covered by its digest."""
+``last_step``, covered by its digest; 3: the swarm t_back reports (``reports``)."""
+MIGRATES_FROM = "2"
+"""The one earlier schema opened and migrated (it only lacks ``reports``)."""
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS deltas (
@@ -45,6 +54,9 @@ CREATE TABLE IF NOT EXISTS sightings (
     robot_id TEXT NOT NULL, target_id TEXT NOT NULL,
     x_m REAL NOT NULL, y_m REAL NOT NULL, step INTEGER NOT NULL,
     PRIMARY KEY (robot_id, target_id)) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS reports (
+    n INTEGER PRIMARY KEY, robot_id TEXT NOT NULL, seq INTEGER NOT NULL,
+    t_back REAL NOT NULL, gain REAL NOT NULL, UNIQUE (robot_id, seq));
 """
 
 
@@ -100,13 +112,19 @@ class Store:
             if row is None:
                 self._db.execute("INSERT INTO meta VALUES ('mission', ?), ('schema', ?)",
                                  (fingerprint, SCHEMA_VERSION))
+            elif version is not None and version[0] == MIGRATES_FROM and row[0] == fingerprint:
+                # SCHEMA above created the empty reports table: schema 3 from here on
+                self._db.execute("UPDATE meta SET value = ? WHERE key = 'schema'",
+                                 (SCHEMA_VERSION,))
+                version = (SCHEMA_VERSION,)
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: cannot open the store: {exc}") from None
         if row is not None and (version is None or version[0] != SCHEMA_VERSION):
             raise StoreError(
                 f"{self.path}: a store of schema {version[0] if version else 1}, written by "
                 f"another node-server version (this one writes schema {SCHEMA_VERSION}: deltas "
-                f"with their step ranges); give a fresh state directory"
+                f"with their step ranges, and migrates schema {MIGRATES_FROM}); give a fresh "
+                f"state directory"
             )
         if row is not None and row[0] != fingerprint:
             raise StoreError(
@@ -114,10 +132,11 @@ class Store:
                 f"{fingerprint}); give a fresh state directory"
             )
 
-    def add(self, deltas: list[StoredDelta], sightings: list[Sighting], via_node: str
-            ) -> list[bool]:
-        """Make ``deltas`` and ``sightings`` durable in one transaction; per delta, True where
-        it is new (False: that identity was stored already)."""
+    def add(self, deltas: list[StoredDelta], sightings: list[Sighting], via_node: str,
+            reports: Sequence[SwarmReport] = ()) -> list[bool]:
+        """Make ``deltas``, ``sightings`` and swarm ``reports`` durable in one transaction;
+        per delta, True where it is new (False: that identity was stored already). A report
+        is kept once per identity, appended to the history's order."""
         now = time.time()
         new: list[bool] = []
         cur = self._db.cursor()
@@ -136,6 +155,9 @@ class Store:
                     "INSERT OR IGNORE INTO sightings VALUES (?, ?, ?, ?, ?)",
                     (s.robot_id, s.target_id, s.x_m, s.y_m, s.step),
                 )
+            for r in reports:
+                cur.execute("INSERT OR IGNORE INTO reports (robot_id, seq, t_back, gain) "
+                            "VALUES (?, ?, ?, ?)", (r.robot_id, r.seq, r.t_back, r.gain))
             cur.execute("COMMIT")
         except BaseException:
             if self._db.in_transaction:  # SQLite may have rolled back itself (a full disk)
@@ -166,6 +188,11 @@ class Store:
             Sighting(robot_id=r, target_id=t, x_m=x, y_m=y, step=s)
             for r, t, x, y, s in self._db.execute("SELECT * FROM sightings")
         ]
+
+    def reports(self) -> list[SwarmReport]:
+        """The swarm's t_back history, in the order this node applied it."""
+        return [SwarmReport(robot_id=r, seq=s, t_back=t, gain=g) for r, s, t, g in
+                self._db.execute("SELECT robot_id, seq, t_back, gain FROM reports ORDER BY n")]
 
     def close(self) -> None:
         self._db.close()

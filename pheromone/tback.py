@@ -62,11 +62,12 @@ def evolve_swarm(hist_t_back, hist_gain, hist_len, window, t_back, k, gain_prev,
     performance of other robots"): eq. 33 moved onto the swarm's history.
 
     Each report adds ``(t_back used, gain)`` to the history the nodes keep, ``gain`` being the
-    cells the robot's upload made new to the network per step of its cycle (search, way
-    back and report). The robot then starts from the t_back with the best gain among the last
-    ``window`` reports of the whole swarm (its own included) and steps by ``k * Delta_t``,
-    ``k`` flipping sign when its own gain dropped (eq. 33 with the gain for p_back); floor
-    ``Delta_t``. Returns ``(t_back, k)``."""
+    cells the robot's upload made new to the network per step it covers (one deposit a step
+    since its last sync: :func:`swarm_gain`). The robot then starts from the t_back with the
+    best gain among the last ``window`` reports of the whole swarm (its own included) and
+    steps by ``k * Delta_t``, ``k`` flipping sign when its own gain dropped (eq. 33 with the
+    gain for p_back); floor ``Delta_t``. Returns ``(t_back, k)``. The field calls it through
+    :func:`evolve_swarm_window` on the window its node returned."""
     best_t, best_g = t_back, -1.0
     for x in range(max(0, hist_len - window), hist_len):
         if hist_gain[x] > best_g:
@@ -74,3 +75,32 @@ def evolve_swarm(hist_t_back, hist_gain, hist_len, window, t_back, k, gain_prev,
     if gain_now < gain_prev:
         k = -k
     return max(delta_t, best_t + k * delta_t), k
+
+
+@kernel
+def swarm_gain(new_cells, steps):
+    """The gain of one report for :func:`evolve_swarm`: the cells its upload made new to the
+    network map per step of the cycle it covers. A robot enters one cell a step, so an honest
+    upload makes at most ``steps`` cells new: the count is capped there (the field's node
+    measures the gain of what it applies, and a hostile upload of tiny deposits spread over
+    many cells claims no more than an honest robot that found only new cells); 0 for no
+    steps."""
+    if steps <= 0:
+        return 0.0
+    return min(new_cells, steps) / steps
+
+
+def evolve_swarm_window(t_backs, gains, t_back: float, k: float, gain_prev: float,
+                        gain_now: float, delta_t: float) -> tuple[float, float]:
+    """:func:`evolve_swarm` over a window the caller already cut (oldest first, the robot's
+    own report last): the robot agent's call with the window its node returned at the
+    exchange, the batch simulator's history seen from a node (README, "Swarm t_back in the
+    field"). Returns ``(t_back, k)``."""
+    ts = np.asarray(t_backs, dtype=np.float64)
+    gs = np.asarray(gains, dtype=np.float64)
+    if ts.shape != gs.shape or ts.ndim != 1:
+        raise ValueError(f"window of {ts.shape} t_backs and {gs.shape} gains: one of each "
+                         f"per report")
+    t, kk = evolve_swarm(ts, gs, ts.size, ts.size, float(t_back), float(k), float(gain_prev),
+                         float(gain_now), float(delta_t))
+    return float(t), float(kk)

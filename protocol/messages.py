@@ -15,7 +15,7 @@ deltas the robot lacks or, where smaller, the whole map.
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated, Literal, TypeVar
+from typing import Annotated, ClassVar, Literal, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -87,6 +87,14 @@ class WireError(ValueError):
 
 class Message(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    LATER_FIELDS: ClassVar[frozenset[str]] = frozenset()
+    """Fields added after the message's first version, left off the wire (:func:`encode`)
+    while they hold their default: a peer of an earlier version, whose model forbids
+    unknown keys, reads the message as long as the sender has nothing new to say."""
+
+    def wire_exclude(self) -> set[str]:
+        return {f for f in self.LATER_FIELDS if getattr(self, f) in (None, [])}
 
 
 class WireDelta(Message):
@@ -176,10 +184,16 @@ class ExchangeHead(Message):
 
 class ExchangeRequest(ExchangeHead):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    LATER_FIELDS = frozenset({"t_back"})
 
     have: WireVersion = {}
     deltas: Annotated[list[WireDelta], Field(max_length=MAX_LIST)] = []
     targets: Annotated[list[TargetReport], Field(max_length=MAX_LIST)] = []
+    t_back: Annotated[float, Field(gt=0, le=MAX_SEQ, allow_inf_nan=False)] | None = None
+    """Swarm t_back missions only (``t_back = "swarm"``): the t_back the robot searched with
+    in the cycle its deltas close, for the swarm's history (``pheromone.tback.evolve_swarm``).
+    The node bounds it by the steps of the deltas it applies and measures the gain itself
+    (:class:`SwarmReport`); a robot of an earlier version sends none."""
 
     @model_validator(mode="after")
     def _own_deltas(self) -> ExchangeRequest:
@@ -202,7 +216,32 @@ class Download(Message):
         return sum(len(d.cells) for d in self.deltas) + len(self.cells)
 
 
+class SwarmReport(Message):
+    """One entry of the swarm's t_back history (swarm t_back, ``pheromone.tback.evolve_swarm``):
+    the t_back robot ``robot_id`` searched with, and the gain the node that applied its delta
+    ``seq`` (the newest of its exchange) measured: cells made new to that node's map per
+    step the exchange's deltas cover (``pheromone.tback.swarm_gain``). Replicated with its
+    delta, so each node holds it once."""
+
+    robot_id: Identifier
+    seq: Seq
+    t_back: Annotated[float, Field(gt=0, le=MAX_SEQ, allow_inf_nan=False)]
+    gain: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+
+
+class SwarmWindow(Message):
+    """What a robot needs for swarm t_back at its exchange: the gain of its own report (None
+    where the node holds none for its newest delta), and the node's last reports of the
+    whole swarm, oldest first, its own last (``t_backs[i]`` with ``gains[i]``)."""
+
+    gain: Annotated[float, Field(ge=0, le=1)] | None = None
+    t_backs: list[float] = []
+    gains: list[float] = []
+
+
 class ExchangeReply(Message):
+    LATER_FIELDS = frozenset({"swarm"})
+
     kind: Literal["exchange_reply"] = "exchange_reply"
     node_id: str
     exchange_id: str = ""
@@ -213,6 +252,8 @@ class ExchangeReply(Message):
     version: WireVersion = {}
     download: Download | None = None
     map_version: int = 0
+    swarm: SwarmWindow | None = None
+    """Only to a request that stated its ``t_back`` (an earlier robot's model refuses it)."""
 
 
 class StatusRequest(Message):
@@ -284,11 +325,16 @@ class SyncRequest(Message):
 class Replica(Message):
     """Deltas and sightings from another node: a push after an exchange, or a sync answer."""
 
+    LATER_FIELDS = frozenset({"reports"})
+
     kind: Literal["replica"] = "replica"
     mission: Identifier
     node_id: Identifier
     deltas: list[WireDelta] = []
     sightings: list[Sighting] = []
+    reports: Annotated[list[SwarmReport], Field(max_length=MAX_LIST)] = []
+    """The swarm t_back reports of these deltas (each names one of ``deltas``); only a
+    swarm-t_back mission has any, so a node of an earlier version still reads the others."""
     more: bool = False
     outcome: Literal["ok", "error"] = "ok"
     reason: str = ""
@@ -347,4 +393,4 @@ def validation_error(exc: ValidationError) -> WireError:
 
 
 def encode(message: Message) -> bytes:
-    return message.model_dump_json().encode()
+    return message.model_dump_json(exclude=message.wire_exclude()).encode()

@@ -385,7 +385,8 @@ class Agent:
             fix=Fix(x_m=fix.x_m, y_m=fix.y_m, depth_m=max(0.0, fix.depth_m),
                     accuracy_m=max(0.0, fix.accuracy_m),
                     age_s=max(0.0, self.adapter.now_s() - fix.time_s)),
-            have=self.ledger.have.to_wire(), deltas=self.ledger.outgoing(), targets=sent_targets)
+            have=self.ledger.have.to_wire(), deltas=self.ledger.outgoing(), targets=sent_targets,
+            t_back=self.brain.t_back if self.brain.swarm else None)
         t0 = time.monotonic()
         deadline = t0 + self.config.exchange_timeout_s
         backoff_s = 0.05
@@ -437,11 +438,12 @@ class Agent:
         else:
             others = np.unique(cells)
         self.brain.downloaded(cells, values, full)
-        update = self.brain.reported(others)
+        update = self.brain.reported(others, reply.swarm)
         if update is not None:
             self.recorder.record(self._topic("t_back"), TBackRecord(
                 robot_id=self.robot_id, report=self.brain.reports, p_back=update.p_back,
-                k=update.k, t_back=update.t_back))
+                k=update.k, t_back=update.t_back,
+                scheme="swarm" if self.brain.swarm else "dynamic", t_back_used=update.t_back_used))
         if self.config.record_map:
             self.recorder.record(self._topic("map"),
                                  map_grid(self.brain.map, self.grid, time.time_ns()))

@@ -4,8 +4,9 @@ no I/O, no clock; randomness from the generator passed in.
 One step is one waypoint reached. The FSM is the batch simulator's, the same compiled
 functions (:mod:`pheromone.fsm`: ``plan_step`` for Table 1's transitions, ``P_local``, the
 far view and the law's choice; ``count_overlap`` and ``reported`` for the exchange's end and
-eq. 31-33): this class only keeps the robot's dense map, its Fenwick trees, its trace since
-the last sync, and turns int states into the names its records carry.
+eq. 31-33; ``pheromone.tback.evolve_swarm`` for swarm t_back, on the window of the swarm's
+history its node returned): this class only keeps the robot's dense map, its Fenwick trees,
+its trace since the last sync, and turns int states into the names its records carry.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from pheromone.fenwick import Fenwick2D
 from pheromone.grid import Grid
 from pheromone.laws import LAWS, accessible_prefix
 from pheromone.readings import reading as named_reading
-from pheromone.tback import TBackParams
+from pheromone.tback import TBackParams, evolve_swarm_window
+from protocol.messages import SwarmWindow
 
 SEARCH, VISIT, REPORT = fsm.STATE_NAMES
 
@@ -41,9 +43,13 @@ class Plan:
 
 @dataclass(frozen=True)
 class TBackUpdate:
+    """A t_back update at a report: ``p_back`` is eq. 31's (dynamic), or the report's gain
+    (swarm, :func:`pheromone.tback.evolve_swarm`); ``t_back_used`` the t_back it replaces."""
+
     p_back: float
     k: int
     t_back: float
+    t_back_used: float = 0.0
 
 
 class Brain:
@@ -66,8 +72,11 @@ class Brain:
                              "simulator only; the field exchange carries deltas")
         self.law = LAWS[law].read_as(self.reading.matlab_ties, self.reading.finite_corners)
         self.dynamic = t_back == "dynamic"
+        self.swarm = t_back == "swarm"
+        """t_back evolves on the swarm's history the nodes keep (the batch kernel's "swarm")."""
         self._ints, self._floats = fsm.new_robots(
-            1, params.t_back0 if self.dynamic else float(t_back), self.law.visits_nodes)
+            1, params.t_back0 if self.dynamic or self.swarm else float(t_back),
+            self.law.visits_nodes)
         self.delta_t = params.delta_t
         self.deposit_k = deposit_k
         self.rng = rng
@@ -146,9 +155,13 @@ class Brain:
         else:
             self.fen.add(np.zeros_like(cells), cells // self.n, cells % self.n, values)
 
-    def reported(self, others_cells: np.ndarray) -> TBackUpdate | None:
+    def reported(self, others_cells: np.ndarray, swarm: SwarmWindow | None = None
+                 ) -> TBackUpdate | None:
         """After an acknowledged exchange: eq. 31-33 if t_back is dynamic (``others_cells``:
-        where others' uploads arrived since the last sync); the trace restarts."""
+        where others' uploads arrived since the last sync), or :func:`evolve_swarm` on the
+        node's window of the swarm's history (``swarm``: the gain of this report and the
+        window; no update where the node kept no report of it); the trace restarts."""
+        t_used = self.t_back
         overlap, own = 0, 0
         if self.dynamic:
             self._stamp += 1
@@ -159,9 +172,16 @@ class Brain:
         p_now = fsm.reported(self._ints, self._floats, 0, True, self.dynamic, overlap, own,
                              self.delta_t)
         self.trace = []
-        if not self.dynamic:
+        if self.swarm and swarm is not None and swarm.gain is not None:
+            f = self._floats[0]
+            f[fsm.T_BACK], f[fsm.K_DIR] = evolve_swarm_window(
+                swarm.t_backs, swarm.gains, f[fsm.T_BACK], f[fsm.K_DIR], f[fsm.P_PREV],
+                swarm.gain, self.delta_t)
+            f[fsm.P_PREV] = swarm.gain
+            p_now = swarm.gain
+        elif not self.dynamic:
             return None
-        return TBackUpdate(float(p_now), int(self._floats[0, fsm.K_DIR]), self.t_back)
+        return TBackUpdate(float(p_now), int(self._floats[0, fsm.K_DIR]), self.t_back, t_used)
 
     def report_failed(self) -> None:
         """No exchange this visit: search again; the trace and the deltas wait for the next."""

@@ -46,7 +46,7 @@ from pheromone.laws import (
     sums_from_prefixes,
 )
 from pheromone.motion import step_toward
-from pheromone.tback import evolve_swarm
+from pheromone.tback import evolve_swarm, swarm_gain
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
 
@@ -134,7 +134,6 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     hist_t_back = np.zeros(n_robots * steps if swarm else 1)
     hist_gain = np.zeros(n_robots * steps if swarm else 1)
     hist_len = 0
-    last_report = np.zeros(n_robots, dtype=np.int64)
     p_local = np.empty(9)
     p_global = np.full(9, np.inf)
     net_sums = np.zeros(2)
@@ -213,9 +212,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                 reported(ints, floats, r, ok, dynamic, overlap, own, delta_t)
                 if ok and swarm:
                     stamp += 1
-                    gain = _new_cells(trace[r], trace_len[r], id_cell, network, own_mark,
-                                      stamp) / (t + 1 - last_report[r])
-                    last_report[r] = t + 1
+                    gain = swarm_gain(_new_cells(trace[r], trace_len[r], id_cell, network,
+                                                 own_mark, stamp), trace_len[r])
                     hist_t_back[hist_len], hist_gain[hist_len] = floats[r, T_BACK], gain
                     hist_len += 1
                     floats[r, T_BACK], floats[r, K_DIR] = evolve_swarm(

@@ -347,7 +347,8 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                  "link_range_m"):
         p.add_argument(f"--{name.replace('_', '-')}", type=float, dest=name)
     p.add_argument("--law", choices=["local", "global", "random"])
-    p.add_argument("--t-back", dest="t_back", help="steps, inf, or dynamic")
+    p.add_argument("--t-back", dest="t_back",
+                   help="steps, inf, dynamic, or swarm (t_back on the history the nodes keep)")
     p.add_argument("--clock", choices=["stepped", "realtime"])
     p.add_argument("--vehicle", choices=["sim", "mavlink"],
                    help="mavlink: one sim.mavlink_vehicle per robot, driven through the "
@@ -380,11 +381,12 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         v = getattr(args, name, None)
         if v is not None:
             fields[name] = v
-    if isinstance(fields.get("t_back"), str) and fields["t_back"] != "dynamic":
+    if isinstance(fields.get("t_back"), str) and fields["t_back"] not in ("dynamic", "swarm"):
         try:
             fields["t_back"] = float(fields["t_back"])
         except ValueError:
-            raise ConfigError(f"--t-back={fields['t_back']!r}: steps, inf or dynamic") from None
+            raise ConfigError(f"--t-back={fields['t_back']!r}: steps, inf, dynamic or "
+                              f"swarm") from None
     try:
         scenario = Scenario.model_validate(fields)
         load_mission(scenario.mission_document())

@@ -26,7 +26,7 @@ class Scenario(BaseModel):
     robots: int = Field(default=6, ge=1)
     steps: int = Field(default=300, ge=1)
     law: Literal["local", "global", "random"] = "global"
-    t_back: float | Literal["dynamic"] = "dynamic"
+    t_back: float | Literal["dynamic", "swarm"] = "dynamic"
     t_back0: float = Field(default=50.0, gt=0)
     delta_t: float = Field(default=50.0, gt=0)
     gate_radius_m: float = Field(default=5.0, gt=0)
@@ -92,7 +92,8 @@ class Scenario(BaseModel):
         for node_id, (i, j) in zip(self.node_ids, cells, strict=True):
             x, y = grid.centre_of(int(i), int(j))
             nodes.append({"id": node_id, "x_m": float(x), "y_m": float(y)})
-        t_back = self.t_back if self.t_back == "dynamic" or math.isfinite(self.t_back) else "inf"
+        t_back = self.t_back if isinstance(self.t_back, str) or math.isfinite(self.t_back) \
+            else "inf"
         doc = {
             "mission": self.mission, "aoi": [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]],
             "cell_m": c, "margin_m": c, "nodes": nodes, "gate_radius_m": self.gate_radius_m,

@@ -11,8 +11,9 @@ import pytest
 
 from pheromone.laws import LAWS
 from pheromone.maps import Delta, NetworkMap
-from pheromone.tback import TBackParams
+from pheromone.tback import TBackParams, swarm_gain
 from protocol.config import ConfigError, load_mission
+from protocol.messages import SwarmWindow
 from protocol.records import MissionRecord, topic
 from robot_agent.agent import Agent
 from robot_agent.config import AgentConfig
@@ -39,6 +40,7 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
     cells = [world.start] * len(brains)
     visits = np.zeros(grid.shape)
     failed = 0
+    history: list[tuple[float, float]] = []
     states: set[str] = set()
     for _ in range(setting.steps):
         for r, brain in enumerate(brains):
@@ -53,11 +55,19 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
                     diff = np.zeros(finite.size)
                     diff[finite] = net.pheromone.ravel()[finite] - bases[r].ravel()[finite]
                     others = np.flatnonzero(diff > 0)
+                    # Swarm t_back as a node measures it (node_server.state), every node
+                    # holding every earlier report: the batch simulator's history
+                    own = np.unique(np.array(brain.trace, dtype=np.int64))
+                    new = int(np.count_nonzero(net.pheromone.ravel()[own] == 0))
+                    history.append((brain.t_back, swarm_gain(new, len(brain.trace))))
+                    window = history[-len(brains):]
+                    swarm = SwarmWindow(gain=history[-1][1], t_backs=[t for t, _ in window],
+                                        gains=[g for _, g in window])
                     seq[r] += 1
                     assert net.apply(f"r{r}", seq[r], Delta.from_cells(np.array(brain.trace)))
                     brain.downloaded(others, diff[others], None)
-                    update = brain.reported(others)
-                    assert (update is None) == (setting.t_back != "dynamic")
+                    update = brain.reported(others, swarm)
+                    assert (update is None) == (setting.t_back not in ("dynamic", "swarm"))
                     bases[r] = net.pheromone.copy()
                     np.testing.assert_array_equal(brain.map, net.pheromone)
             cells[r] = plan.cell
@@ -65,7 +75,7 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
     return visits, brains, net.pheromone, failed, states
 
 
-LAW_CASES = [(law, tb) for law in LAWS for tb in (12.0, "dynamic", math.inf)
+LAW_CASES = [(law, tb) for law in LAWS for tb in (12.0, "dynamic", "swarm", math.inf)
              if LAWS[law].visits_nodes or tb == math.inf]
 
 

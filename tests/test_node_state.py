@@ -178,7 +178,7 @@ def test_a_peers_replica_out_of_step_order_is_applied_and_logged(state, caplog):
     overlapping = _delta(6, 55, 60, [1.0])
     replica = Replica(mission=SC.mission, node_id="n02", deltas=[overlapping])
     with caplog.at_level("WARNING", logger="node_server"):
-        applied, _ = state.take_replica(AdmittedReplica("n02", replica,
+        applied, _, _ = state.take_replica(AdmittedReplica("n02", replica,
                                                         adm.check_deltas([overlapping], NOW)))
     assert [d.seq for d in applied] == [6] and state.steps[("r01", 6)] == (55, 60)
     assert "from node n02: delta r01/6 covers steps 55-60" in caplog.text

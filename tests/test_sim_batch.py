@@ -48,7 +48,6 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     swarm = setting.t_back == "swarm"  # the swarm-level scheme, pheromone.tback.evolve_swarm
     t_back = [setting.t_back0 if dynamic or swarm else float(setting.t_back)] * n_r
     history: list[tuple[float, float]] = []  # (t_back used, gain) of every report, as nodes keep
-    last_report = [0] * n_r
     if not law.visits_nodes:
         t_back = [math.inf] * n_r
     k_dir, p_prev, reports = [1.0] * n_r, [0.0] * n_r, [0] * n_r
@@ -56,7 +55,7 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     seq = [0] * n_r
     visits = np.zeros(grid.shape, dtype=np.int64)
     nodes = [(int(c[0]), int(c[1])) for c in world.node_cells]
-    for t in range(setting.steps):
+    for _step in range(setting.steps):
         for r in range(n_r):
             u = rng.random()
             i, j = pos[r]
@@ -99,10 +98,10 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
                     t_back[r], k_dir[r] = evolve_one(t_back[r], k_dir[r], p_prev[r], p_now,
                                                      setting.delta_t)
                     p_prev[r] = p_now
-                if swarm:  # new cells for the network per step of the cycle; best of the swarm's
+                if swarm:  # new cells for the network per step (deposit) since the last sync;
+                    # best of the swarm's
                     new = np.count_nonzero(net.pheromone.ravel()[np.unique(own)] == 0)
-                    gain = new / (t + 1 - last_report[r])
-                    last_report[r] = t + 1
+                    gain = new / len(own)
                     history.append((t_back[r], gain))
                     recent = history[-n_r:]
                     best = recent[int(np.argmax([g for _, g in recent]))][0]
