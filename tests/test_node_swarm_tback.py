@@ -81,7 +81,7 @@ def test_history_is_measured_bounded_replicated_once_and_survives_a_restart(make
     assert window(reply) == [(3.0, 0.75), (2.0, 0.5)]
 
     # A robot stating a t_back longer than its deltas' steps adds nothing to the history.
-    reply, _ = exchange(a, nodes["n01"], "r03", [delta("r03", 1, 1, 2, [60], [1.0])],
+    reply, _ = exchange(a, nodes["n01"], "r03", [delta("r03", 1, 1, 2, [65], [1.0])],
                         t_back=100.0)
     assert reply.swarm is not None and reply.swarm.gain is None
     # Resends (a lost ack) at either node: the report held is returned, none added.
@@ -108,6 +108,6 @@ def test_history_is_measured_bounded_replicated_once_and_survives_a_restart(make
 
     # A robot of an earlier version states no t_back: the reply carries no "swarm" key (its
     # model forbids unknown keys), and the exchange adds no report.
-    _, raw = exchange(a, nodes["n01"], "r03", [delta("r03", 2, 3, 4, [61], [1.0])], t_back=None)
+    _, raw = exchange(a, nodes["n01"], "r03", [delta("r03", 2, 3, 4, [66], [1.0])], t_back=None)
     assert b'"swarm"' not in raw
     assert stored_reports(fleet, "n01") == expected
