@@ -6,11 +6,13 @@ nodes' SQLite stores."""
 
 from __future__ import annotations
 
+import argparse
 import sqlite3
 from collections import defaultdict
 
 from pheromone.tback import evolve_swarm_window
-from sim.mission import MissionRunner
+from protocol.config import load_mission
+from sim.mission import MissionRunner, _arguments, scenario_from_args
 from sim.mission_scenario import Scenario
 from sim.mission_summary import robot_records
 
@@ -91,3 +93,11 @@ def test_robots_t_back_follows_the_swarm_history_their_nodes_returned(tmp_path):
                 span = []
                 checked += 1
     assert checked >= 3 * SCENARIO.robots, checked
+
+
+def test_the_mission_flag_and_config_take_swarm():
+    parser = argparse.ArgumentParser()
+    _arguments(parser)
+    scenario = scenario_from_args(parser.parse_args(["--t-back", "swarm"]))
+    assert scenario.t_back == "swarm"
+    assert load_mission(scenario.mission_document()).t_back == "swarm"
