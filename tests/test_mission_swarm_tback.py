@@ -63,13 +63,19 @@ def test_robots_t_back_follows_the_swarm_history_their_nodes_returned(tmp_path):
             assert req["t_back"] == t_back  # the robot reports the t_back it searched with
             if swarm["gain"] is None:
                 continue
-            # The window is the node's own history, up to and including this robot's report.
+            # The window is the node's own history as it was then: its last reports, up to
+            # the robot's own (made at this exchange; after it, only where the robot's delta
+            # had reached the node before, by another node, its reply there lost).
             rows = history[rec["node_id"]]
             newest = max(d["seq"] for d in req["deltas"])
-            end = [(r, s) for r, s, _, _ in rows].index((robot, newest)) + 1
-            assert swarm["t_backs"] == [t for _, _, t, _ in rows[max(0, end - window):end]]
-            assert swarm["gains"] == [g for _, _, _, g in rows[max(0, end - window):end]]
-            assert swarm["gain"] == rows[end - 1][3]
+            mine = [(r, s) for r, s, _, _ in rows].index((robot, newest))
+            got = list(zip(swarm["t_backs"], swarm["gains"], strict=True))
+            values = [(t, g) for _, _, t, g in rows]
+            starts = [a for a in range(max(0, mine - window + 1), mine + 1)
+                      if values[a:a + len(got)] == got
+                      and len(got) == min(window, a + len(got))]
+            assert starts, (robot, rec["exchange_id"], got)
+            assert swarm["gain"] == rows[mine][3]
             t_back, k = evolve_swarm_window(swarm["t_backs"], swarm["gains"], t_back, k,
                                             gain_prev, swarm["gain"], DELTA_T)
             gain_prev = swarm["gain"]
