@@ -13,17 +13,22 @@ would to systemd, and samples their /proc while the mission runs. Prints per kin
   - with ``--pss``: the most summed PSS (/proc/PID/smaps_rollup) of the runner and all its
     processes at one moment, and at that moment its split by kind of process (the runner,
     agents, nodes, any other such as a station) and the share of shared memory (Pss_Shmem:
-    Zenoh's pools, counted here though not in the resident memory above).
+    Zenoh's pools, counted here though not in the resident memory above);
+  - with ``--by-file``: that memory at READY by mapping (each library, the heap, anonymous
+    mappings), median over processes.
 
     .venv/bin/python bench/bench_field_memory.py                      # default mission
     .venv/bin/python bench/bench_field_memory.py --pss -- --paper-scale # check `free -g` first
+    .venv/bin/python bench/bench_field_memory.py --base 46d4538 --repeat 3
+    .venv/bin/python bench/bench_field_memory.py --base 46d4538 --repeat 5 -- --robots 1 --nodes 1
 
-Against another commit, alternately in one session: ``git worktree add /tmp/base REV``, then run
-both from a directory without a checkout (``python -m`` puts the working directory first on
-the children's sys.path, before PYTHONPATH)::
-
-    cd /tmp && PYTHONPATH=/tmp/base $VENV/bin/python $TREE/bench/bench_field_memory.py --pss
-    cd /tmp && $VENV/bin/python $TREE/bench/bench_field_memory.py --pss
+With ``--base REV`` the same missions run, alternately, from a temporary ``git worktree`` of
+REV (removed afterwards): this machine is shared and noisy, so only a comparison in one run
+means anything. Each tree's mission imports pheronet from that tree (PYTHONPATH), run from a
+directory without a checkout (``python -m`` puts the working directory first on the
+children's sys.path, before PYTHONPATH). With ``--robots 1 --nodes 1`` every start is alone
+(the node first, the robot once the node is READY), as on a vehicle or a buoy; in the default
+mission the nodes start together, then the robots, on this machine's cores.
 """
 
 from __future__ import annotations
@@ -43,6 +48,9 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from bench_sim import ROOT, base_worktree, remove_worktree
 
 KINDS = ("robot-agent", "node-server")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -134,8 +142,10 @@ def descendants(root: int) -> list[int]:
     return out
 
 
-def listen_ready(sock: socket.socket, procs: dict[int, Proc], lock: threading.Lock) -> None:
-    """READY=1 from each process (its pid from SCM_CREDENTIALS): time and memory at once."""
+def listen_ready(sock: socket.socket, procs: dict[int, Proc], lock: threading.Lock,
+                 by_file: dict[str, list[dict[str, float]]] | None) -> None:
+    """READY=1 from each process (its pid from SCM_CREDENTIALS): time and memory at once (and
+    into ``by_file``, if given, its resident memory by mapping)."""
     while True:
         try:
             data, anc, _, _ = sock.recvmsg(4096, socket.CMSG_SPACE(12))
@@ -149,31 +159,61 @@ def listen_ready(sock: socket.socket, procs: dict[int, Proc], lock: threading.Lo
         kind, start, rss = kind_of(pid), started_s(pid), status_rss(pid)
         if kind is None or start is None or rss is None:
             continue
+        maps = mapped_rss_kb(pid) if by_file is not None else {}
         with lock:
             p = procs.setdefault(pid, Proc(kind, start))
             p.ready_after_s, p.ready = now - start, rss
+            if by_file is not None:
+                by_file.setdefault(kind, []).append(maps)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--pss", action="store_true", help="also the summed PSS of the whole mission")
-    ap.add_argument("--interval-s", type=float, default=0.25)
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("mission_args", nargs="*", help="after --: arguments of swarm-sim mission")
-    args = ap.parse_args(argv)
-    exe = shutil.which("swarm-sim", path=os.path.dirname(sys.executable)) or "swarm-sim"
+@dataclass
+class Run:
+    """One mission: its processes, and its summed PSS by kind at the peak (with ``--pss``)."""
+
+    procs: list[Proc]
+    pss_peak: dict[str, list[tuple[float, float]]]
+    wall_s: float
+    by_file: dict[str, list[dict[str, float]]]
+    """Per kind: for each process, RSS by mapping at READY (``--by-file``)."""
+
+
+def mapped_rss_kb(pid: int) -> dict[str, float]:
+    """Rss of ``pid`` per mapping (a file's base name, or [heap], [stack], [anon]), kB."""
+    out: dict[str, float] = {}
+    name = "[anon]"
+    try:
+        lines = Path(f"/proc/{pid}/smaps").read_text().splitlines()
+    except OSError:
+        return out
+    for ln in lines:
+        head = ln.split(maxsplit=5)
+        if head and "-" in head[0] and not head[0].endswith(":"):  # a mapping's first line
+            name = os.path.basename(head[5]).split(".cpython-")[0] if len(head) > 5 else "[anon]"
+        elif ln.startswith("Rss:"):
+            out[name] = out.get(name, 0.0) + int(ln.split()[1])
+    return out
+
+
+def measure(args: argparse.Namespace, tree: Path | None) -> Run:
+    """One ``swarm-sim mission`` with ``args.mission_args``; ``tree``: import pheronet from
+    this checkout (PYTHONPATH, run from a directory without one: ``python -m`` puts the working
+    directory first on the children's sys.path), else from this interpreter's install."""
     tmp = Path(tempfile.mkdtemp(prefix="pheronet-mem-"))
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_PASSCRED, 1)
     sock.bind(str(tmp / "notify.sock"))
     procs: dict[int, Proc] = {}
+    by_file: dict[str, list[dict[str, float]]] = {}
     lock = threading.Lock()
-    threading.Thread(target=listen_ready, args=(sock, procs, lock), daemon=True).start()
+    threading.Thread(target=listen_ready, args=(sock, procs, lock, by_file if args.by_file else None),
+                     daemon=True).start()
     env = {**os.environ, "NOTIFY_SOCKET": str(tmp / "notify.sock")}
-    runner = subprocess.Popen([exe, "mission", "--out", str(tmp / "out"), *args.mission_args],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              start_new_session=True)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
+    runner = subprocess.Popen(
+        [sys.executable, "-m", "sim.mission", "--out", str(tmp / "out"), *args.mission_args],
+        env=env, cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     pss_peak: dict[str, list[tuple[float, float]]] = {}
     """At the moment of the most summed PSS: per kind of process, (Pss, Pss_Shmem) of each."""
     t0 = time.monotonic()
@@ -208,21 +248,25 @@ def main(argv: list[str] | None = None) -> int:
         sock.close()
     err = runner.stderr.read().decode() if runner.stderr else ""
     shutil.rmtree(tmp, ignore_errors=True)
-    wall_s = time.monotonic() - t0
     if runner.returncode != 0:
-        print(f"bench_field_memory: the mission failed ({runner.returncode}): {err.strip()[-400:]}",
-              file=sys.stderr)
-        return 1
-    out: dict = {"mission_args": args.mission_args, "wall_s": wall_s, "kinds": {}}
+        raise SystemExit(f"bench_field_memory: the mission failed ({runner.returncode}): "
+                         f"{err.strip()[-400:]}")
+    return Run(list(procs.values()), pss_peak, time.monotonic() - t0, by_file)
+
+
+def summarize(runs: list[Run], pss: bool) -> dict:
+    """Medians over every process of every run, per kind; the summed PSS, median over runs."""
+    out: dict = {"runs": len(runs), "wall_s_median": statistics.median(r.wall_s for r in runs),
+                 "kinds": {}}
     med = statistics.median
     for kind in KINDS:
-        ps = [p for p in procs.values() if p.kind == kind and p.ready is not None]
+        ps = [p for r in runs for p in r.procs if p.kind == kind and p.ready is not None]
         if not ps:
             continue
         ready = [p.ready for p in ps if p.ready is not None]
         after = [p.ready_after_s for p in ps if p.ready_after_s is not None]
         through = [max((p.peak, p.ready or p.peak), key=lambda r: r.mb) for p in ps]
-        out["kinds"][kind] = {
+        k: dict[str, Any] = {
             "processes": len(ps),
             "rss_ready_mb_median": med(r.mb for r in ready),
             "rss_ready_mb_max": max(r.mb for r in ready),
@@ -234,33 +278,86 @@ def main(argv: list[str] | None = None) -> int:
             "file_mission_mb_median": med(r.file_mb for r in through),
             "ready_s_median": med(after), "ready_s_max": max(after),
         }
-    if args.pss:
-        out["pss_peak_mb"] = _total(pss_peak)
+        out["kinds"][kind] = k
+        maps = [m for r in runs for m in r.by_file.get(kind, [])]
+        if maps:
+            names = {n for m in maps for n in m}
+            k["ready_mb_by_mapping_median"] = dict(sorted(
+                ((n, med(m.get(n, 0.0) for m in maps) / 1024) for n in names),
+                key=lambda kv: -kv[1]))
+    if pss:
+        peaks = [r.pss_peak for r in runs]
+        out["pss_peak_mb"] = med(_total(p) for p in peaks)
+        top = max(peaks, key=_total)
         out["pss_peak_by_kind"] = {
             who: {"processes": len(v), "pss_mb": sum(p for p, _ in v),
                   "pss_shmem_mb": sum(s for _, s in v), "pss_mb_median": med(p for p, _ in v),
                   "pss_mb_max": max(p for p, _ in v)}
-            for who, v in sorted(pss_peak.items())}
+            for who, v in sorted(top.items())}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pss", action="store_true", help="also the summed PSS of the whole mission")
+    ap.add_argument("--base", metavar="REV",
+                    help="also measure this commit (a temporary git worktree), alternately")
+    ap.add_argument("--repeat", type=int, default=1, help="missions per tree")
+    ap.add_argument("--by-file", action="store_true",
+                    help="also the resident memory at READY by mapping (library, heap, anon)")
+    ap.add_argument("--interval-s", type=float, default=0.25)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("mission_args", nargs="*", help="after --: arguments of swarm-sim mission")
+    args = ap.parse_args(argv)
+    base_path = base_worktree(args.base) if args.base else None
+    trees: dict[str, Path] = {"head": ROOT, **({"base": base_path} if base_path else {})}
+    runs: dict[str, list[Run]] = {name: [] for name in trees}
+    load = [os.getloadavg()[0]]
+    try:
+        for rep in range(args.repeat):
+            for name in (list(trees) if rep % 2 == 0 else list(trees)[::-1]):
+                runs[name].append(measure(args, trees[name]))
+                load.append(os.getloadavg()[0])
+    finally:
+        if base_path is not None:
+            remove_worktree(base_path)
+    out: dict = {"mission_args": args.mission_args, "base": args.base,
+                 "load_1min": [min(load), max(load)],
+                 "trees": {name: summarize(rs, args.pss) for name, rs in runs.items()}}
     if args.json:
         print(json.dumps(out, indent=1))
-        return 0
-    print(f"swarm-sim mission {' '.join(args.mission_args)}: {wall_s:.1f} s")
+    else:
+        print_table(out)
+    return 0
+
+
+def print_table(out: dict) -> None:
+    lo, hi = out["load_1min"]
+    print(f"swarm-sim mission {' '.join(out['mission_args'])}: load average {lo:.1f}-{hi:.1f}")
     print("RssAnon+RssFile, MB (median / max over processes; anon + file of the median); "
           "start to READY, s (median / max)")
-    for kind, k in out["kinds"].items():
-        print(f"  {kind:12} x{k['processes']:<3} at READY {k['rss_ready_mb_median']:6.1f} / "
-              f"{k['rss_ready_mb_max']:6.1f} ({k['anon_ready_mb_median']:.1f} + "
-              f"{k['file_ready_mb_median']:.1f})   through the mission "
-              f"{k['rss_mission_mb_median']:6.1f} / {k['rss_mission_mb_max']:6.1f} "
-              f"({k['anon_mission_mb_median']:.1f} + {k['file_mission_mb_median']:.1f})   "
-              f"READY after {k['ready_s_median']:.2f} / {k['ready_s_max']:.2f}")
-    if args.pss:
-        print(f"  summed PSS of the mission, peak: {out['pss_peak_mb'] / 1024:.2f} GB; at that "
-              f"moment, MB (sum, of it shared memory; median / max per process):")
-        for who, k in out["pss_peak_by_kind"].items():
-            print(f"    {who:12} x{k['processes']:<3} {k['pss_mb']:7.0f} ({k['pss_shmem_mb']:.0f})"
-                  f"   {k['pss_mb_median']:6.1f} / {k['pss_mb_max']:6.1f}")
-    return 0
+    for name, t in out["trees"].items():
+        rev = "this tree" if name == "head" else out["base"]
+        print(f" {rev}: {t['runs']} mission(s), {t['wall_s_median']:.1f} s each (median)")
+        for kind, k in t["kinds"].items():
+            print(f"  {kind:12} x{k['processes']:<3} at READY {k['rss_ready_mb_median']:6.1f} / "
+                  f"{k['rss_ready_mb_max']:6.1f} ({k['anon_ready_mb_median']:.1f} + "
+                  f"{k['file_ready_mb_median']:.1f})   through the mission "
+                  f"{k['rss_mission_mb_median']:6.1f} / {k['rss_mission_mb_max']:6.1f} "
+                  f"({k['anon_mission_mb_median']:.1f} + {k['file_mission_mb_median']:.1f})   "
+                  f"READY after {k['ready_s_median']:.2f} / {k['ready_s_max']:.2f}")
+            if "ready_mb_by_mapping_median" in k:
+                top = list(k["ready_mb_by_mapping_median"].items())[:12]
+                print("    at READY by mapping, MB (median): "
+                      + ", ".join(f"{n} {mb:.1f}" for n, mb in top))
+        if "pss_peak_mb" in t:
+            print(f"  summed PSS of the mission, peak: {t['pss_peak_mb'] / 1024:.2f} GB (median);"
+                  " at the highest, MB (sum, of it shared memory; median / max per process):")
+            for who, k in t["pss_peak_by_kind"].items():
+                print(f"    {who:12} x{k['processes']:<3} {k['pss_mb']:7.0f} "
+                      f"({k['pss_shmem_mb']:.0f})   {k['pss_mb_median']:6.1f} / "
+                      f"{k['pss_mb_max']:6.1f}")
 
 
 def _total(moment: dict[str, list[tuple[float, float]]]) -> float:
