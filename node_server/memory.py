@@ -7,16 +7,17 @@ A no-op where glibc is not the C library.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 
 
 def _libc() -> ctypes.CDLL | None:
-    name = ctypes.util.find_library("c")
+    """The C library already in the process (``dlopen(NULL)``), not ``ctypes.util.find_library``:
+    on Linux that runs ``ldconfig -p`` in a child process at every node's start, and imports
+    subprocess for it."""
     try:
-        lib = ctypes.CDLL(name) if name else None
+        lib = ctypes.CDLL(None)
     except OSError:
         return None
-    return lib if lib is not None and hasattr(lib, "malloc_trim") else None
+    return lib if hasattr(lib, "malloc_trim") else None
 
 
 _LIBC = _libc()
