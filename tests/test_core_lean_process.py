@@ -7,12 +7,14 @@ decisions cell for cell is tests/test_agent_fsm.py."""
 from __future__ import annotations
 
 import errno
+import hmac
 import json
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,14 +43,46 @@ def _mdwe_supported() -> bool:
 
 def test_agent_and_node_import_neither_numba_nor_what_their_mission_may_not_need():
     code = ("import sys, robot_agent.__main__, node_server.__main__; "
-            "print(sorted({m.split('.')[0] for m in sys.modules}))")
+            "print(sorted({m.split('.')[0] for m in sys.modules if sys.modules[m] is not None}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True).stdout
     loaded = set(json.loads(out.replace("'", '"')))
-    assert {"robot_agent", "node_server", "numpy", "zenoh"} <= loaded  # the probe saw them
+    assert {"robot_agent", "node_server", "numpy", "zenoh", "hashlib"} <= loaded  # the probe saw them
     # numba + LLVM (~65 MB), PROJ (only with a geographic origin), pymavlink (only for the
-    # MAVLink adapter), foxglove-sdk and protobuf (~12 MB, only for a foxglove.* record).
-    assert not loaded & {"numba", "llvmlite", "pyproj", "pymavlink", "foxglove", "google"}
+    # MAVLink adapter), foxglove-sdk and protobuf (~12 MB, only for a foxglove.* record),
+    # CPython's OpenSSL binding (libcrypto, 3.4 MB: runtime.lean), subprocess (ctypes.util's
+    # find_library ran ldconfig at the node's start).
+    assert not loaded & {"numba", "llvmlite", "pyproj", "pymavlink", "foxglove", "google",
+                         "_hashlib", "subprocess"}
+
+
+@pytest.mark.parametrize("package", ["robot_agent", "node_server"])
+def test_a_field_process_maps_no_openssl_and_hashes_as_with_it(package):
+    """Without OpenSSL hashlib and hmac fall back to CPython's own SHA-256: the same digests
+    (FIPS 180-2's test vector; the node's delta digest as OpenSSL computes it here)."""
+    from node_server.store import delta_digest
+    from pheromone.maps import Delta
+
+    code = textwrap.dedent(f"""
+        import {package}.__main__  # first, as when the process starts
+        import hashlib, hmac, json
+        import numpy as np
+        from node_server.store import delta_digest
+        from pheromone.maps import Delta
+        maps = [ln.split()[-1] for ln in open("/proc/self/maps") if "libcrypto" in ln]
+        delta = Delta.from_cells(np.array([3, 7, 7]), 1.0)
+        print(json.dumps({{"maps": maps, "abc": hashlib.sha256(b"abc").hexdigest(),
+                           "hmac": hmac.new(b"k", b"m", "sha256").hexdigest(),
+                           "delta": delta_digest(delta, 10, 12).hex()}}))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True, cwd=ROOT).stdout
+    probe = json.loads(out)
+    assert probe["maps"] == []
+    assert probe["abc"] == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    assert probe["hmac"] == hmac.new(b"k", b"m", "sha256").hexdigest()  # this process: OpenSSL
+    assert probe["delta"] == delta_digest(Delta.from_cells(np.array([3, 7, 7]), 1.0), 10, 12).hex()
+    assert "_hashlib" in sys.modules and sys.modules["_hashlib"] is not None  # the control
 
 
 def test_a_mission_runs_under_memory_deny_write_execute(tmp_path):
