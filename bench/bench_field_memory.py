@@ -15,7 +15,8 @@ would to systemd, and samples their /proc while the mission runs. Prints per kin
     agents, nodes, any other such as a station) and the share of shared memory (Pss_Shmem:
     Zenoh's pools, counted here though not in the resident memory above);
   - with ``--by-file``: that memory at READY by mapping (each library, the heap, anonymous
-    mappings), median over processes.
+    mappings), median over processes, read just after the READY figure (a node may have
+    loaded foxglove-sdk for its first map by then: ``_foxglove_py``).
 
     .venv/bin/python bench/bench_field_memory.py                      # default mission
     .venv/bin/python bench/bench_field_memory.py --pss -- --paper-scale # check `free -g` first
@@ -145,7 +146,11 @@ def descendants(root: int) -> list[int]:
 def listen_ready(sock: socket.socket, procs: dict[int, Proc], lock: threading.Lock,
                  by_file: dict[str, list[dict[str, float]]] | None) -> None:
     """READY=1 from each process (its pid from SCM_CREDENTIALS): time and memory at once (and
-    into ``by_file``, if given, its resident memory by mapping)."""
+    into ``by_file``, if given, its resident memory by mapping, read by a thread of its own).
+
+    Memory is read first and nothing slow is done here: a node records its first map, and so
+    imports foxglove-sdk (about 12 MB), within milliseconds of its READY, and processes that
+    start together report READY together, so a late reading counts what follows READY."""
     while True:
         try:
             data, anc, _, _ = sock.recvmsg(4096, socket.CMSG_SPACE(12))
@@ -156,15 +161,23 @@ def listen_ready(sock: socket.socket, procs: dict[int, Proc], lock: threading.Lo
             continue
         pid = next((struct.unpack("iII", p[:12])[0] for lv, ty, p in anc
                     if lv == socket.SOL_SOCKET and ty == socket.SCM_CREDENTIALS), -1)
-        kind, start, rss = kind_of(pid), started_s(pid), status_rss(pid)
+        rss = status_rss(pid)
+        kind, start = kind_of(pid), started_s(pid)
         if kind is None or start is None or rss is None:
             continue
-        maps = mapped_rss_kb(pid) if by_file is not None else {}
         with lock:
             p = procs.setdefault(pid, Proc(kind, start))
             p.ready_after_s, p.ready = now - start, rss
-            if by_file is not None:
-                by_file.setdefault(kind, []).append(maps)
+        if by_file is not None:
+            threading.Thread(target=_record_mappings, args=(pid, kind, by_file, lock),
+                             daemon=True).start()
+
+
+def _record_mappings(pid: int, kind: str, by_file: dict[str, list[dict[str, float]]],
+                     lock: threading.Lock) -> None:
+    maps = mapped_rss_kb(pid)
+    with lock:
+        by_file.setdefault(kind, []).append(maps)
 
 
 @dataclass
