@@ -7,7 +7,8 @@ would to systemd, and samples their /proc while the mission runs. Prints per kin
 
   - resident memory without Zenoh's shared-memory pools, ``RssAnon + RssFile`` of
     /proc/PID/status, at READY (read the moment READY=1 arrives) and the most through the mission;
-  - start to READY: from the process's start (/proc/PID/stat) to its READY=1;
+  - start to READY: from the process's start (/proc/PID/stat) to its READY=1, and the CPU
+    time (user + system) it spent meanwhile, which depends much less on the machine's load;
   - the split of that resident memory into RssAnon (private: heaps, stacks) and RssFile
     (mapped files: libraries, shared between the processes);
   - with ``--pss``: the most summed PSS (/proc/PID/smaps_rollup) of the runner and all its
@@ -75,6 +76,9 @@ class Proc:
     kind: str
     started_s: float  # CLOCK_BOOTTIME seconds
     ready_after_s: float | None = None
+    ready_cpu_s: float | None = None
+    """CPU time (user + system, all threads) from the start to READY: what the start costs
+    whatever else runs on the machine."""
     ready: Rss | None = None
     peak: Rss = Rss(0.0, 0.0)
     """The sample with the most RssAnon + RssFile through the mission."""
@@ -103,6 +107,16 @@ def pss_mb(pid: int) -> tuple[float, float]:
     except OSError:
         pass
     return pss, shmem
+
+
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU time of ``pid`` so far, all its threads (fields 14-15 of /proc/PID/stat)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
 def started_s(pid: int) -> float | None:
@@ -161,13 +175,13 @@ def listen_ready(sock: socket.socket, procs: dict[int, Proc], lock: threading.Lo
             continue
         pid = next((struct.unpack("iII", p[:12])[0] for lv, ty, p in anc
                     if lv == socket.SOL_SOCKET and ty == socket.SCM_CREDENTIALS), -1)
-        rss = status_rss(pid)
+        rss, cpu = status_rss(pid), cpu_s(pid)
         kind, start = kind_of(pid), started_s(pid)
         if kind is None or start is None or rss is None:
             continue
         with lock:
             p = procs.setdefault(pid, Proc(kind, start))
-            p.ready_after_s, p.ready = now - start, rss
+            p.ready_after_s, p.ready, p.ready_cpu_s = now - start, rss, cpu
         if by_file is not None:
             threading.Thread(target=_record_mappings, args=(pid, kind, by_file, lock),
                              daemon=True).start()
@@ -278,6 +292,7 @@ def summarize(runs: list[Run], pss: bool) -> dict:
             continue
         ready = [p.ready for p in ps if p.ready is not None]
         after = [p.ready_after_s for p in ps if p.ready_after_s is not None]
+        cpu = [p.ready_cpu_s for p in ps if p.ready_cpu_s is not None]
         through = [max((p.peak, p.ready or p.peak), key=lambda r: r.mb) for p in ps]
         k: dict[str, Any] = {
             "processes": len(ps),
@@ -290,6 +305,7 @@ def summarize(runs: list[Run], pss: bool) -> dict:
             "anon_mission_mb_median": med(r.anon_mb for r in through),
             "file_mission_mb_median": med(r.file_mb for r in through),
             "ready_s_median": med(after), "ready_s_max": max(after),
+            "ready_cpu_s_median": med(cpu), "ready_cpu_s_max": max(cpu),
         }
         out["kinds"][kind] = k
         maps = [m for r in runs for m in r.by_file.get(kind, [])]
@@ -349,7 +365,7 @@ def print_table(out: dict) -> None:
     lo, hi = out["load_1min"]
     print(f"swarm-sim mission {' '.join(out['mission_args'])}: load average {lo:.1f}-{hi:.1f}")
     print("RssAnon+RssFile, MB (median / max over processes; anon + file of the median); "
-          "start to READY, s (median / max)")
+          "start to READY, s, and the CPU time it took (median / max)")
     for name, t in out["trees"].items():
         rev = "this tree" if name == "head" else out["base"]
         print(f" {rev}: {t['runs']} mission(s), {t['wall_s_median']:.1f} s each (median)")
@@ -359,7 +375,8 @@ def print_table(out: dict) -> None:
                   f"{k['file_ready_mb_median']:.1f})   through the mission "
                   f"{k['rss_mission_mb_median']:6.1f} / {k['rss_mission_mb_max']:6.1f} "
                   f"({k['anon_mission_mb_median']:.1f} + {k['file_mission_mb_median']:.1f})   "
-                  f"READY after {k['ready_s_median']:.2f} / {k['ready_s_max']:.2f}")
+                  f"READY after {k['ready_s_median']:.2f} / {k['ready_s_max']:.2f} "
+                  f"(CPU {k['ready_cpu_s_median']:.2f} / {k['ready_cpu_s_max']:.2f})")
             if "ready_mb_by_mapping_median" in k:
                 top = list(k["ready_mb_by_mapping_median"].items())[:12]
                 print("    at READY by mapping, MB (median): "
