@@ -573,7 +573,9 @@ class MavlinkAdapter:
         session, timeout_s = self._require_session(), self.config.ekf_timeout_s
         start = time.monotonic()
         next_log = start
+        waited = False
         while not self._ekf_ok():
+            waited = True
             startup.check(f"waiting for the EKF of {self._name}")
             now = time.monotonic()
             report = session.latest("EKF_STATUS_REPORT")
@@ -587,7 +589,7 @@ class MavlinkAdapter:
                          "%.0f s)", self._name, flags, now - start, timeout_s)
                 next_log = now + _EKF_LOG_EVERY_S
             time.sleep(0.05)
-        if time.monotonic() - start > 0.5:
+        if waited:  # the wait's end, after its "waiting for the EKF" lines
             log.info("EKF of %s has an absolute position after %.1f s", self._name,
                      time.monotonic() - start)
 
