@@ -153,12 +153,35 @@ class AlertRecord(Record):
     reason: str
 
 
+ExchangeEnd = Literal["acked", "refused", "error", "busy", "no_token", "no_probe_answer",
+                      "no_reply", "route_died"]
+"""Why a robot's exchange ended (``ExchangeRecord.ended``):
+
+- ``acked``: the node applied it (outcome ``ok``);
+- ``refused``, ``error``: the node's answer (its ``code`` is in the reply);
+- ``busy``: the node answered ``busy`` to every try until the exchange's deadline;
+- ``no_token``: the node's liveliness token was not seen within the route wait (no route:
+  nothing was sent);
+- ``no_probe_answer``: the token was seen but no status probe was answered within the route
+  wait (a token held over a dead link, or a node too loaded to answer): nothing was sent;
+- ``no_reply``: the exchange was sent and its timeout passed without a reply;
+- ``route_died``: the exchange was sent and Zenoh ended it before its timeout without a reply,
+  the connection it was pending on having closed (the route died in flight)."""
+
+
 class ExchangeRecord(Record):
     """One exchange as it went over the wire, recorded by both sides.
 
     ``request`` and ``reply`` are the wire messages decoded losslessly (the JSON the two
     processes exchanged); ``outcome`` is ``ok``, ``refused`` (e.g. outside the proximity gate),
     ``error`` (bad input) or ``timeout`` (agent side only, no reply).
+
+    The robot side also says how the link behaved (None or 0 in the node's records and in
+    logs written before these fields): ``ended`` (:data:`ExchangeEnd`); ``route_wait_s``, the
+    time spent waiting for a route to the node over all tries of the exchange, of it
+    ``token_wait_s`` until the node's token was first seen (None: never, within the wait)
+    and ``probes`` status probes; ``in_flight_s``, how long the last query sent was out
+    (None: none sent); ``busy_replies``, the node's ``busy`` answers before the last.
     """
 
     side: Literal["robot", "node"]
@@ -173,6 +196,12 @@ class ExchangeRecord(Record):
     bytes_down: int
     latency_s: float | None = None
     map_version: int | None = None
+    ended: ExchangeEnd | None = None
+    route_wait_s: float | None = None
+    token_wait_s: float | None = None
+    probes: int = 0
+    in_flight_s: float | None = None
+    busy_replies: int = 0
 
 
 class ReplicationRecord(Record):

@@ -42,6 +42,7 @@ from protocol.records import (
     DecisionRecord,
     DepositRecord,
     DetectionRecord,
+    ExchangeEnd,
     ExchangeRecord,
     FixRecord,
     StateRecord,
@@ -389,30 +390,45 @@ class Agent:
         t0 = time.monotonic()
         deadline = t0 + self.config.exchange_timeout_s
         backoff_s = 0.05
+        busy = probes = 0
+        route_wait_s = 0.0
+        token_wait_s: float | None = None
         while True:
             # The node learns how long this attempt waits (the rest of the exchange timeout):
             # a query still queued there after that is dropped, not executed unseen.
             timeout_s = min(max(0.1, deadline - time.monotonic()), MAX_CALLER_TIMEOUT_S)
             payload = encode(req.model_copy(update={"timeout_s": round(timeout_s, 3)}))
-            raw = self.link.exchange(node_id, payload, timeout_s)
+            attempt = self.link.exchange(node_id, payload, timeout_s)
+            route_wait_s += attempt.route.wait_s
+            probes += attempt.route.probes
+            if token_wait_s is None and attempt.route.token_s is not None:
+                token_wait_s = route_wait_s - attempt.route.wait_s + attempt.route.token_s
+            raw = attempt.reply
             reply: ExchangeReply | None = None
             outcome: Outcome
             reason = ""
+            ended: ExchangeEnd
             if raw is None:
                 # before the timeout when the route died in flight (Link.exchange)
+                assert attempt.ended != "reply", "a reply without a payload"
+                ended = attempt.ended
                 outcome, reason = "timeout", (f"no reply after {time.monotonic() - t0:.1f} s "
-                                              f"(timeout {self.config.exchange_timeout_s:g} s)")
+                                              f"(timeout {self.config.exchange_timeout_s:g} s): "
+                                              f"{ended.replace('_', ' ')}")
             else:
                 try:
                     reply = decode(raw, ExchangeReply)
                     outcome, reason = reply.outcome, reply.reason
+                    ended = ("acked" if outcome == "ok" else
+                             "busy" if reply.code == Code.BUSY else cast(ExchangeEnd, outcome))
                 except WireError as exc:
-                    outcome, reason = "error", f"unreadable reply: {exc}"
+                    outcome, reason, ended = "error", f"unreadable reply: {exc}", "error"
             # "busy" (the node's queue is full, or it is still on this robot's previous,
             # timed-out query) is the node asking to be asked again: the same request, with
             # the same identity, so that it is applied at most once whichever attempt lands.
             if reply is None or reply.code != Code.BUSY or time.monotonic() + backoff_s >= deadline:
                 break
+            busy += 1
             time.sleep(backoff_s)
             backoff_s = min(2 * backoff_s, 0.4)
         latency_s = time.monotonic() - t0
@@ -421,7 +437,12 @@ class Agent:
             outcome=outcome, reason=reason, request=req.model_dump(mode="json"),
             reply=reply.model_dump(mode="json") if reply is not None else None,
             bytes_up=len(payload), bytes_down=len(raw or b""), latency_s=latency_s,
-            map_version=reply.map_version if reply is not None else None))
+            map_version=reply.map_version if reply is not None else None, ended=ended,
+            route_wait_s=round(route_wait_s, 4),
+            token_wait_s=None if token_wait_s is None else round(token_wait_s, 4),
+            probes=probes,
+            in_flight_s=None if attempt.in_flight_s is None else round(attempt.in_flight_s, 4),
+            busy_replies=busy))
         if reply is not None and outcome == "ok":
             self._settle(reply)
             for t in sent_targets:

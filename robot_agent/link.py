@@ -23,6 +23,8 @@ import logging
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal
 
 import zenoh
 
@@ -43,6 +45,39 @@ mission) and sees the node's token through it, over a link already gone; a statu
 A probe into a dead link ends when the lease closes it. Doubling, because a loaded node
 answers late: at load average 100 on two cores a fixed 0.3 s went unanswered through whole
 3 s route waits at live nodes (measured, README "Links as at sea")."""
+
+
+FINALIZED_EARLY_S = 0.1
+"""A query whose reply stream ends this much before its timeout was finalized by Zenoh: its
+connection closed under it (the route died in flight), not the timeout."""
+
+
+LinkEnd = Literal["reply", "no_token", "no_probe_answer", "no_reply", "route_died"]
+"""How one :meth:`Link.exchange` ended (``protocol.records.ExchangeEnd`` explains each)."""
+
+
+@dataclass(frozen=True)
+class RouteWait:
+    """How one route wait (:meth:`Link.wait_route`) went."""
+
+    ok: bool
+    token_s: float | None
+    """From the start of the wait until the node's token was seen (0: already seen); None:
+    not seen within the wait."""
+    wait_s: float
+    probes: int
+    """Status probes sent (each into the route the token stood for)."""
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One :meth:`Link.exchange`: the node's reply payload (None: no reply) and why it ended."""
+
+    reply: bytes | None
+    ended: LinkEnd
+    route: RouteWait
+    in_flight_s: float | None
+    """How long the query was out (None: none was sent, no route)."""
 
 
 class Link:
@@ -68,6 +103,8 @@ class Link:
         self._nodes = session.liveliness().declare_subscriber(
             keys.node_alive(mission, keys.ANY), self._on_node, history=True)
         self._tokens: list[zenoh.LivelinessToken] = []
+        self.route: RouteWait | None = None
+        """How the latest :meth:`wait_route` went (for the exchange record)."""
 
     def _on_node(self, sample: zenoh.Sample) -> None:
         node_id = keys.id_in(str(sample.key_expr), "node")
@@ -88,35 +125,50 @@ class Link:
 
     def wait_route(self, node_id: str, timeout_s: float) -> bool:
         """True once a route to ``node_id`` exists: its token is seen and it answers a status
-        probe (``PROBE_S``, doubling); False after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
+        probe (``PROBE_S``, doubling); False after ``timeout_s``. How it went is kept in
+        :attr:`route`."""
+        t0 = time.monotonic()
+        deadline = t0 + timeout_s
         probe_s = PROBE_S
         probe = encode(StatusRequest(mission=self.mission))
+        token_s: float | None = None
+        probes = 0
+
+        def done(ok: bool) -> bool:
+            self.route = RouteWait(ok=ok, token_s=token_s, wait_s=time.monotonic() - t0,
+                                   probes=probes)
+            return ok
+
         while True:
             with self._cond:
+                waited = False
                 while self.last_seen.get(node_id) != float("inf"):
                     left = deadline - time.monotonic()
                     if left <= 0:
-                        return False
+                        return done(False)
                     self._cond.wait(left)
+                    waited = True
+            if token_s is None:
+                token_s = time.monotonic() - t0 if waited else 0.0
             # A plain get: an unanswered probe is expected here, not a fault to log.
             timeout = max(0.05, min(probe_s, deadline - time.monotonic()))
+            probes += 1
             for reply in self.session.get(keys.status(self.mission, node_id), payload=probe,
                                           timeout=timeout):
                 if reply.ok is not None:
-                    return True
+                    return done(True)
             probe_s *= 2
             if time.monotonic() >= deadline:
-                return False
+                return done(False)
 
     def at(self, x_m: float, y_m: float) -> None:
         """Where the vehicle is (a trusted fix): for a simulated mission's link driver."""
         if self._position_pub is not None:
             self._position_pub.put(encode(Fix(x_m=x_m, y_m=y_m, age_s=0.0)))
 
-    def exchange(self, node_id: str, payload: bytes, timeout_s: float) -> bytes | None:
-        """The node's reply payload; None if no route to the node came within
-        ``route_wait_s`` (nothing is sent then) or no reply within ``timeout_s``.
+    def exchange(self, node_id: str, payload: bytes, timeout_s: float) -> Attempt:
+        """Send the exchange once a route to the node exists (``route_wait_s``; without one
+        nothing is sent) and wait for the reply within ``timeout_s``; say how it ended.
 
         A query whose route dies in flight ends then, not at ``timeout_s``: Zenoh (1.10)
         finalizes every query pending on a connection when that connection closes, the event
@@ -125,17 +177,24 @@ class Link:
         only at the lease the node announces (1 s in a netns mission, otherwise
         ``runtime.settings.LEASE_MS``, 2 s): until then the node's token stays too, so nothing
         here could tell it sooner."""
-        if not self.wait_route(node_id, self.route_wait_s):
+        routed = self.wait_route(node_id, self.route_wait_s)
+        route = self.route if self.route is not None else RouteWait(routed, None, 0.0, 0)
+        if not routed:
             log.info("%s: no route to node %s in %.1f s: no exchange", self.robot_id, node_id,
                      self.route_wait_s)
-            return None
+            return Attempt(None, "no_token" if route.token_s is None else "no_probe_answer",
+                           route, None)
         key = keys.exchange(self.mission, node_id, self.robot_id)
+        t0 = time.monotonic()
         for reply in checked_get(self.session, key, who=f"robot {self.robot_id}",
                                  timeout_s=timeout_s, payload=payload,
                                  permissions=self.permissions):
             if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-        return None
+                return Attempt(reply.ok.payload.to_bytes(), "reply", route,
+                               time.monotonic() - t0)
+        in_flight_s = time.monotonic() - t0
+        early = in_flight_s < timeout_s - FINALIZED_EARLY_S
+        return Attempt(None, "route_died" if early else "no_reply", route, in_flight_s)
 
     def progress(self, step: int) -> None:
         self._step_pub.put(encode(StepDone(robot_id=self.robot_id, step=step)))

@@ -280,8 +280,8 @@ class LinkDriver:
         self.link_ups = dict.fromkeys(topo.robot_ids, 0)
         self.reconnects = dict.fromkeys(topo.robot_ids, 0)
         """Link-ups that found the robot with no other link: its client had to reconnect."""
-        self.arrivals: list[tuple[str, str, int]] = []
-        """(robot, node, time_ns) of every link that came up."""
+        self.events: list[tuple[str, str, bool, int]] = []
+        """(robot, node, up, wall time_ns) of every link that came up or went down."""
         self.frozen: set[str] = set()
         """Robots whose links the driver no longer changes (held by a test, or recovered)."""
         self.position: dict[str, tuple[float, float]] = {}
@@ -322,11 +322,12 @@ class LinkDriver:
             have = self.up[robot_id]
             for n in sorted(have - want):
                 self._nl[robot_id].set_up(self.topo.port(n), False)
+                self.events.append((robot_id, n, False, time.time_ns()))
             for n in sorted(want - have):
                 self._nl[robot_id].set_up(self.topo.port(n), True)
                 self.link_ups[robot_id] += 1
                 self.reconnects[robot_id] += not (have & want)
-                self.arrivals.append((robot_id, n, time.time_ns()))
+                self.events.append((robot_id, n, True, time.time_ns()))
             self.up[robot_id] = set(want)
 
     def backbone(self, node_id: str, up: bool) -> None:
@@ -476,7 +477,7 @@ class NetnsFleet(Fleet):
         if d is None:
             return {}
         return {"network": {"link_ups": dict(d.link_ups), "reconnects": dict(d.reconnects),
-                            "arrivals": [list(a) for a in d.arrivals]}}
+                            "link_events": [list(e) for e in d.events]}}
 
 
 _missions = iter(range(1 << 30))

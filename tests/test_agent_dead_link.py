@@ -24,10 +24,11 @@ from adapters.base import PositionFix
 from protocol.config import load_document, load_mission
 from protocol.records import MissionRecord, topic
 from robot_agent.config import AgentConfig, SimSettings
-from robot_agent.link import Link
+from robot_agent.link import ROUTE_WAIT_S, Link
 from runtime.recording import Recorder
 from runtime.settings import open_session, zenoh_config
 from sim.mission_scenario import Scenario
+from sim.mission_summary import robot_records
 
 SCENARIO = Scenario(mission="t-dead-link", width_cells=10, height_cells=10, nodes=4, robots=1)
 TIMEOUT_S = 10.0
@@ -100,10 +101,20 @@ def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
     status = swarm.status("n02", include_map=True)
     log = RobotExchanges.read([config.record])
     assert [e.outcome for e in log.exchanges] == ["timeout", "ok"]
+    # The record says why: the query was out from the route check until the node died.
+    dead, ok = _link_records(config.record)
+    assert (dead["ended"], ok["ended"]) == ("route_died", "acked")
+    assert KILL_AFTER_S <= dead["in_flight_s"] < TIMEOUT_S / 2, dead
+    assert dead["token_wait_s"] == 0.0 and dead["probes"] >= 1, dead  # n01 was seen, answered
     assert applied(status) == {("r01", 1)} == log.acked()
     assert_exactly_once({"n02": status}, mission.grid, log, must_hold=log.acked())
     assert status.map_total == 3.0  # every deposit once
 
+
+
+def _link_records(recording) -> list[dict]:
+    """The robot's exchange records, as written (``ended``, the route wait, the flight)."""
+    return [rec for _kind, rec, _t in robot_records(recording, {"exchange"})]
 
 
 def _recorder(config: AgentConfig, fleet, mission) -> Recorder:
@@ -144,3 +155,9 @@ def test_a_robot_notices_a_frozen_node_within_its_exchange_bounds_and_goes_to_an
         link.close()
     recorder.close()
     assert applied(swarm.status("n02", include_map=True)) == {("r01", 1)}
+    # n01's token was held (over the frozen router) and its probes went unanswered until
+    # the route wait ended: nothing was sent into the frozen link.
+    frozen, ok = _link_records(config.record)
+    assert (frozen["ended"], ok["ended"]) == ("no_probe_answer", "acked")
+    assert frozen["token_wait_s"] == 0.0 and frozen["probes"] >= 2, frozen
+    assert frozen["in_flight_s"] is None and frozen["route_wait_s"] >= ROUTE_WAIT_S, frozen

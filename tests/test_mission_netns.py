@@ -27,6 +27,7 @@ from protocol.config import load_mission
 from sim import netns
 from sim.mission import MissionRunner, format_summary
 from sim.mission_scenario import Scenario
+from sim.mission_summary import robot_records
 
 WHY_NOT = netns.available()
 pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"no network namespaces: {WHY_NOT}")
@@ -216,6 +217,9 @@ def test_a_link_down_mid_exchange_ends_it_at_the_lease_and_the_next_node_applies
             time.sleep(0.2)
         log = RobotExchanges.read([tmp_path / "r01.mcap"])
         assert [e.outcome for e in log.exchanges] == ["timeout", "ok"]
+        dead, ok = (rec for _k, rec, _t in robot_records(tmp_path / "r01.mcap", {"exchange"}))
+        assert (dead["ended"], ok["ended"]) == ("route_died", "acked")  # the record says why
+        assert IN_FLIGHT_S <= dead["in_flight_s"] < DEAD_TIMEOUT_S / 2, dead
         assert applied(final["n02"]) == {("r01", 1)} == log.acked()
         assert_exactly_once(final, _grid(DEAD), log, must_hold=log.acked())
         assert final["n02"].map_total == 3.0  # every deposit once
