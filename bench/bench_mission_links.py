@@ -16,6 +16,7 @@ Root on Linux (network namespaces). A paper-scale mission uses about 7 GB.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -151,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-loopback", action="store_true")
     p.add_argument("--batch-reps", type=int, default=20)
+    p.add_argument("--keep", type=Path, metavar="DIR",
+                   help="run the missions in DIR and keep their recordings and logs")
     p.add_argument("--failures", type=Path, metavar="JSON",
                    help="write every failed netns visit (its tries, the link's state) here")
     args = p.parse_args(argv)
@@ -159,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"scenario": {k: getattr(base, k) for k in
                               ("robots", "nodes", "width_cells", "height_cells", "steps",
                                "law", "t_back", "seed", "link_range_m", "gate_radius_m")}}
-    with tempfile.TemporaryDirectory() as tmp:
+    with contextlib.ExitStack() as stack:
+        tmp = str(args.keep) if args.keep else stack.enter_context(tempfile.TemporaryDirectory())
         ns = base.model_copy(update={"network": "netns"})
         runner = MissionRunner(ns, Path(tmp) / "netns")
         load = LoadSampler()

@@ -162,7 +162,9 @@ class Fleet:
     def start_vehicle(self, robot_id: str, x_m: float, y_m: float) -> dict:
         """A ``sim.mavlink_vehicle`` for ``robot_id`` at (x_m, y_m); its adapter settings.
         No readiness wait: the adapter waits for the vehicle's HEARTBEAT, and the agent
-        declares its liveliness token only once its adapter started."""
+        declares its liveliness token only once its adapter started. It runs where its robot
+        does (a netns mission: in the robot's namespace, whose loopback carries the MAVLink
+        link, the vehicle's own cable, and whose links to the nodes its payload uses)."""
         sc = self.scenario
         lon, lat = LocalFrame(sc.origin_lat_deg, sc.origin_lon_deg).to_wgs84(x_m, y_m)
         port = free_port(kind=socket.SOCK_DGRAM)
@@ -175,7 +177,7 @@ class Fleet:
         self.procs.start(f"{robot_id}-vehicle", "sim.mavlink_vehicle", [
             "--listen", f"udpin:127.0.0.1:{port}", "--lat", repr(lat), "--lon", repr(lon),
             "--speed-m-s", repr(sc.speed_m_s), "--speedup", repr(sc.time_scale),
-            "--no-control", "--log-level", "WARNING", *payload])
+            "--no-control", "--log-level", "WARNING", *payload], self.netns_of(robot_id))
         return {"connection": f"udpout:127.0.0.1:{port}", "allow_arming": True}
 
     def open(self) -> None:

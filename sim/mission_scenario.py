@@ -57,8 +57,9 @@ class Scenario(BaseModel):
 
     @model_validator(mode="after")
     def _netns_plain(self) -> Scenario:
-        if self.network == "netns" and (self.secure != "off" or self.vehicle != "sim"):
-            raise ValueError("network 'netns' runs with secure 'off' and vehicle 'sim'")
+        if self.network == "netns" and self.secure != "off":
+            raise ValueError("network 'netns' runs with secure 'off' (the runner reaches the "
+                             "nodes over Unix sockets, which a secured router does not listen on)")
         return self
 
     @model_validator(mode="after")

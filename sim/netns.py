@@ -13,6 +13,9 @@ in 198.18.0.0/15 (reserved for network testing, RFC 2544):
 - the runner's own plumbing, outside the simulated radio: Unix sockets (no network
   namespace) to every node router (status, convergence) and its control router for the
   robots (the stepped clock, step reports, positions).
+- ``--vehicle mavlink``: each robot's vehicle simulator runs in the robot's namespace, whose
+  loopback stands for the cable between the robot's computer and its autopilot; its payload
+  reaches the nodes over the robot's links, as the agent does.
 
 At paper scale (50 robots x 16 nodes) that is 16 + 800 veth pairs, created with one
 ``ip -batch`` for the root namespace and one per namespace (67 ``ip`` runs); the links then

@@ -86,6 +86,29 @@ def test_under_the_realtime_clock_a_robot_linked_only_at_the_node_delivers_exact
     assert _same_maps(runner.final_status)
 
 
+MAVLINK = REALTIME.model_copy(update={"mission": "t-ns-mav", "robots": 2, "steps": 16,
+                                      "vehicle": "mavlink", "targets": 3,
+                                      "sensor_range_m": 60.0})
+"""Each robot drives a MAVLink vehicle simulator in its own namespace (its loopback is the
+vehicle's cable); the robot's link to a node is still the gate."""
+
+
+def test_mavlink_vehicles_in_the_robots_namespaces_deliver_exactly_once(tmp_path):
+    runner = MissionRunner(MAVLINK, tmp_path / "m")
+    s = runner.run()
+    assert set(s["exit_codes"]) == {"n01", "n02", "n03", "n04", "r01", "r02", "r01-vehicle",
+                                    "r02-vehicle"}
+    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    assert s["steps"] >= MAVLINK.steps and s["converged"], format_summary(s)
+    assert s["exchanges_ok"] >= 2 and s["errors"] == 0 and s["refusals"] == 0, format_summary(s)
+    assert s["targets_found"], "the vehicles' payloads reported no target"
+    log = RobotExchanges.read(runner.fleet.recordings())
+    assert_exactly_once(runner.final_status, _grid(MAVLINK), log, must_hold=log.acked())
+    fixes = [rec for path in runner.fleet.recordings()
+             for _k, rec, _t in robot_records(path, {"fix"})]
+    assert fixes and all(rec["source"] == "gps" for rec in fixes)  # over MAVLink, not sim
+
+
 PART = Scenario(mission="t-ns-part", width_cells=16, height_cells=16, nodes=4, robots=2,
                 steps=120, law="local", t_back=6.0, targets=0, record_decisions=False,
                 exchange_timeout_s=1.0, network="netns")
