@@ -152,12 +152,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-loopback", action="store_true")
     p.add_argument("--batch-reps", type=int, default=20)
+    for name in ("robots", "nodes", "width_cells", "height_cells", "steps"):
+        p.add_argument(f"--{name.replace('_', '-')}", type=int, dest=name,
+                       help="override the scenario's (or paper scale's)")
+    p.add_argument("--link-range-m", type=float, dest="link_range_m",
+                   help="how far a robot's link to a node reaches (5: an AUV's, the gate)")
     p.add_argument("--keep", type=Path, metavar="DIR",
                    help="run the missions in DIR and keep their recordings and logs")
     p.add_argument("--failures", type=Path, metavar="JSON",
                    help="write every failed netns visit (its tries, the link's state) here")
     args = p.parse_args(argv)
     fields: dict = dict(PAPER_SCALE) if args.paper_scale else {}
+    fields.update({k: v for k in ("robots", "nodes", "width_cells", "height_cells", "steps",
+                                  "link_range_m") if (v := getattr(args, k)) is not None})
     base = Scenario.model_validate({**fields, "seed": args.seed, "record_decisions": False})
     out: dict = {"scenario": {k: getattr(base, k) for k in
                               ("robots", "nodes", "width_cells", "height_cells", "steps",

@@ -56,13 +56,6 @@ class Scenario(BaseModel):
     buoy's WiFi; an AUV's optical link is the gate itself (``gate_radius_m``)."""
 
     @model_validator(mode="after")
-    def _netns_plain(self) -> Scenario:
-        if self.network == "netns" and self.secure != "off":
-            raise ValueError("network 'netns' runs with secure 'off' (the runner reaches the "
-                             "nodes over Unix sockets, which a secured router does not listen on)")
-        return self
-
-    @model_validator(mode="after")
     def _mavlink_runs_in_real_time(self) -> Scenario:
         if self.vehicle == "mavlink" and self.clock != "realtime":
             raise ValueError("vehicle 'mavlink' needs clock 'realtime'")

@@ -12,7 +12,10 @@ in 198.18.0.0/15 (reserved for network testing, RFC 2544):
   down (admin), which removes its route: a connect into a dead link fails at once.
 - the runner's own plumbing, outside the simulated radio: Unix sockets (no network
   namespace) to every node router (status, convergence) and its control router for the
-  robots (the stepped clock, step reports, positions).
+  robots (the stepped clock, step reports, positions). Secured (``--secure``), the nodes
+  listen only as in the field (TLS on their two addresses, the fleet ACL) and the runner
+  reaches them through a relay router of its own in a namespace ``<prefix>rn`` on the
+  backbone bridge (198.18.0.254), which logs in with the runner's fleet identity.
 - ``--vehicle mavlink``: each robot's vehicle simulator runs in the robot's namespace, whose
   loopback stands for the cable between the robot's computer and its autopilot; its payload
   reaches the nodes over the robot's links, as the agent does.
@@ -52,12 +55,18 @@ import zenoh
 from protocol import keys
 from protocol.config import load_mission
 from protocol.messages import Fix, WireError, decode
+from runtime.security import dumps_json5, merge
+from runtime.settings import open_session, zenoh_config
 from sim.mission_fleet import Fleet
 from sim.mission_procs import CLONE_NEWNET, Child, MissionError, SwarmClient
 
 PREFIX = "pheronet-"
 NETNS_DIR = Path("/run/netns")
 ZENOH_PORT = 7447
+NODE_LINK_PORT = 7448
+"""Secured by passwords: the port of a node's mutual-TLS listener for the other nodes (the
+robots and the runner log in on ``ZENOH_PORT``), as docs/DEPLOY.md has it."""
+RELAY_ADDRESS = "198.18.0.254"
 LEASE_MS = 1000
 """Zenoh lease on every link of a netns mission (keep-alive 4 per lease): a link taken down
 is noticed within about a second, so a robot's client moves to the node in range in time."""
@@ -148,6 +157,9 @@ class Topology:
     prefix: str
     node_ids: tuple[str, ...]
     robot_ids: tuple[str, ...]
+    relay: bool = False
+    """A namespace ``<prefix>rn`` on the backbone (``RELAY_ADDRESS``) for the runner's relay
+    router (a secured mission: see :class:`NetnsFleet`)."""
 
     def __post_init__(self) -> None:
         if len(self.node_ids) > 250 or len(self.robot_ids) > 240:
@@ -156,6 +168,10 @@ class Topology:
     @property
     def backbone_ns(self) -> str:
         return f"{self.prefix}bb"
+
+    @property
+    def relay_ns(self) -> str:
+        return f"{self.prefix}rn"
 
     def ns(self, ident: str) -> str:
         return f"{self.prefix}{ident}"
@@ -197,6 +213,13 @@ class Topology:
                 "link set dev lo up", f"addr add {self.backbone_address(n)}/24 dev bb",
                 "link set dev bb up", "link add name ap type bridge",
                 f"addr add {self.access_point(n)}/24 dev ap", "link set dev ap up"]
+        if self.relay:
+            root.insert(1, f"netns add {self.relay_ns}")
+            root.append(f"link add name bb netns {self.relay_ns} type veth peer name rn "
+                        f"netns {bb}")
+            per[bb] += ["link set dev rn master bb", "link set dev rn up"]
+            per[self.relay_ns] = ["link set dev lo up", f"addr add {RELAY_ADDRESS}/24 dev bb",
+                                  "link set dev bb up"]
         for r in self.robot_ids:
             per[self.ns(r)] = ["link set dev lo up"]
             for n in self.node_ids:
@@ -354,23 +377,33 @@ class LinkDriver:
 # -- the fleet in namespaces ----------------------------------------------------------------
 
 class NetnsFleet(Fleet):
-    """:class:`Fleet` with every process in its own network namespace (see the module)."""
+    """:class:`Fleet` with every process in its own network namespace (see the module).
+
+    Secured (``secure`` "mtls" or "password"), the nodes' routers listen as in the field, on
+    their backbone and access-point addresses only, TLS (robots' logins in password mode),
+    the fleet ACL enforced; a Unix socket would bypass both. The runner then reaches them
+    through a relay router of its own (``python -m sim.netns relay``) in a namespace on the
+    backbone bridge, linked to every node with the runner's fleet identity, as a shore
+    station on the buoys' cable would be; the runner's own client talks to the relay over a
+    Unix socket (its own machine)."""
 
     def __post_init__(self) -> None:
-        super().__post_init__()
         sc = self.scenario
         self.prefix = f"{PREFIX}{os.getpid()}-{next(_missions)}-"
-        self.topo = Topology(self.prefix, tuple(sc.node_ids), tuple(sc.robot_ids))
+        self.topo = Topology(self.prefix, tuple(sc.node_ids), tuple(sc.robot_ids),
+                             relay=sc.secure != "off")
         # Unix socket paths are short (108 bytes): a directory of their own in /tmp.
         self.sock_dir = Path(tempfile.mkdtemp(prefix=self.prefix, dir="/tmp"))
+        super().__post_init__()  # the fleet's credentials name the endpoints: topo first
         self.zenoh_file = self.root / "zenoh-netns.json5"
-        self.zenoh_file.write_text(json.dumps(
-            {"transport": {"link": {"tx": {"lease": LEASE_MS, "keep_alive": 4}}}}))
+        self.zenoh_file.write_text(json.dumps(NETNS_LEASE))
         mission = load_mission(sc.mission_document())
         self.node_xy = {n.id: (n.x_m, n.y_m) for n in mission.nodes}
         self.driver: LinkDriver | None = None
         self._reaper: subprocess.Popen | None = None
         self._control: SwarmClient | None = None
+        self._relay_login: Path | None = None
+        """The runner client's login at its relay (password mode; None: none needed)."""
 
     # endpoints
     def _unix(self, name: str) -> str:
@@ -378,18 +411,36 @@ class NetnsFleet(Fleet):
 
     @property
     def endpoints(self) -> list[str]:
-        """The runner's way to the node routers (Unix sockets, outside the radio)."""
+        """The runner's way to the node routers (Unix sockets, outside the radio; secured:
+        to its relay)."""
+        if self.scenario.secure != "off":
+            return [self._unix("relay")]
         return [self._unix(n) for n in self.scenario.node_ids]
 
+    def _tcp_or_tls(self) -> str:
+        return {"off": "tcp", "mtls": "tls", "password": "tcp"}[self.scenario.secure]
+
     def listen(self, node_id: str) -> list[str]:
-        t = self.topo
-        return [f"tcp/{t.backbone_address(node_id)}:{ZENOH_PORT}",
-                f"tcp/{t.access_point(node_id)}:{ZENOH_PORT}", self._unix(node_id)]
+        t, proto = self.topo, self._tcp_or_tls()
+        eps = [f"{proto}/{t.backbone_address(node_id)}:{ZENOH_PORT}",
+               f"{proto}/{t.access_point(node_id)}:{ZENOH_PORT}"]
+        if self.scenario.secure == "off":
+            return [*eps, self._unix(node_id)]
+        if self.scenario.secure == "password":
+            eps.append(f"tls/{t.backbone_address(node_id)}:{NODE_LINK_PORT}")
+        return eps
 
     def links(self, node_id: str) -> list[str]:
-        """The same ring as on loopback, over the backbone bridge."""
-        return [f"tcp/{self.topo.backbone_address(p)}:{ZENOH_PORT}"
+        """The same ring as on loopback (secured: the full mesh), over the backbone bridge."""
+        proto = "tcp" if self.scenario.secure == "off" else "tls"
+        port = NODE_LINK_PORT if self.scenario.secure == "password" else ZENOH_PORT
+        return [f"{proto}/{self.topo.backbone_address(p)}:{port}"
                 for p in self.ring_peers(node_id)]
+
+    def _client_endpoint(self, address: str) -> str:
+        """Where a robot or the relay reaches a node's router at ``address`` (password
+        logins go over TLS, the node's certificate verified)."""
+        return f"{'tcp' if self.scenario.secure == 'off' else 'tls'}/{address}:{ZENOH_PORT}"
 
     def robot_connect(self, robot_id: str) -> list[str]:
         """Every node's access point, the one it is launched at first: a Zenoh client opens
@@ -398,7 +449,21 @@ class NetnsFleet(Fleet):
         x, y = self.scenario.start_xy_m()
         order = sorted(self.scenario.node_ids, key=lambda n: math.hypot(
             self.node_xy[n][0] - x, self.node_xy[n][1] - y))
-        return [f"tcp/{self.topo.access_point(n)}:{ZENOH_PORT}" for n in order]
+        return [self._client_endpoint(self.topo.access_point(n)) for n in order]
+
+    def zenoh_base(self, ident: str) -> Path | None:
+        """Every process's base config: the fleet's (secured), with the netns lease; the
+        runner's client has none (it talks to its relay over a Unix socket)."""
+        if ident == "runner":
+            return self._relay_login
+        fleet_base = super().zenoh_base(ident)
+        if fleet_base is None:
+            return self.zenoh_file
+        mine = self.root / "config" / f"zenoh-{ident}-netns.json5"
+        if not mine.exists():
+            mine.parent.mkdir(parents=True, exist_ok=True)
+            _write_secret(mine, dumps_json5(merge(_read_json5(fleet_base), NETNS_LEASE)))
+        return mine
 
     # life cycle
     def open(self) -> None:
@@ -416,12 +481,39 @@ class NetnsFleet(Fleet):
             for ns, lines in per.items():
                 ip_batch(lines, ns)
             self.driver = LinkDriver(self.topo, self.node_xy, self.scenario.link_range_m)
+            if self.topo.relay:
+                self._start_relay()
         except BaseException:
             self._remove()
             raise
 
+    def _start_relay(self) -> None:
+        """The runner's relay router (see the class), with the runner's fleet identity."""
+        base = super().zenoh_base("runner")
+        assert base is not None, "a secured fleet has the runner's credentials"
+        conf = merge(_read_json5(base), NETNS_LEASE,
+                     {"transport": {"link": {"protocols": ["tls", "unixsock-stream"]}}})
+        path = self.root / "config" / "zenoh-relay-netns.json5"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        login = conf.get("transport", {}).get("auth", {}).get("usrpwd")
+        if login is not None:
+            # A router that logs in also asks those who connect to it for a login (zenoh
+            # 1.10): the runner's client logs in with the runner's own.
+            users = path.with_suffix(".users")
+            _write_secret(users, f"{login['user']}:{login['password']}\n")
+            conf = merge(conf, {"transport": {"auth": {"usrpwd": {
+                "dictionary_file": str(users)}}}})
+            self._relay_login = self.root / "config" / "zenoh-runner-netns.json5"
+            _write_secret(self._relay_login, dumps_json5(
+                {"transport": {"auth": {"usrpwd": {k: login[k] for k in ("user", "password")}}}}))
+        _write_secret(path, dumps_json5(conf))
+        nodes = [self._client_endpoint(self.topo.backbone_address(n))
+                 for n in self.scenario.node_ids]
+        self.procs.start("relay", "sim.netns", ["relay", str(path), self._unix("relay"),
+                                                *nodes], NETNS_DIR / self.topo.relay_ns)
+
     def start_node(self, node_id: str, connect: list[str] | None = None, **settings) -> Child:
-        return super().start_node(node_id, connect, zenoh_config=str(self.zenoh_file),
+        return super().start_node(node_id, connect, zenoh_config=str(self.zenoh_base(node_id)),
                                   **settings)
 
     def start_robot(self, robot_id: str, **settings) -> Child:
@@ -432,7 +524,7 @@ class NetnsFleet(Fleet):
         self.driver.set_links(robot_id, {self.driver.nearest(robot_id,
                                                              self.scenario.start_xy_m())})
         return super().start_robot(robot_id, sim_control=[self._unix("control")],
-                                   zenoh_config=str(self.zenoh_file), **settings)
+                                   zenoh_config=str(self.zenoh_base(robot_id)), **settings)
 
     def netns_of(self, ident: str) -> Path | None:
         return NETNS_DIR / self.topo.ns(ident)
@@ -485,6 +577,34 @@ class NetnsFleet(Fleet):
 
 _missions = iter(range(1 << 30))
 
+NETNS_LEASE = {"transport": {"link": {"tx": {"lease": LEASE_MS, "keep_alive": 4}}}}
+
+
+def _write_secret(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.touch(mode=0o600)
+    path.write_text(text)
+
+
+def _read_json5(path: Path) -> dict:
+    """A base config ``swarm-fleet`` wrote (``runtime.security.dumps_json5``: JSON under
+    ``//`` comment lines)."""
+    return json.loads("\n".join(line for line in path.read_text().splitlines()
+                                if not line.lstrip().startswith("//")))
+
+
+def _relay(config_file: str, listen: str, nodes: list[str]) -> int:
+    """The runner's relay router: listen on ``listen`` (the runner's Unix socket), link to
+    every node's router at ``nodes``, until SIGTERM."""
+    import signal
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    conf = zenoh_config("router", [listen], nodes, Path(config_file))
+    with open_session(conf, "the mission runner's relay", links=len(nodes)):
+        stop.wait()
+    return 0
+
 
 def _reap(prefix: str, sock_dir: str) -> int:
     """The reaper: block until the runner's end of the pipe closes (its normal end, or its
@@ -500,10 +620,13 @@ def _reap(prefix: str, sock_dir: str) -> int:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) >= 5 and sys.argv[1] == "relay":
+        sys.exit(_relay(sys.argv[2], sys.argv[3], sys.argv[4:]))
     if len(sys.argv) == 4 and sys.argv[1] == "reap":
         import signal
         for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(s, signal.SIG_IGN)  # it must outlive the runner's stop
         sys.exit(_reap(sys.argv[2], sys.argv[3]))
-    print("usage: python -m sim.netns reap PREFIX SOCK_DIR", file=sys.stderr)
+    print("usage: python -m sim.netns reap PREFIX SOCK_DIR | relay CONFIG LISTEN NODE...",
+          file=sys.stderr)
     sys.exit(2)

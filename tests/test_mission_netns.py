@@ -86,6 +86,34 @@ def test_under_the_realtime_clock_a_robot_linked_only_at_the_node_delivers_exact
     assert _same_maps(runner.final_status)
 
 
+@pytest.mark.parametrize("secure", ["mtls", "password"])
+def test_a_secured_fleet_in_namespaces_keeps_its_field_endpoints_and_delivers_once(
+        tmp_path, secure):
+    """``--secure`` under netns: the nodes listen as in the field, TLS on their backbone and
+    access-point addresses only (no Unix socket past the ACL), the robots log in over their
+    links, and the runner reaches the nodes through its relay router on the backbone."""
+    scenario = GATE.model_copy(update={"mission": f"t-ns-{secure}", "steps": 60,
+                                       "secure": secure, "link_range_m": 30.0})
+    runner = MissionRunner(scenario, tmp_path / "m")
+    s = runner.run()
+    assert s["steps"] == scenario.steps and s["converged"], format_summary(s)
+    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    assert "relay" in s["exit_codes"]
+    assert s["exchanges_ok"] >= 2 and s["errors"] == 0 and s["refusals"] == 0, format_summary(s)
+    config = runner.fleet.root / "config"
+    for n in scenario.node_ids:
+        node = json.loads((config / f"{n}.json").read_text())
+        assert node["listen"] and all(e.startswith("tls/198.1") for e in node["listen"]), node
+        base = Path(node["zenoh_config"]).read_text()
+        assert '"access_control"' in base and '"enabled": true' in base
+    for r in scenario.robot_ids:
+        robot = json.loads((config / f"{r}.json").read_text())
+        assert all(e.startswith("tls/198.19.") for e in robot["connect"]), robot
+    log = RobotExchanges.read(runner.fleet.recordings())
+    assert_exactly_once(runner.final_status, _grid(scenario), log, must_hold=log.acked())
+    assert not netns.namespaces(runner.fleet.prefix)  # type: ignore[attr-defined]
+
+
 MAVLINK = REALTIME.model_copy(update={"mission": "t-ns-mav", "robots": 2, "steps": 16,
                                       "vehicle": "mavlink", "targets": 3,
                                       "sensor_range_m": 60.0})
