@@ -27,6 +27,7 @@ from protocol.config import load_mission
 from sim import netns
 from sim.mission import MissionRunner, format_summary
 from sim.mission_scenario import Scenario
+from sim.mission_summary import robot_records
 
 WHY_NOT = netns.available()
 pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"no network namespaces: {WHY_NOT}")
@@ -83,6 +84,57 @@ def test_under_the_realtime_clock_a_robot_linked_only_at_the_node_delivers_exact
     log = RobotExchanges.read(runner.fleet.recordings())
     assert_exactly_once(runner.final_status, _grid(REALTIME), log, must_hold=log.acked())
     assert _same_maps(runner.final_status)
+
+
+@pytest.mark.parametrize("secure", ["mtls", "password"])
+def test_a_secured_fleet_in_namespaces_keeps_its_field_endpoints_and_delivers_once(
+        tmp_path, secure):
+    """``--secure`` under netns: the nodes listen as in the field, TLS on their backbone and
+    access-point addresses only (no Unix socket past the ACL), the robots log in over their
+    links, and the runner reaches the nodes through its relay router on the backbone."""
+    scenario = GATE.model_copy(update={"mission": f"t-ns-{secure}", "steps": 60,
+                                       "secure": secure, "link_range_m": 30.0})
+    runner = MissionRunner(scenario, tmp_path / "m")
+    s = runner.run()
+    assert s["steps"] == scenario.steps and s["converged"], format_summary(s)
+    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    assert "relay" in s["exit_codes"]
+    assert s["exchanges_ok"] >= 2 and s["errors"] == 0 and s["refusals"] == 0, format_summary(s)
+    config = runner.fleet.root / "config"
+    for n in scenario.node_ids:
+        node = json.loads((config / f"{n}.json").read_text())
+        assert node["listen"] and all(e.startswith("tls/198.1") for e in node["listen"]), node
+        base = Path(node["zenoh_config"]).read_text()
+        assert '"access_control"' in base and '"enabled": true' in base
+    for r in scenario.robot_ids:
+        robot = json.loads((config / f"{r}.json").read_text())
+        assert all(e.startswith("tls/198.19.") for e in robot["connect"]), robot
+    log = RobotExchanges.read(runner.fleet.recordings())
+    assert_exactly_once(runner.final_status, _grid(scenario), log, must_hold=log.acked())
+    assert not netns.namespaces(runner.fleet.prefix)  # type: ignore[attr-defined]
+
+
+MAVLINK = REALTIME.model_copy(update={"mission": "t-ns-mav", "robots": 2, "steps": 16,
+                                      "vehicle": "mavlink", "targets": 3,
+                                      "sensor_range_m": 60.0})
+"""Each robot drives a MAVLink vehicle simulator in its own namespace (its loopback is the
+vehicle's cable); the robot's link to a node is still the gate."""
+
+
+def test_mavlink_vehicles_in_the_robots_namespaces_deliver_exactly_once(tmp_path):
+    runner = MissionRunner(MAVLINK, tmp_path / "m")
+    s = runner.run()
+    assert set(s["exit_codes"]) == {"n01", "n02", "n03", "n04", "r01", "r02", "r01-vehicle",
+                                    "r02-vehicle"}
+    assert all(c == 0 for c in s["exit_codes"].values()), s["exit_codes"]
+    assert s["steps"] >= MAVLINK.steps and s["converged"], format_summary(s)
+    assert s["exchanges_ok"] >= 2 and s["errors"] == 0 and s["refusals"] == 0, format_summary(s)
+    assert s["targets_found"], "the vehicles' payloads reported no target"
+    log = RobotExchanges.read(runner.fleet.recordings())
+    assert_exactly_once(runner.final_status, _grid(MAVLINK), log, must_hold=log.acked())
+    fixes = [rec for path in runner.fleet.recordings()
+             for _k, rec, _t in robot_records(path, {"fix"})]
+    assert fixes and all(rec["source"] == "gps" for rec in fixes)  # over MAVLink, not sim
 
 
 PART = Scenario(mission="t-ns-part", width_cells=16, height_cells=16, nodes=4, robots=2,
@@ -216,6 +268,9 @@ def test_a_link_down_mid_exchange_ends_it_at_the_lease_and_the_next_node_applies
             time.sleep(0.2)
         log = RobotExchanges.read([tmp_path / "r01.mcap"])
         assert [e.outcome for e in log.exchanges] == ["timeout", "ok"]
+        dead, ok = (rec for _k, rec, _t in robot_records(tmp_path / "r01.mcap", {"exchange"}))
+        assert (dead["ended"], ok["ended"]) == ("route_died", "acked")  # the record says why
+        assert IN_FLIGHT_S <= dead["in_flight_s"] < DEAD_TIMEOUT_S / 2, dead
         assert applied(final["n02"]) == {("r01", 1)} == log.acked()
         assert_exactly_once(final, _grid(DEAD), log, must_hold=log.acked())
         assert final["n02"].map_total == 3.0  # every deposit once
