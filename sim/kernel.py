@@ -39,8 +39,6 @@ from pheromone.laws import (
     choose,
     finite_means_from_sums,
     frontier_view,
-    global_means,
-    global_means_finite,
     means_from_sums,
     steer_view,
     sums_from_prefixes,
@@ -49,6 +47,12 @@ from pheromone.motion import step_toward
 from pheromone.tback import evolve_swarm
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
+
+SCAN_DEPOSITS = 256
+"""How many of a robot's deposits since its sync a far view counts by a scan before they go
+into the robot's Fenwick trees: a scanned deposit costs a few instructions per far view, a
+tree update about log m * log n scattered ones at the deposit (and far views are rare while
+neighbours are still at 0)."""
 
 
 def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
@@ -104,24 +108,30 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     id_cell = np.empty(id_cap, dtype=np.int64)
     n_ids = 0
     totals = np.zeros(n_robots, dtype=maps.dtype)
-    trace_cap = steps + 1 if visits_nodes else 1
+    trace_cap = steps + 1 if keeps_map else 1
     trace = np.empty((n_robots, trace_cap), dtype=np.int32)  # compact ids since the last sync
     trace_len = np.zeros(n_robots, dtype=np.int64)
     log = np.empty(n_robots * trace_cap, dtype=np.int32)  # every upload, in order
     log_val = np.ones(n_robots * trace_cap if printed else 1, dtype=maps.dtype)
     log_len = 0
     synced = np.zeros(n_robots, dtype=np.int64)  # how much of the log each robot's map holds
+    net_ids = np.zeros(id_cap, dtype=maps.dtype)  # the network map over the ids, for downloads
     # Per cell id the log position of its last upload (-1: none): eq. 32's c_others at a
     # report are the cells whose last upload is past the robot's sync.
     cid_last = np.full(id_cap, -1, dtype=np.int32)
     own_mark = np.zeros(id_cap, dtype=np.int64)
     stamp = 0
-    # With far_scan, the cells of the uploads and of the robots' deposits since their sync
-    scan_cap = trace_cap if far_scan else 1
-    log_row = np.empty(n_robots * scan_cap, dtype=np.int32)
-    log_col = np.empty(n_robots * scan_cap, dtype=np.int32)
-    trace_row = np.empty((n_robots, scan_cap), dtype=np.int32)
-    trace_col = np.empty((n_robots, scan_cap), dtype=np.int32)
+    # For a far view the cells of the robots' deposits since their sync (with far_scan, also
+    # those of the uploads): a robot's trees hold its map at its sync plus the first
+    # ``in_tree[r]`` of those deposits, and a far view counts the rest by a scan
+    # (:func:`_scan_sums`), so a deposit costs two stores instead of a tree update.
+    log_cap = trace_cap if far_scan else 1
+    log_row = np.empty(n_robots * log_cap, dtype=np.int32)
+    log_col = np.empty(n_robots * log_cap, dtype=np.int32)
+    own_cap = trace_cap if needs_global else 1
+    trace_row = np.empty((n_robots, own_cap), dtype=np.int32)
+    trace_col = np.empty((n_robots, own_cap), dtype=np.int32)
+    in_tree = np.zeros(n_robots, dtype=np.int64)
     # A downloaded cell costs about log m * log n / 4 scattered tree updates, a copy of the
     # network's trees about (m + 1)(n + 1) / 8 (a memcpy, and its pages): the exchange takes
     # the cheaper (past about 300 cells at 200 x 200, 16,000 at 2000 x 2000).
@@ -181,19 +191,21 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                                            has_zero, p_local, p_global)
                     if not found and far_scan:
                         _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, synced[r],
-                                   log_len, trace_row[r], trace_col[r], trace_len[r], totals[r],
-                                   i, j, p_global)
-                        if view == VIEW_MEANS:
-                            means_from_sums(m, n, i, j, p_local, p_global)
-                        else:
-                            finite_means_from_sums(acc, i, j, p_local, p_global)
+                                   log_len, trace_row[r], trace_col[r], 0, trace_len[r],
+                                   totals[r], i, j, p_global)
                     elif not found:
-                        if view == VIEW_MEANS:
-                            global_means(tree[r], rows[r], cols[r], totals[r], i, j, p_local,
-                                         p_global)
-                        else:  # VIEW_MEANS_FINITE, and the frontier's fallback
-                            global_means_finite(tree[r], rows[r], cols[r], totals[r], acc, i, j,
-                                                p_local, p_global)
+                        if trace_len[r] - in_tree[r] > SCAN_DEPOSITS:
+                            for x in range(in_tree[r], trace_len[r]):
+                                fen_add(tree[r], rows[r], cols[r], trace_row[r, x],
+                                        trace_col[r, x], 1)
+                            in_tree[r] = trace_len[r]
+                        _scan_sums(tree[r], rows[r], cols[r], log_row, log_col, 0, 0,
+                                   trace_row[r], trace_col[r], in_tree[r], trace_len[r],
+                                   totals[r], i, j, p_global)
+                    if not found and view == VIEW_MEANS:
+                        means_from_sums(m, n, i, j, p_local, p_global)
+                    elif not found:  # VIEW_MEANS_FINITE, and the frontier's fallback
+                        finite_means_from_sums(acc, i, j, p_local, p_global)
                 k = choose(law, p_local, p_global, u)
                 ints[r, COUNT] += 1
                 ni, nj = i + k // 3 - 1, j + k % 3 - 1
@@ -224,9 +236,10 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                     floats[r, P_PREV] = gain
                 if ok:
                     log_len = _exchange(r, maps, totals, trace, trace_len, log, log_val,
-                                        cid_last, log_len, synced,
+                                        cid_last, log_len, synced, net_ids, n_ids,
                                         id_cell, network, needs_global, printed, copy_after,
-                                        far_scan, log_row, log_col, tree, rows, cols,
+                                        far_scan, log_row, log_col, trace_row, trace_col,
+                                        in_tree, tree, rows, cols,
                                         net_tree, net_rows, net_cols, net_sums, n, own_mark,
                                         stamp + 1)
                     stamp += 1
@@ -243,14 +256,12 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                     id_cell[cid] = c
                     n_ids += 1
                 maps[r, cid] += 1
-                if visits_nodes:
+                if keeps_map:
                     trace[r, trace_len[r]] = cid
-                    if far_scan:
+                    if needs_global:
                         trace_row[r, trace_len[r]], trace_col[r, trace_len[r]] = di, dj
                     trace_len[r] += 1
             if needs_global:
-                if not far_scan:
-                    fen_add(tree[r], rows[r], cols[r], di, dj, 1)
                 totals[r] += 1
             v = visits[c]
             visits[c] = v + 1
@@ -290,18 +301,20 @@ def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
 
 
 @kernel
-def _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, since, log_len, own_row, own_col,
+def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_col, own_lo,
                own_len, total, i, j, out):
     """Algorithm 3, step 2's numerators (:func:`pheromone.laws.sums_from_prefixes`) into
-    ``out`` for a robot that keeps no trees (``far_scan``): its map is the network's at its
-    sync plus its deposits since, so each prefix sum at (i, j) is the network's now (its
-    Fenwick trees), less the uploads since the sync (``log_row/col[since:log_len]``, all
-    others'), plus its own deposits (``own_row/col[:own_len]``). Exact integer counts, as
-    its trees would hold them: the same means, bit for bit."""
-    q11, q10, q01, q00 = fen_quad(net_tree, i, j)
-    r1, r0 = fen_band_pair(net_rows, i)
-    c1, c0 = fen_band_pair(net_cols, j)
-    a11, a10, a01, a00, ar1, ar0, ac1, ac0 = _count_prefixes(own_row, own_col, 0, own_len, i, j)
+    ``out`` from Fenwick trees corrected by two scans: each prefix sum at (i, j) is the
+    trees', less the uploads ``log_row/col[since:log_len]``, plus the robot's own deposits
+    ``own_row/col[own_lo:own_len]``. A robot that keeps no trees (``far_scan``) reads the
+    network's, less the others' uploads since its sync, plus its deposits since; one that
+    does reads its own, which hold its deposits up to ``own_lo``. Exact integer counts, as
+    up-to-date trees would hold them: the same means, bit for bit."""
+    q11, q10, q01, q00 = fen_quad(tree, i, j)
+    r1, r0 = fen_band_pair(rows, i)
+    c1, c0 = fen_band_pair(cols, j)
+    a11, a10, a01, a00, ar1, ar0, ac1, ac0 = _count_prefixes(own_row, own_col, own_lo, own_len,
+                                                             i, j)
     b11, b10, b01, b00, br1, br0, bc1, bc0 = _count_prefixes(log_row, log_col, since, log_len,
                                                              i, j)
     sums_from_prefixes(q11 + a11 - b11, q10 + a10 - b10, q01 + a01 - b01, q00 + a00 - b00,
@@ -330,14 +343,16 @@ def _count_prefixes(row, col, lo, hi, i, j):
 
 @kernel
 def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len, synced,
-              id_cell, network, needs_global, printed, copy_after, far_scan, log_row, log_col,
-              tree, rows, cols, net_tree, net_rows, net_cols, net_sums, n, own_mark, stamp):
+              net_ids, n_ids, id_cell, network, needs_global, printed, copy_after, far_scan,
+              log_row, log_col, trace_row, trace_col, in_tree, tree, rows, cols, net_tree,
+              net_rows, net_cols, net_sums, n, own_mark, stamp):
     """Robot ``r``'s acknowledged exchange in the simulator's log: append its upload (the
     trace's deposits; as printed, its whole value at each cell of its trace, once), apply it
     to the network map, its history in the log, its running sums and Fenwick trees (for a
     far view), download the uploads since its last sync and mark its map synced: its map is
-    now the network's. Its trees (unless ``far_scan``) are the network's, copied, or updated
-    with the download where that is cheaper. Returns the new log length."""
+    now the network's (``net_ids``, the network map over the ``n_ids`` cell ids), copied, or
+    updated with the download where that is cheaper; so are its trees (unless ``far_scan``).
+    Returns the new log length."""
     since = synced[r]
     start = log_len
     if printed:  # P_net' = P_net + P_r .* M_trace: P_r at each traced cell, once
@@ -354,26 +369,32 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
             log_len += 1
     for x in range(start, log_len):
         cid = log[x]
+        net_ids[cid] += log_val[x] if printed else 1
         _upload(network, net_sums, id_cell[cid], log_val[x] if printed else 1, needs_global,
                 net_tree, net_rows, net_cols, n)
         cid_last[cid] = x
         if far_scan:
             log_row[x], log_col[x] = id_cell[cid] // n, id_cell[cid] % n
     # P_r = P_net: as printed, its own deposits out and everything since its sync in; else
-    # the others' uploads since its sync in
+    # the others' uploads since its sync in. A copy of the ids streams where the download
+    # scatters: past an eighth of the ids in updates, the copy is cheaper.
     if printed:
-        totals[r] -= trace_len[r]
+        totals[r] = net_sums[0]
+    else:
+        totals[r] += start - since
+    if (trace_len[r] + log_len - since if printed else start - since) * 8 > n_ids:
+        maps[r, :n_ids] = net_ids[:n_ids]
+    elif printed:
         for x in range(trace_len[r]):
             maps[r, trace[r, x]] -= 1
         for x in range(since, log_len):
             maps[r, log[x]] += log_val[x]
-            totals[r] += log_val[x]
     else:
-        totals[r] += start - since
         for x in range(since, start):
             maps[r, log[x]] += 1
-    if needs_global and not far_scan:
-        if printed or start - since > copy_after:
+    if needs_global and not far_scan:  # its trees lack the uploads since its sync and its
+        # deposits past in_tree[r]
+        if printed or start - since + trace_len[r] - in_tree[r] > copy_after:
             tree[r, :, :] = net_tree
             rows[r, :] = net_rows
             cols[r, :] = net_cols
@@ -381,6 +402,9 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
             for x in range(since, start):
                 c = id_cell[log[x]]
                 fen_add(tree[r], rows[r], cols[r], c // n, c % n, 1)
+            for x in range(in_tree[r], trace_len[r]):
+                fen_add(tree[r], rows[r], cols[r], trace_row[r, x], trace_col[r, x], 1)
+        in_tree[r] = 0
     synced[r] = log_len
     trace_len[r] = 0
     return log_len
