@@ -12,6 +12,7 @@ on that, not on which process runs it or what else runs beside it.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import zlib
@@ -93,13 +94,21 @@ class Setting:
         return key
 
     def world(self) -> World:
-        grid = rectangle_grid(self.width, self.height)
-        return World(
-            grid=grid,
-            node_cells=lattice_nodes(self.width, self.height, self.nodes),
-            start=(self.width // 2 + 1, self.height // 2 + 1),
-            interior=self.width * self.height,  # rectangle_grid's interior is W x H
-        )
+        return rectangle_world(self.width, self.height, self.nodes)
+
+
+@functools.lru_cache(maxsize=8)
+def rectangle_world(width: int, height: int, nodes: int) -> World:
+    """The settings' world: a W x H rectangle (Algorithm 1), K lattice nodes, the start at the
+    centre. Built once per process and shared (a world is read-only): Algorithm 1 through
+    shapely costs about 5 ms at 200 x 200, a tenth of a sweep's CPU time when each of its
+    1,050 worlds built its own."""
+    return World(
+        grid=rectangle_grid(width, height),
+        node_cells=lattice_nodes(width, height, nodes),
+        start=(width // 2 + 1, height // 2 + 1),
+        interior=width * height,  # rectangle_grid's interior is W x H
+    )
 
 
 def _t_back_label(t_back: float | str) -> str:
