@@ -294,12 +294,16 @@ class SwarmClient:
 
     def status(self, node_id: str, include_map: bool = False, timeout_s: float = 5.0
                ) -> StatusReply:
-        raw = self.query(keys.status(self.mission, node_id),
-                         encode(StatusRequest(mission=self.mission, include_map=include_map)),
-                         timeout_s)
-        if raw is None:
-            raise MissionError(f"node {node_id} did not answer a status query in {timeout_s:g} s")
-        return decode(raw, StatusReply)
+        """The node's status, asked again until ``timeout_s``: a query without a route (this
+        client reconnecting, the node's session just reopened) ends at once, unanswered."""
+        payload = encode(StatusRequest(mission=self.mission, include_map=include_map))
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            raw = self.query(keys.status(self.mission, node_id), payload, left)
+            if raw is not None:
+                return decode(raw, StatusReply)
+            time.sleep(min(0.1, max(0.0, deadline - time.monotonic())))
+        raise MissionError(f"node {node_id} did not answer a status query in {timeout_s:g} s")
 
     def close(self) -> None:
         self._sub.undeclare()

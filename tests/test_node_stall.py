@@ -10,29 +10,15 @@ from __future__ import annotations
 
 import json
 import signal
-import time
 
 from helpers_wire import wire_delta
 
 from protocol import keys
 from protocol.messages import ExchangeReply, ExchangeRequest, Fix, decode, encode
-from sim.mission_procs import MissionError
 from sim.mission_scenario import Scenario
 
 SCENARIO = Scenario(mission="t-stall", width_cells=21, height_cells=21, nodes=4, robots=1)
 FROZEN = "n02"
-
-
-def _answers(swarm, node_id: str, timeout_s: float):
-    """The node's status, polled until it answers through the client's router."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return swarm.status(node_id, timeout_s=1.0)
-        except MissionError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
 
 
 def test_a_node_frozen_past_its_lease_reopens_its_session_and_is_reached_again(make_fleet):
@@ -48,7 +34,7 @@ def test_a_node_frozen_past_its_lease_reopens_its_session_and_is_reached_again(m
         fix=Fix(x_m=node["x_m"], y_m=node["y_m"], age_s=0.0), have={"r01": [(1, 1)]},
         deltas=[wire_delta("r01", 1, [5 * 23 + 5], [1.0])])), timeout_s=10.0)
     assert raw is not None and decode(raw, ExchangeReply).acked == [1]
-    before = _answers(swarm, FROZEN, 10.0)
+    before = swarm.status(FROZEN, timeout_s=10.0)
 
     for _ in range(2):  # each freeze: the resumed router is otherwise lost about one time in 4
         fleet.procs.signal(FROZEN, signal.SIGSTOP)
@@ -56,7 +42,7 @@ def test_a_node_frozen_past_its_lease_reopens_its_session_and_is_reached_again(m
             swarm.wait_gone("node", [FROZEN], timeout_s=20)  # its peers expired its links
         finally:
             fleet.procs.signal(FROZEN, signal.SIGCONT)
-        after = _answers(swarm, FROZEN, 20.0)
+        after = swarm.status(FROZEN, timeout_s=20.0)  # asked until it answers
         swarm.wait_alive("node", [FROZEN], timeout_s=20, procs=fleet.procs)
         assert after.map_version == before.map_version == 1  # the same state, kept
     log = fleet.procs.children[FROZEN].log_path.read_text()
