@@ -41,16 +41,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-STALL_SHARE = 0.75
+STALL_SHARE = 0.5
 """A stall longer than this share of the node's lease may have expired its links at its
-peers (each hears from it every quarter lease): then the node reopens its session."""
+peers: each expires it a lease after the last message it heard, a keep-alive at most a
+quarter lease before the stall, and the first after it may come a quarter lease late
+(measured: a 1.4 s freeze expired them). Then the node reopens its session."""
 
 
 def serve(config: NodeConfig, state: NodeState, conf: zenoh.Config, recorder: Recorder,
           stop: threading.Event) -> None:
     """Serve on a router session until ``stop``; reopen the session, with the same state, after
-    the process did not run for most of its lease (``runtime.stall``: Zenoh 1.10.2's routers
-    do not reliably learn again a router that resumes after its links expired)."""
+    the process did not run for half its lease (``runtime.stall``: Zenoh 1.10.2's routers do
+    not reliably learn again a router that resumes after its links expired)."""
     # Every robot of the fleet and every peer may vanish from this router at once.
     links = len(config.fleet) + len(config.connect)
     telemetry = None
@@ -58,7 +60,7 @@ def serve(config: NodeConfig, state: NodeState, conf: zenoh.Config, recorder: Re
         while not stop.is_set():
             with open_session(conf, f"node {config.node_id}", links=links) as session:
                 server = NodeServer(config, state, session, recorder, telemetry=telemetry)
-                server.run(stop, until=stall.stalled)
+                server.run(stop, stall)
                 telemetry = server.telemetry
             if stall.stalled.is_set() and not stop.is_set():
                 log.warning("node %s did not run for %.1f s, longer than %g %% of its lease: "

@@ -64,6 +64,7 @@ from protocol.records import (
     topic,
 )
 from runtime.recording import Recorder
+from runtime.stall import StallWatch
 from runtime.systemd import Watchdog, notify_ready, notify_stopping
 
 log = logging.getLogger("node_server")
@@ -311,12 +312,23 @@ class NodeServer:
 
     # -- the stages --------------------------------------------------------------------------
 
-    def run(self, stop: threading.Event, until: threading.Event | None = None) -> None:
-        """Serve until ``stop`` is set, or ``until`` (the session is to be reopened)."""
-        until = until or stop
+    def run(self, stop: threading.Event, stall: StallWatch | None = None) -> None:
+        """Serve until ``stop`` is set, or until ``stall`` says the process stalled (its
+        session is then to be reopened: ``node_server.__main__.serve``)."""
+        until = stall.stalled if stall is not None else stop
         end = threading.Event()  # either of them: the stages' threads stop on it
         m, me = self.mission, self.node_id
-        offer = self.ingress.offer_query
+        held: list[zenoh.Query] = []
+
+        def offer(kind: str, query: zenoh.Query) -> None:
+            # Resumed from a stall: this session is being replaced, and a robot that reached
+            # it again must not start an exchange on it, to see the exchange die in flight.
+            # The query is held unanswered, and ends (at the robot) when the session closes.
+            if stall is not None and stall.stalled_now():
+                held.append(query)
+                return
+            self.ingress.offer_query(kind, query)
+
         declared: list[Any] = [
             self.session.declare_queryable(keys.exchange(m, me, keys.ANY),
                                            lambda q: offer("exchange", q)),

@@ -10,7 +10,7 @@ for as long as watched (15-120 s), though every TCP link was up and it saw them;
 next break of its links healed it. Its own stale transports, closed by its lease timers
 as it wakes, race the new ones its peers open. A router that closes its session and opens a
 new one (a new Zenoh id) is learnt at once, as after a restart: so a node that was stalled
-longer than most of its lease reopens its session (``node_server.__main__``)."""
+longer than half its lease reopens its session (``node_server.__main__``)."""
 
 from __future__ import annotations
 
@@ -33,18 +33,24 @@ class StallWatch:
         self.threshold_s, self.tick_s, self._clock = threshold_s, tick_s, clock
         self.stalled = threading.Event()
         self.gap_s = 0.0
+        self._last = clock()
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._watch, daemon=True, name="stall-watch")
         self._thread.start()
 
     def _watch(self) -> None:
-        last = self._clock()
         while not self._closed.wait(self.tick_s):
             now = self._clock()
-            if now - last > self.threshold_s:
-                self.gap_s = max(self.gap_s, now - last)
+            if now - self._last > self.threshold_s:
+                self.gap_s = max(self.gap_s, now - self._last)
                 self.stalled.set()
-            last = now
+            self._last = now
+
+    def stalled_now(self) -> bool:
+        """Stalled, also in the moment after a resume before the thread has woken: its last
+        tick is then older than the threshold (what a caller answering a query must know at
+        once)."""
+        return self.stalled.is_set() or self._clock() - self._last > self.threshold_s
 
     def take(self) -> float:
         """The longest gap since the last call, and watch afresh."""

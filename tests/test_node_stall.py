@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 
 from helpers_wire import wire_delta
 
 from protocol import keys
 from protocol.messages import ExchangeReply, ExchangeRequest, Fix, decode, encode
+from runtime.settings import LEASE_MS
 from sim.mission_scenario import Scenario
 
 SCENARIO = Scenario(mission="t-stall", width_cells=21, height_cells=21, nodes=4, robots=1)
@@ -38,8 +40,10 @@ def test_a_node_frozen_past_its_lease_reopens_its_session_and_is_reached_again(m
 
     for _ in range(2):  # each freeze: the resumed router is otherwise lost about one time in 4
         fleet.procs.signal(FROZEN, signal.SIGSTOP)
+        stopped = time.monotonic()
         try:
             swarm.wait_gone("node", [FROZEN], timeout_s=20)  # its peers expired its links
+            time.sleep(max(0.0, LEASE_MS / 1000 - (time.monotonic() - stopped)))  # a lease
         finally:
             fleet.procs.signal(FROZEN, signal.SIGCONT)
         after = swarm.status(FROZEN, timeout_s=20.0)  # asked until it answers

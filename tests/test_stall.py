@@ -31,12 +31,13 @@ def test_a_jump_past_the_threshold_is_a_stall_and_a_tick_is_not():
             _reads(clock, 1)
         assert not watch.stalled.is_set()
         clock.now += 3.0  # stopped for 3 s
+        assert watch.stalled_now()  # at once, before the thread has woken to its next tick
         _reads(clock, 2)
         assert watch.stalled.wait(5.0)
         assert watch.take() == pytest.approx(3.0, abs=0.6)
         assert not watch.stalled.is_set() and watch.gap_s == 0.0
         _reads(clock, 3)
-        assert not watch.stalled.is_set()
+        assert not watch.stalled.is_set() and not watch.stalled_now()
 
 
 def test_a_threshold_under_the_tick_is_refused():
