@@ -116,9 +116,6 @@ def zenoh_config(mode: str, listen: list[str], connect: list[str],
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
-    # zenoh.open of a router or peer waits this long for scouting, which is off: 0.50 s of a
-    # node's start to READY (measured; 0.002 s with 0).
-    conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))

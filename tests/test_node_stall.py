@@ -29,6 +29,7 @@ def test_a_node_frozen_past_its_lease_reopens_its_session_and_is_reached_again(m
         fleet.start_node(n)
     swarm = fleet.client(fleet.endpoints[:1])  # n01's router: n02 is reached over the backbone
     swarm.wait_alive("node", SCENARIO.node_ids, timeout_s=30, procs=fleet.procs)
+    swarm.status(FROZEN, timeout_s=10.0)  # its queryables are routed from n01, not only its token
     node = next(n for n in json.loads(fleet.mission_file.read_text())["nodes"]
                 if n["id"] == FROZEN)
     raw = swarm.query(keys.exchange(SCENARIO.mission, FROZEN, "r01"), encode(ExchangeRequest(
