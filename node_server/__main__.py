@@ -19,7 +19,7 @@ from node_server.store import Store, StoreError, mission_fingerprint
 from protocol.config import ConfigError, load_document, load_mission
 from protocol.records import MissionRecord, topic
 from runtime.recording import Recorder
-from runtime.settings import announced_lease_s, load_settings, open_session, zenoh_config
+from runtime.settings import announced_lease_s, load_settings, session_closed_quietly, zenoh_config
 from runtime.stall import StallWatch
 from runtime.systemd import setup_logging, stop_on_signals
 
@@ -41,31 +41,33 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-STALL_SHARE = 0.5
-"""A stall longer than this share of the node's lease may have expired its links at its
-peers: each expires it a lease after the last message it heard, a keep-alive at most a
-quarter lease before the stall, and the first after it may come a quarter lease late
-(measured: a 1.4 s freeze expired them). Then the node reopens its session."""
+STALL_SHARE = 1.0
+"""A stall longer than this share of the node's lease has expired its links at every peer
+(each expires it a lease after the last message it heard): then the node reopens its
+session. Shorter stalls may expire some too (measured: a 1.4 s freeze under a 2 s lease);
+they are not taken for one, because a reopen is not free: closing a session with a link
+that died with a reply unsent waits Zenoh's 10 s close timeout, and under a netns mission
+(1 s lease, the runner on Unix sockets) the reopened node was not reached again."""
 
 
 def serve(config: NodeConfig, state: NodeState, conf: zenoh.Config, recorder: Recorder,
           stop: threading.Event) -> None:
     """Serve on a router session until ``stop``; reopen the session, with the same state, after
-    the process did not run for half its lease (``runtime.stall``: Zenoh 1.10.2's routers do
+    the process did not run for its lease (``runtime.stall``: Zenoh 1.10.2's routers do
     not reliably learn again a router that resumes after its links expired)."""
     # Every robot of the fleet and every peer may vanish from this router at once.
     links = len(config.fleet) + len(config.connect)
     telemetry = None
     with StallWatch(STALL_SHARE * announced_lease_s(conf)) as stall:
         while not stop.is_set():
-            with open_session(conf, f"node {config.node_id}", links=links) as session:
+            with session_closed_quietly(conf, f"node {config.node_id}", links=links) as session:
                 server = NodeServer(config, state, session, recorder, telemetry=telemetry)
                 server.run(stop, stall)
                 telemetry = server.telemetry
             if stall.stalled.is_set() and not stop.is_set():
-                log.warning("node %s did not run for %.1f s, longer than %g %% of its lease: "
-                            "its session is reopened so that its peers learn it again",
-                            config.node_id, stall.take(), 100 * STALL_SHARE)
+                log.warning("node %s did not run for %.1f s, longer than %g x its lease of "
+                            "%g s: its session is reopened so that its peers learn it again",
+                            config.node_id, stall.take(), STALL_SHARE, announced_lease_s(conf))
 
 
 def main(argv: list[str] | None = None) -> int:

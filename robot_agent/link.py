@@ -31,7 +31,7 @@ import zenoh
 from protocol import keys
 from protocol.messages import Fix, StatusRequest, StepDone, Tick, WireError, decode, encode
 from runtime.security import Permissions, checked_get
-from runtime.settings import open_session, zenoh_config
+from runtime.settings import open_session, session_closed_quietly, zenoh_config
 
 log = logging.getLogger(__name__)
 
@@ -208,22 +208,12 @@ class Link:
             self._position_pub.undeclare()
 
 
-@contextlib.contextmanager
-def node_session(conf: zenoh.Config, who: str, links: int = 1) -> Iterator[zenoh.Session]:
+def node_session(conf: zenoh.Config, who: str, links: int = 1
+                 ) -> contextlib.AbstractContextManager[zenoh.Session]:
     """The session to the nodes' routers (``links``: how many nodes it may reach, each link
-    one that can die silently, ``runtime.settings.link_threads``). Closing it while the link
-    is down (the client reconnecting) times out in zenoh 1.10 (10 s, then an error): that is
-    logged, not raised, since everything the agent must keep is on disk by then (ledger,
-    recording)."""
-    session = open_session(conf, who, links=links)
-    try:
-        yield session
-    finally:
-        try:
-            session.close()
-        except zenoh.ZError as exc:
-            log.warning("%s: closing the Zenoh session timed out (no link to a node): %s",
-                        who, str(exc).split(" at /")[0])
+    one that can die silently, ``runtime.settings.link_threads``), whose close may time out
+    while the link is down (the client reconnecting): ``session_closed_quietly``."""
+    return session_closed_quietly(conf, who, links=links)
 
 
 @contextlib.contextmanager

@@ -4,8 +4,11 @@ flags, as pydantic-settings orders its sources); and the Zenoh session config th
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -17,6 +20,7 @@ from runtime.recording import Recorder
 from runtime.security import open_session_or_explain
 
 S = TypeVar("S", bound=BaseModel)
+log = logging.getLogger(__name__)
 
 
 class ProcessSettings(Frozen):
@@ -165,3 +169,20 @@ def open_session(conf: zenoh.Config, what: str, *, links: int = 0) -> zenoh.Sess
     finally:
         if ours:
             del os.environ[ZENOH_RUNTIME_ENV]
+
+
+@contextlib.contextmanager
+def session_closed_quietly(conf: zenoh.Config, what: str, *, links: int = 0
+                           ) -> Iterator[zenoh.Session]:
+    """:func:`open_session`, closed at the end. Closing one with a link down (a robot out of
+    range, a reply left unsent in a dead link) times out in zenoh 1.10 (10 s, then an error):
+    that is logged, not raised, since what the process must keep is on disk by then."""
+    session = open_session(conf, what, links=links)
+    try:
+        yield session
+    finally:
+        try:
+            session.close()
+        except zenoh.ZError as exc:
+            log.warning("%s: closing the Zenoh session timed out (a link is down): %s",
+                        what, str(exc).split(" at /")[0])

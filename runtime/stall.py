@@ -10,7 +10,7 @@ for as long as watched (15-120 s), though every TCP link was up and it saw them;
 next break of its links healed it. Its own stale transports, closed by its lease timers
 as it wakes, race the new ones its peers open. A router that closes its session and opens a
 new one (a new Zenoh id) is learnt at once, as after a restart: so a node that was stalled
-longer than half its lease reopens its session (``node_server.__main__``)."""
+longer than its lease reopens its session (``node_server.__main__``)."""
 
 from __future__ import annotations
 
