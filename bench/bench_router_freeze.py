@@ -26,7 +26,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from runtime.settings import LEASE_MS, open_session, zenoh_config  # noqa: E402
+from node_server.__main__ import STALL_SHARE  # noqa: E402
+from runtime.settings import announced_lease_s, open_session, zenoh_config  # noqa: E402
 from runtime.stall import StallWatch  # noqa: E402
 from sim.mission_fleet import Fleet  # noqa: E402
 from sim.mission_procs import MissionError, ProcessGroup  # noqa: E402
@@ -40,7 +41,7 @@ SCENARIO = Scenario(mission="b-freeze", width_cells=21, height_cells=21, nodes=N
 def bare_router(name: str, listen: str, connect: list[str], reopen: bool) -> None:
     """One bare router (``--role router``): a token and a status queryable, forever."""
     conf = zenoh_config("router", [listen], connect)
-    with StallWatch(0.75 * LEASE_MS / 1000) as stall:
+    with StallWatch(STALL_SHARE * announced_lease_s(conf)) as stall:  # as a node does
         while True:
             with open_session(conf, name, links=4) as session:
                 held = (session.liveliness().declare_token(f"{SCENARIO.mission}/node/{name}"),
@@ -60,7 +61,7 @@ class BareRing:
         self.procs = ProcessGroup(root / "logs")
         for n in SCENARIO.node_ids:
             listen = f"tcp/127.0.0.1:{fleet.ports[n]}"
-            self.procs._spawn(n, [sys.executable, __file__, "--role", "router", n, listen,
+            self.procs.spawn(n, [sys.executable, __file__, "--role", "router", n, listen,
                                   *fleet.links(n), *(["--reopen"] if reopen else [])])
         fleet.close()
         self.session = open_session(zenoh_config("client", [], fleet.endpoints[:1]), "bench")

@@ -58,7 +58,8 @@ def serve(config: NodeConfig, state: NodeState, conf: zenoh.Config, recorder: Re
     # Every robot of the fleet and every peer may vanish from this router at once.
     links = len(config.fleet) + len(config.connect)
     telemetry = None
-    with StallWatch(STALL_SHARE * announced_lease_s(conf)) as stall:
+    lease_s = announced_lease_s(conf)
+    with StallWatch(STALL_SHARE * lease_s) as stall:
         while not stop.is_set():
             with session_closed_quietly(conf, f"node {config.node_id}", links=links) as session:
                 server = NodeServer(config, state, session, recorder, telemetry=telemetry)
@@ -67,7 +68,7 @@ def serve(config: NodeConfig, state: NodeState, conf: zenoh.Config, recorder: Re
             if stall.stalled.is_set() and not stop.is_set():
                 log.warning("node %s did not run for %.1f s, longer than %g x its lease of "
                             "%g s: its session is reopened so that its peers learn it again",
-                            config.node_id, stall.take(), STALL_SHARE, announced_lease_s(conf))
+                            config.node_id, stall.take(), STALL_SHARE, lease_s)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -133,9 +133,10 @@ class ProcessGroup:
     def start(self, name: str, module: str, args: Iterable[str], netns: Path | None = None
               ) -> Child:
         """``python -m module args`` in a new session (in network namespace ``netns``)."""
-        return self._spawn(name, [sys.executable, "-m", module, *args], netns)
+        return self.spawn(name, [sys.executable, "-m", module, *args], netns)
 
-    def _spawn(self, name: str, argv: list[str], netns: Path | None = None) -> Child:
+    def spawn(self, name: str, argv: list[str], netns: Path | None = None) -> Child:
+        """``argv`` as child ``name``, as :meth:`start` runs a module."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name}.log"
         with open(log_path, "ab") as out:
@@ -162,7 +163,7 @@ class ProcessGroup:
             with self._lock:
                 if name not in self.restarts or self.children.get(name) is not child:
                     return  # stopped, or replaced by hand meanwhile
-                self._spawn(name, child.argv, child.netns)
+                self.spawn(name, child.argv, child.netns)
                 self.restarts[name] += 1
 
     def check_running(self) -> None:
