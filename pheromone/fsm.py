@@ -35,11 +35,13 @@ from pheromone.fenwick import fen_build
 from pheromone.laws import (
     VIEW_FRONTIER,
     VIEW_MEANS,
+    VIEW_SECTOR,
     VIEW_STEER,
     choose,
     frontier_view,
     global_means,
     global_means_finite,
+    sector_view,
     steer_view,
 )
 from pheromone.motion import nearest_node, step_toward
@@ -121,17 +123,21 @@ def refresh_trees(accessible, id_cell, n_ids, values, r, tree, rows, cols, dense
 
 @kernel
 def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cell_id, id_cell,
-              n_ids, values, tree, rows, cols, totals, stale, dense, acc, p_local, p_global):
+              n_ids, values, tree, rows, cols, totals, stale, dense, acc, sector, own, p_local,
+              p_global):
     """One step's transitions and move for robot ``r`` at (i, j) with uniform ``u``.
 
     Returns ``(state, ni, nj, k, far)``: the state after the transitions, the cell to move
     to, the law's choice ``k`` (-1 unless SEARCH) and whether ``p_global`` holds the far view
-    it read (Algorithm 4 reads it only when no neighbour is at 0, ``steer`` always). ``p_local`` and
+    it read (Algorithm 4 reads it only when no neighbour is at 0, ``steer`` and ``sector``
+    always). ``p_local`` and
     ``p_global`` (9 values each) are filled for the caller's decision records.
 
     ``tree``, ``rows``, ``cols``, ``totals``: the robots' Fenwick trees of their maps (for a
     far view), rebuilt here first where ``stale[r]``; ``dense`` is their scratch; ``acc`` the
-    prefix counts of AOI cells (``pheromone.laws.accessible_prefix``).
+    prefix counts of AOI cells (``pheromone.laws.accessible_prefix``); ``sector`` the fleet's
+    sector table (``pheromone.laws.sector_table``, any 2-d int array for other views) and
+    ``own`` the robot's sector, its index in the fleet's roster.
     """
     state = transition(ints, floats, r, i, j, nodes, cycle)
     if state == REPORT:
@@ -141,7 +147,7 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
         ni, nj = step_toward(i, j, nodes[t, 0], nodes[t, 1], accessible)
         return state, ni, nj, -1, False
     has_zero = local_block(accessible, cell_id, values, r, i, j, p_local)
-    far = view == VIEW_STEER or (view != 0 and not has_zero)
+    far = view in (VIEW_STEER, VIEW_SECTOR) or (view != 0 and not has_zero)
     if far:
         found = False
         if view == VIEW_FRONTIER:
@@ -150,6 +156,9 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
             left = floats[r, T_BACK] - ints[r, COUNT] - 1
             found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero,
                                p_local, p_global)
+        elif view == VIEW_SECTOR:
+            found = sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero,
+                                p_local, p_global)
         if not found:
             if stale[r]:
                 refresh_trees(accessible, id_cell, n_ids, values, r, tree, rows, cols, dense)

@@ -145,7 +145,7 @@ def choose(law, p_local, p_global, u):
         return f_global(p_local, p_global, u)
     if law == LOCAL_MATLAB:
         return f_local_matlab(p_local, p_global, u)
-    if law == STEER:
+    if law in (STEER, SECTOR):
         return f_steer(p_local, p_global, u)
     return f_random(p_local, p_global, u)
 
@@ -153,7 +153,8 @@ def choose(law, p_local, p_global, u):
 VIEW_NONE, VIEW_MEANS, VIEW_MEANS_FINITE, VIEW_FRONTIER = 0, 1, 2, 3
 """What a law reads beyond ``P_local`` as its 9 far values (``p_global``): nothing;
 Algorithm 3 as printed (+inf border cells count as zeros); Algorithm 3 over the AOI's cells
-only (:func:`global_means_finite`); the frontier distances of :func:`frontier_view`."""
+only (:func:`global_means_finite`); the frontier distances of :func:`frontier_view`. Also
+``VIEW_STEER`` and ``VIEW_SECTOR`` below, read at every search step."""
 
 
 @dataclass(frozen=True)
@@ -318,30 +319,44 @@ FRONTIER_RADIUS = 24
 (2 R + 1)^2 cells read per decision, and only when no neighbour is at 0."""
 
 
+ANY_SECTOR = -1
+"""``own`` of :func:`ring_distances` for targets in every sector (its ``sector`` unread)."""
+
+
 @kernel
 def frontier_view(accessible, cell_id, values, r, i, j, p_local, out):
     """The frontier law's far view into ``out``: for each neighbour, the Chebyshev distance
     to the nearest cells without pheromone (in the robot's map), searched ring by ring
     around (i, j) up to :data:`FRONTIER_RADIUS`; +inf where ``P_local`` is +inf and at the
-    centre. Returns False if no such cell is that near (``out`` untouched).
+    centre. Returns False if no such cell is that near (``out`` all +inf).
 
     Every cell without pheromone in the nearest ring is a target, and a step to the least
     value of ``out`` brings the robot one ring nearer one of them: a descent that cannot
     oscillate, since the robot's own deposits only fall on cells it has left behind.
     ``values[r, cell_id[c]]`` is the robot's map at flat cell ``c`` (0 where ``cell_id`` is
     -1), the simulator's compact store and the agent's dense map alike."""
+    return ring_distances(accessible, cell_id, values, r, i, j, accessible, ANY_SECTOR,
+                          p_local, out)
+
+
+@kernel
+def ring_distances(accessible, cell_id, values, r, i, j, sector, own, p_local, out):
+    """:func:`frontier_view`'s ring search with targets only among the AOI cells of sector
+    ``own`` of the table ``sector`` (:func:`sector_table`), or all of them for
+    :data:`ANY_SECTOR`: distances into ``out``; False (``out`` all +inf) if no target is
+    within :data:`FRONTIER_RADIUS` rings."""
     m, n = accessible.shape
-    found = False
+    for k in range(9):
+        out[k] = np.inf
     for d in range(2, FRONTIER_RADIUS + 1):
-        for k in range(9):
-            out[k] = np.inf
+        found = False
         a0, a1, b1 = max(i - d, 0), min(i + d, m - 1), min(j + d, n - 1)
         for a in range(a0, a1 + 1):
             edge = a == i - d or a == i + d
             step = 1 if edge else 2 * d
             b = max(j - d, 0) if edge else j - d
             while b <= b1:
-                if b >= 0 and accessible[a, b]:
+                if b >= 0 and accessible[a, b] and (own < 0 or sector[a, b] == own):
                     cid = cell_id[a * n + b]
                     if cid < 0 or values[r, cid] == 0:
                         found = True
@@ -497,3 +512,88 @@ def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarr
 
 LAWS["steer"] = Law("steer", STEER, VIEW_STEER, True,
                     "frontier whose free cells are chosen so that the search ends near a node")
+
+
+SECTOR = 7
+"""Law code of ``sector`` (:data:`LAWS`): the least of its far view :func:`sector_view`."""
+
+VIEW_SECTOR = 5
+"""The far view of ``sector``: scores for every neighbour, read at every search step
+(:func:`sector_view`)."""
+
+
+def sector_table(accessible: np.ndarray, centre: tuple[int, int], n_sectors: int) -> np.ndarray:
+    """The AOI's cells split into ``n_sectors`` sectors of (nearly) equal numbers of cells
+    by their bearing from ``centre`` (the robots' common start): the cells sorted by angle
+    (ties by distance, then flat index, so the table is a function of its arguments alone),
+    cut into equal counts. ``(m, n)`` int32, the sector of each cell, -1 outside the AOI.
+    Works for any AOI shape; O(cells log cells), so built once per (grid, fleet size)."""
+    if n_sectors < 1:
+        raise ValueError(f"n_sectors={n_sectors}: a fleet has at least one robot")
+    flat = np.flatnonzero(accessible.ravel())
+    n = accessible.shape[1]
+    da, db = flat // n - centre[0], flat % n - centre[1]
+    order = np.lexsort((flat, da * da + db * db, np.arctan2(db, da)))
+    out = np.full(accessible.size, -1, dtype=np.int32)
+    out[flat[order]] = np.arange(flat.size, dtype=np.int64) * n_sectors // max(flat.size, 1)
+    return out.reshape(accessible.shape)
+
+
+@kernel
+def sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero, p_local, out):
+    """``sector``'s far view into ``out``: robot ``r`` prefers the cells of its own sector
+    ``own`` (of :func:`sector_table`). False if it has none (the caller then reads
+    :func:`global_means_finite`, as ``frontier`` does).
+
+    Scores, least first (:func:`f_steer` takes one of the least at random):
+
+    1. 0 for a cell of the 3x3 block without pheromone in the own sector (Algorithm 4,
+       steps 4-10, restricted to the sector; the centre only where a reading deposits on
+       the cell left);
+    2. else the Chebyshev distance from each neighbour to the nearest own-sector cells
+       without pheromone, searched ring by ring up to :data:`FRONTIER_RADIUS`
+       (:func:`frontier_view` restricted to the sector);
+    3. else ``frontier`` as it is: 0 for any cell of the block without pheromone (Algorithm
+       4), else :func:`frontier_view`.
+
+    Why: without sharing (t_back = inf, or between syncs) robots that start at one cell
+    overlap as random sets do; a sector per robot of the fleet is the a priori
+    coordination that sharing cannot give."""
+    found = False
+    for k in range(9):
+        out[k] = np.inf
+        if p_local[k] == 0.0 and sector[i + k // 3 - 1, j + k % 3 - 1] == own:
+            out[k] = 0.0
+            found = True
+    if found:
+        return True
+    if ring_distances(accessible, cell_id, values, r, i, j, sector, own, p_local, out):
+        return True
+    if has_zero:
+        for k in range(9):
+            out[k] = 0.0 if p_local[k] == 0.0 else np.inf
+        return True
+    return frontier_view(accessible, cell_id, values, r, i, j, p_local, out)
+
+
+def sector_bruteforce(p: np.ndarray, i: int, j: int, sectors: np.ndarray, own: int,
+                      radius: int) -> np.ndarray | None:
+    """:func:`sector_view` written out on a dense map (the reference for tests): None where
+    it has no view."""
+    loc = neighbourhood(p, i, j).ravel()
+    mine = np.array([sectors[i + k // 3 - 1, j + k % 3 - 1] == own for k in range(9)])
+    free = loc == 0
+    if (free & mine).any():
+        return np.where(free & mine, 0.0, np.inf)
+    own_only = np.where(sectors == own, p, 1.0)  # cells of other sectors count as visited
+    view = frontier_bruteforce(own_only, i, j, radius)
+    if view is not None:
+        return np.where(np.isfinite(loc), view, np.inf)
+    if free.any():
+        return np.where(free, 0.0, np.inf)
+    return frontier_bruteforce(p, i, j, radius)
+
+
+LAWS["sector"] = Law("sector", SECTOR, VIEW_SECTOR, True,
+                     "frontier toward the robot's own sector of the AOI first (sectors of "
+                     "equal cell counts by bearing from the start, one per robot of the fleet)")

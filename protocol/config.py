@@ -22,7 +22,7 @@ from shapely.geometry.base import BaseGeometry
 
 from pheromone.errors import InvalidGrid
 from pheromone.grid import Grid, grid_from_polygon
-from pheromone.laws import LAWS
+from pheromone.laws import LAWS, VIEW_SECTOR
 from pheromone.readings import reading
 from pheromone.tback import TBackParams
 from protocol.geo import LocalFrame
@@ -73,7 +73,13 @@ class MissionConfig(Frozen):
     deposit_k: float = Field(default=1.0, gt=0)
     law: str = "global"
     """A behaviour law of ``pheromone.laws.LAWS`` (local, global, random, global-finite,
-    frontier, steer)."""
+    frontier, steer, sector)."""
+    robots: list[Identifier] = []
+    """The fleet's roster, robot ids in a fixed order: law ``sector`` gives robot ``robots[r]``
+    sector r of ``len(robots)`` (required by it; other laws ignore it)."""
+    sector_centre_m: tuple[float, float] | None = None
+    """Where ``sector``'s bearings are measured from (local metres), the robots' common
+    start; default the AOI cell nearest the AOI cells' centroid."""
     reading: str = "normative"
     """A named reading of the paper (``pheromone.readings``): normative, matlab, ..."""
     t_back: float | Literal["dynamic", "swarm"] = "dynamic"
@@ -120,6 +126,10 @@ class MissionConfig(Frozen):
         ids = [n.id for n in self.nodes]
         if len(set(ids)) != len(ids):
             raise ValueError(f"node ids must be unique, got {ids}")
+        if len(set(self.robots)) != len(self.robots):
+            raise ValueError(f"robots: the roster's ids must be unique, got {self.robots}")
+        if self.uses_sectors and not self.robots:
+            raise ValueError(f"law {self.law!r} needs the fleet's roster: robots = [ids in order]")
         return self
 
     @cached_property
@@ -165,12 +175,41 @@ class MissionConfig(Frozen):
         )
 
     @property
+    def uses_sectors(self) -> bool:
+        """True if the law divides the AOI by the roster (``sector``)."""
+        return LAWS[self.law].view == VIEW_SECTOR
+
+    @cached_property
+    def sector_centre_cell(self) -> tuple[int, int]:
+        """The cell ``sector``'s bearings are measured from (``sector_centre_m``, or the AOI
+        cell nearest the AOI cells' centroid); raises if the given one is outside the AOI."""
+        grid = self.grid
+        if self.sector_centre_m is not None:
+            return grid.require_accessible("sector_centre_m", *self.sector_centre_m)
+        cells = np.argwhere(grid.accessible)
+        near = np.argmin(((cells - cells.mean(axis=0)) ** 2).sum(axis=1))
+        return int(cells[near, 0]), int(cells[near, 1])
+
+    def roster_place(self, robot_id: str) -> tuple[int, int]:
+        """``(r, N)``: the robot's index in the roster and the fleet's size, ``(0, 1)`` for a
+        law without sectors and no roster; raises :class:`ConfigError` if the law needs the
+        roster and the robot is not in it."""
+        if robot_id in self.robots:
+            return self.robots.index(robot_id), len(self.robots)
+        if self.uses_sectors:
+            raise ConfigError(f"robots={self.robots}: robot {robot_id!r} is not in the roster "
+                              f"that law {self.law!r} divides the AOI by")
+        return 0, max(len(self.robots), 1)
+
+    @property
     def t_back_params(self) -> TBackParams:
         return TBackParams(t_back0=self.t_back0, delta_t=self.delta_t)
 
     def check(self) -> MissionConfig:
         """Build the grid and place the nodes now, so that errors surface at load time."""
         _ = self.node_cells
+        if self.uses_sectors or self.sector_centre_m is not None:
+            _ = self.sector_centre_cell
         return self
 
 

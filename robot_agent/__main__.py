@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         })
         doc = load_document(config.mission_file)
         mission = load_mission(doc)
+        mission.roster_place(config.robot_id)  # not in the roster 'sector' needs: stop now
         conf = zenoh_config("client", [], config.connect, config.zenoh_config)
         if config.adapter == "sim" and config.sim is None:
             raise ConfigError("sim: the sim adapter needs a [sim] table (start_x_m, start_y_m)")

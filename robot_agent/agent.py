@@ -109,7 +109,10 @@ class Agent:
         self.grid = mission.grid
         self.brain = Brain(self.grid, mission.node_cells, mission.law, mission.t_back,
                            mission.t_back_params, mission.deposit_k,
-                           np.random.default_rng(config.seed), reading=mission.reading)
+                           np.random.default_rng(config.seed), reading=mission.reading,
+                           roster=mission.roster_place(self.robot_id),
+                           sector_centre=mission.sector_centre_cell
+                           if mission.uses_sectors else None)
         self.ledger = Ledger(self.robot_id, config.state_dir / "ledger.json", mission.deposit_k)
         self.accept_radius_m = config.accept_radius_m or min(self.grid.cell_m / 4,
                                                              mission.gate_radius_m / 2)

@@ -18,7 +18,7 @@ import numpy as np
 from pheromone import fsm
 from pheromone.fenwick import Fenwick2D
 from pheromone.grid import Grid
-from pheromone.laws import LAWS, accessible_prefix
+from pheromone.laws import LAWS, VIEW_SECTOR, accessible_prefix, sector_table
 from pheromone.readings import reading as named_reading
 from pheromone.tback import TBackParams, evolve_swarm_window
 from protocol.messages import SwarmWindow
@@ -58,11 +58,16 @@ class Brain:
 
     :param reading: a named reading (:mod:`pheromone.readings`); Algorithm 2 as printed is
         the simulator's only (the field exchange carries deltas).
+    :param roster: ``(r, N)``, the robot's index in the fleet's roster and its size
+        (``MissionConfig.roster_place``): law ``sector`` gives it sector r of N.
+    :param sector_centre: the cell the sectors' bearings are measured from (the robots'
+        common start, ``MissionConfig.sector_centre_cell``); required by ``sector``.
     """
 
     def __init__(self, grid: Grid, node_cells: np.ndarray, law: str, t_back: float | str,
                  params: TBackParams, deposit_k: float, rng: np.random.Generator,
-                 reading: str = "normative") -> None:
+                 reading: str = "normative", roster: tuple[int, int] = (0, 1),
+                 sector_centre: tuple[int, int] | None = None) -> None:
         self.grid = grid
         self.m, self.n = grid.shape
         self.nodes = np.asarray(node_cells, dtype=np.int64)
@@ -71,6 +76,13 @@ class Brain:
             raise ValueError(f"reading {reading!r}: Algorithm 2 as printed runs in the batch "
                              "simulator only; the field exchange carries deltas")
         self.law = LAWS[law].read_as(self.reading.matlab_ties, self.reading.finite_corners)
+        self.sector = roster[0]
+        if self.law.view == VIEW_SECTOR:
+            if sector_centre is None:
+                raise ValueError(f"law {law!r} needs the sectors' centre cell")
+            self._sectors = sector_table(grid.accessible, sector_centre, roster[1])
+        else:
+            self._sectors = np.full((1, 1), -1, dtype=np.int32)
         self.dynamic = t_back == "dynamic"
         self.swarm = t_back == "swarm"
         """t_back evolves on the swarm's history the nodes keep (the batch kernel's "swarm")."""
@@ -121,8 +133,8 @@ class Brain:
             self._ints, self._floats, 0, i, j, u, self.law.code, self.law.view,
             self.reading.cycle, self.grid.accessible, self.nodes, self._ids, self._cells,
             self._cells.size, self.map.reshape(1, -1), self.fen.tree, self.fen.rows,
-            self.fen.cols, self.fen.total, self._stale, self._dense, self._acc, self._p_local,
-            self._p_global)
+            self.fen.cols, self.fen.total, self._stale, self._dense, self._acc, self._sectors,
+            self.sector, self._p_local, self._p_global)
         name = fsm.STATE_NAMES[state]
         target = int(self._ints[0, fsm.TARGET])
         if state != fsm.SEARCH:

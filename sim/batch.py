@@ -28,8 +28,10 @@ from pheromone.laws import (
     LAWS,
     VIEW_FRONTIER,
     VIEW_MEANS_FINITE,
+    VIEW_SECTOR,
     VIEW_STEER,
     accessible_prefix,
+    sector_table,
 )
 from pheromone.metrics import density_mse_from_sums, idleness_from_sums
 from pheromone.readings import reading
@@ -145,6 +147,22 @@ class World:
                 raise InvalidGrid("nodes", tuple(int(x) for x in c), "outside the area of interest")
 
 
+@functools.lru_cache(maxsize=16)
+def world_sectors(world: World, robots: int) -> np.ndarray:
+    """The sector table of ``sector`` (``pheromone.laws.sector_table``) for a fleet of
+    ``robots`` starting at the world's start: built once per (world, fleet size) and shared,
+    as the rectangle world is (a sort of the AOI's cells, about 10 ms at 200 x 200: a world
+    must not pay O(cells) for it)."""
+    table = sector_table(world.grid.accessible, world.start, robots)
+    table.setflags(write=False)
+    return table
+
+
+_NO_SECTORS = np.full((1, 1), -1, dtype=np.int32)
+_NO_SECTORS.setflags(write=False)  # the tables' type: one compiled world for every law
+"""The kernel's ``sector`` argument for laws without sectors (never read)."""
+
+
 @dataclass(frozen=True)
 class RunResult:
     """The outcome of one world after its last step."""
@@ -243,8 +261,9 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     keeps_map = law.visits_nodes or law.needs_global
     id_cap = min(m * n, setting.robots * setting.steps + 1) if keeps_map else 1
     acc = (world.accessible_prefix
-           if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER)
+           if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER, VIEW_SECTOR)
            else np.zeros((1, 1), dtype=np.int64))
+    sectors = world_sectors(world, setting.robots) if law.view == VIEW_SECTOR else _NO_SECTORS
     return (
         world.grid.accessible, world.node_cells, world.start[0], world.start[1],
         law.code, law.view, law.visits_nodes, setting.robots, setting.steps,
@@ -253,7 +272,7 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
         np.zeros((setting.robots, *trees), dtype=dtype),
         np.zeros((setting.robots, trees[0]), dtype=dtype),
         np.zeros((setting.robots, trees[1]), dtype=dtype),
-        acc, rd.cycle, rd.deposit_left, rd.printed, float(report_fail_p),
+        acc, sectors, rd.cycle, rd.deposit_left, rd.printed, float(report_fail_p),
         np.zeros((setting.robots, id_cap), dtype=dtype),
         np.zeros(net_trees, dtype=dtype), np.zeros(net_trees[0], dtype=dtype),
         np.zeros(net_trees[1], dtype=dtype),

@@ -35,11 +35,13 @@ from pheromone.fsm import (
 from pheromone.laws import (
     VIEW_FRONTIER,
     VIEW_MEANS,
+    VIEW_SECTOR,
     VIEW_STEER,
     choose,
     finite_means_from_sums,
     frontier_view,
     means_from_sums,
+    sector_view,
     steer_view,
     sums_from_prefixes,
 )
@@ -57,7 +59,7 @@ neighbours are still at 0)."""
 
 def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                n_robots, steps, t_back_fixed, dynamic, t_back0, delta_t, rng, tree, rows, cols,
-               acc, cycle, deposit_left, printed, report_fail_p, maps, net_tree, net_rows,
+               acc, sector, cycle, deposit_left, printed, report_fail_p, maps, net_tree, net_rows,
                net_cols, cell_id, visits, seen, network, swarm, far_scan, visit_log):
     """Step one world; returns ``(reports, t_back, counts, network_sums, covered)``.
 
@@ -68,7 +70,9 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     :param tree, rows, cols: zeroed Fenwick trees ``(N, m+1, n+1)``, ``(N, m+1)``, ``(N, n+1)``
         for a far view (any shape otherwise); ``net_tree``, ``net_rows``, ``net_cols`` the
         network map's, ``(m+1, n+1)``, ``(m+1,)``, ``(n+1,)``; ``acc`` the AOI's prefix
-        counts (``pheromone.laws.accessible_prefix``) for the views that need them.
+        counts (``pheromone.laws.accessible_prefix``) for the views that need them;
+        ``sector`` the fleet's sector table (``pheromone.laws.sector_table``; robot r owns
+        sector r) for ``sector``'s view, any 2-d int32 array otherwise.
     :param cycle, deposit_left, printed: the reading's switches (:mod:`pheromone.readings`):
         t_back counts the whole re-visit cycle; the deposit falls on the cell left, not the
         cell entered; Algorithm 2 as printed (``P_net + P_r .* M_trace``) instead of deltas.
@@ -178,8 +182,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                         cid = cell_id[a * n + b] if keeps_map else -1
                         p_local[k] = maps[r, cid] if cid >= 0 else 0.0
                     has_zero = has_zero or p_local[k] == 0.0
-                # Algorithm 4 needs a far view only then; steer always
-                if view == VIEW_STEER or (needs_global and not has_zero):
+                # Algorithm 4 needs a far view only then; steer and sector always
+                if view in (VIEW_STEER, VIEW_SECTOR) or (needs_global and not has_zero):
                     found = False
                     if view == VIEW_FRONTIER:
                         found = frontier_view(accessible, cell_id, maps, r, i, j, p_local,
@@ -188,6 +192,9 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                         left = floats[r, T_BACK] - ints[r, COUNT] - 1
                         found = steer_view(accessible, cell_id, maps, r, i, j, left, nodes,
                                            has_zero, p_local, p_global)
+                    elif view == VIEW_SECTOR:
+                        found = sector_view(accessible, cell_id, maps, r, i, j, sector, r,
+                                            has_zero, p_local, p_global)
                     if not found and far_scan:
                         _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, synced[r],
                                    log_len, trace_row[r], trace_col[r], 0, trace_len[r],

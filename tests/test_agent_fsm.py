@@ -33,7 +33,8 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
     rng = np.random.default_rng(seed)
     params = TBackParams(setting.t_back0, setting.delta_t)
     brains = [Brain(grid, world.node_cells, setting.law, setting.t_back, params, 1.0, rng,
-                    reading=setting.reading) for _ in range(setting.robots)]
+                    reading=setting.reading, roster=(r, setting.robots),
+                    sector_centre=world.start) for r in range(setting.robots)]
     net = NetworkMap(grid.initial_map())
     bases = [grid.initial_map() for _ in brains]
     seq = [0] * len(brains)
@@ -126,6 +127,28 @@ def test_the_field_refuses_algorithm2_as_printed():
 
 MISSION = {"aoi": [[0, 0], [60, 0], [60, 60], [0, 60]], "cell_m": 5.0,
            "nodes": [{"id": "n1", "x_m": 30, "y_m": 30}]}
+
+
+def test_the_mission_config_carries_the_roster_that_sector_divides_the_aoi_by(tmp_path):
+    roster = ["r01", "r02", "r03"]
+    mission = load_mission({**MISSION, "law": "sector", "robots": roster,
+                            "sector_centre_m": [32.5, 32.5]})
+    assert mission.roster_place("r03") == (2, 3) and mission.sector_centre_cell == (7, 7)
+    assert load_mission({**MISSION, "law": "sector", "robots": roster}).sector_centre_cell \
+        in {(6, 6), (6, 7), (7, 6), (7, 7)}  # the AOI's centre, whichever cell is nearest
+    config = AgentConfig(robot_id="r02", mission_file=tmp_path / "mission.json",
+                         connect=["tcp/127.0.0.1:7447"], state_dir=tmp_path / "r02")
+    agent = Agent(config, mission, None, None, None, None)  # type: ignore[arg-type]
+    assert agent.brain.sector == 1
+    for bad, why in (({"robots": []}, "needs the fleet's roster"),
+                     ({"robots": ["r01", "r01"]}, "must be unique"),
+                     ({"robots": ["r 1"]}, "robots.0"),
+                     ({"sector_centre_m": [100.0, 5.0]}, "sector_centre_m.*outside")):
+        with pytest.raises(ConfigError, match=why):
+            load_mission({**MISSION, "law": "sector", "robots": roster, **bad})
+    with pytest.raises(ConfigError, match="'r09' is not in the roster"):
+        mission.roster_place("r09")
+    assert load_mission(MISSION).roster_place("r09") == (0, 1)  # other laws need no roster
 
 
 def test_the_mission_config_carries_the_law_and_reading_the_agent_runs():

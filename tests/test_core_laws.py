@@ -28,6 +28,9 @@ from pheromone.laws import (
     global_means_finite,
     neighbourhood,
     pick_uniform,
+    sector_bruteforce,
+    sector_table,
+    sector_view,
     steer_bruteforce,
     steer_view,
 )
@@ -448,7 +451,8 @@ def test_pick_uniform_without_candidates_stays_in_the_centre():
 
 
 def test_law_registry():
-    assert set(LAWS) == {"local", "global", "random", "global-finite", "frontier", "steer"}
+    assert set(LAWS) == {"local", "global", "random", "global-finite", "frontier", "steer",
+                         "sector"}
     assert LAWS["global"].needs_global
     assert not LAWS["local"].needs_global and not LAWS["random"].needs_global
     assert LAWS["local"].visits_nodes and LAWS["global"].visits_nodes
@@ -456,7 +460,7 @@ def test_law_registry():
     for name, law in LAWS.items():
         assert law.name == name
     assert len({law.code for law in LAWS.values()}) == len(LAWS)
-    assert all(LAWS[x].needs_global for x in ("global-finite", "frontier", "steer"))
+    assert all(LAWS[x].needs_global for x in ("global-finite", "frontier", "steer", "sector"))
 
 
 # --- Laws and views beyond the paper, and the matlab reading of f_local -----------------------
@@ -572,6 +576,70 @@ def test_steer_view_matches_its_plain_reference(case, zero_share, left):
         if found:
             np.testing.assert_array_equal(out, want)
             assert np.isinf(out[CENTRE]) and np.all(np.isinf(out[np.isinf(loc)]))
+
+
+@PROPERTY
+@given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]), st.sampled_from([1, 3, 7]))
+def test_sector_view_matches_its_plain_reference(case, zero_share, fleet):
+    for p, a, c in visited_maps(case, zero_share):
+        m, n = p.shape
+        sectors = sector_table(np.isfinite(p), (a, c), fleet)
+        loc = neighbourhood(p, a, c).ravel()
+        for own in range(fleet):
+            out = np.full(9, -1.0)
+            found = sector_view(np.isfinite(p), np.arange(m * n, dtype=np.int32),
+                                np.where(np.isfinite(p), p, 0.0).reshape(1, -1), 0, a, c,
+                                sectors, own, bool((loc == 0).any()), loc, out)
+            want = sector_bruteforce(p, a, c, sectors, own, FRONTIER_RADIUS)
+            assert found == (want is not None)
+            if found:
+                np.testing.assert_array_equal(out, want)
+                assert np.all(np.isinf(out[np.isinf(loc)]))
+                assert np.isinf(out[CENTRE]) or loc[CENTRE] == 0  # stays only on a free cell
+
+
+def test_sectors_split_any_aoi_into_equal_counts_by_bearing():
+    accessible = np.ones((41, 31), dtype=bool)
+    accessible[[0, -1], :] = accessible[:, [0, -1]] = False
+    accessible[5:20, 3:12] = False  # an island, so the AOI is no rectangle
+    cells = int(accessible.sum())
+    for fleet in (1, 2, 7, 10):
+        table = sector_table(accessible, (20, 15), fleet)
+        assert np.all(table[~accessible] == -1)
+        counts = np.bincount(table[accessible], minlength=fleet)
+        assert counts.size == fleet and counts.max() - counts.min() <= 1
+        assert counts.sum() == cells
+        # each sector is one wedge: its bearings from the centre follow the previous one's
+        a, b = np.nonzero(accessible)
+        angle, own = np.arctan2(b - 15, a - 20), table[a, b]
+        for k in range(1, fleet):
+            assert angle[own == k - 1].max() <= angle[own == k].min()
+    np.testing.assert_array_equal(sector_table(accessible, (20, 15), 7),
+                                  sector_table(accessible.copy(), (20, 15), 7))
+    with pytest.raises(ValueError, match="at least one robot"):
+        sector_table(accessible, (20, 15), 0)
+
+
+def test_sector_takes_its_own_free_cells_first_then_heads_for_its_sector():
+    p = open_box(16)
+    sectors = np.where(np.isfinite(p), 0, -1)
+    sectors[:, 8:][np.isfinite(p[:, 8:])] = 1  # sector 1: the east half
+    p[7, 6:9] = 1.0  # the robot at (7, 7); its east neighbours (k 2, 5, 8) in sector 1
+    view = sector_bruteforce(p, 7, 7, sectors, 1, FRONTIER_RADIUS)
+    assert view is not None
+    assert_uniform_over(choose_many(f_steer, neighbourhood(p, 7, 7).ravel(), view), {2, 8})
+    # Sector 1 visited near the robot: it heads east to the nearest own free cells, not
+    # to the free cells of sector 0 beside it.
+    p[:, 8:12][np.isfinite(p[:, 8:12])] = 1.0
+    view = sector_bruteforce(p, 7, 7, sectors, 1, FRONTIER_RADIUS)
+    assert view is not None
+    assert set(np.flatnonzero(choose_many(f_steer, neighbourhood(p, 7, 7).ravel(), view))) <= {
+        2, 5, 8}
+    # Its whole sector visited: frontier, free cells of any sector.
+    p[:, 8:][np.isfinite(p[:, 8:])] = 1.0
+    view = sector_bruteforce(p, 7, 7, sectors, 1, FRONTIER_RADIUS)
+    assert view is not None
+    assert_uniform_over(choose_many(f_steer, neighbourhood(p, 7, 7).ravel(), view), {0, 1, 6, 7})
 
 
 def open_box(size: int) -> np.ndarray:

@@ -14,10 +14,13 @@ from pheromone.laws import (
     LAWS,
     VIEW_FRONTIER,
     VIEW_MEANS_FINITE,
+    VIEW_SECTOR,
     VIEW_STEER,
     frontier_bruteforce,
     global_bruteforce,
     neighbourhood,
+    sector_bruteforce,
+    sector_table,
     steer_bruteforce,
 )
 from pheromone.maps import Delta, NetworkMap, delta_since_sync
@@ -55,6 +58,7 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     seq = [0] * n_r
     visits = np.zeros(grid.shape, dtype=np.int64)
     nodes = [(int(c[0]), int(c[1])) for c in world.node_cells]
+    sectors = sector_table(grid.accessible, world.start, n_r)  # robot r owns sector r
     for _step in range(setting.steps):
         for r in range(n_r):
             u = rng.random()
@@ -77,10 +81,12 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
                     elif law.view == VIEW_STEER:
                         p_global = steer_bruteforce(maps[r], i, j, t_back[r] - count[r] - 1,
                                                     world.node_cells, FRONTIER_RADIUS)
+                    elif law.view == VIEW_SECTOR:
+                        p_global = sector_bruteforce(maps[r], i, j, sectors, r, FRONTIER_RADIUS)
                     if p_global is None:
                         p_global = global_bruteforce(
-                            maps[r], i, j, finite_only=law.view in (VIEW_MEANS_FINITE,
-                                                                    VIEW_FRONTIER, VIEW_STEER))
+                            maps[r], i, j, finite_only=law.view in (
+                                VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER, VIEW_SECTOR))
                 k = law.choose(p_local, p_global, u)
                 pos[r] = (i + k // 3 - 1, j + k % 3 - 1)
                 count[r] += 1
@@ -158,7 +164,8 @@ def test_kernel_matches_reference_semantics(law, t_back):
 @pytest.mark.parametrize(("law", "t_back"), [
     ("local", 15), ("global", "dynamic"), ("global-finite", 15), ("frontier", "dynamic"),
     ("frontier", math.inf), ("frontier", "swarm"), ("steer", 15), ("steer", "dynamic"),
-    ("steer", math.inf), ("random", math.inf),
+    ("steer", math.inf), ("sector", 15), ("sector", "dynamic"), ("sector", "swarm"),
+    ("sector", math.inf), ("random", math.inf),
 ])
 def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, law, t_back):
     setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=120,
@@ -172,6 +179,7 @@ def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, la
 @pytest.mark.parametrize(("law", "t_back", "fail_p"), [
     ("global", 15, 0.0), ("global", "dynamic", 0.3), ("global", "swarm", 0.0),
     ("global-finite", "dynamic", 0.0), ("frontier", 15, 0.3), ("steer", 15, 0.3),
+    ("sector", 15, 0.3),
 ])
 def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, fail_p):
     monkeypatch.setattr(batch, "FAR_SCAN_TREE_CELLS", 0)  # every world scans
