@@ -40,6 +40,7 @@ import zenoh
 from pydantic import ValidationError
 
 from pheromone.errors import PheromoneError
+from pheromone.laws import LAWS
 from protocol import keys
 from protocol.config import ConfigError, describe_validation_error, load_mission
 from protocol.messages import StatusReply, StepDone, Tick, WireError, decode, encode
@@ -346,7 +347,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     for name in ("cell_m", "gate_radius_m", "time_scale", "speed_m_s", "sensor_range_m",
                  "link_range_m"):
         p.add_argument(f"--{name.replace('_', '-')}", type=float, dest=name)
-    p.add_argument("--law", choices=["local", "global", "random"])
+    p.add_argument("--law", choices=list(LAWS))
     p.add_argument("--t-back", dest="t_back",
                    help="steps, inf, dynamic, or swarm (t_back on the history the nodes keep)")
     p.add_argument("--clock", choices=["stepped", "realtime"])

@@ -8,9 +8,10 @@ import math
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from pheromone.grid import lattice_nodes, rectangle_grid
+from pheromone.laws import LAWS
 
 
 class Scenario(BaseModel):
@@ -25,7 +26,9 @@ class Scenario(BaseModel):
     nodes: int = Field(default=4, ge=1)
     robots: int = Field(default=6, ge=1)
     steps: int = Field(default=300, ge=1)
-    law: Literal["local", "global", "random"] = "global"
+    law: str = "global"
+    """A behaviour law of ``pheromone.laws.LAWS``; the mission's roster is the robot ids in
+    order (``sector`` divides the AOI by it, from the common start)."""
     t_back: float | Literal["dynamic", "swarm"] = "dynamic"
     t_back0: float = Field(default=50.0, gt=0)
     delta_t: float = Field(default=50.0, gt=0)
@@ -54,6 +57,13 @@ class Scenario(BaseModel):
     link_range_m: float = Field(default=30.0, gt=0)
     """How far a robot's link to a node reaches (``--network netns``): a surfaced robot at a
     buoy's WiFi; an AUV's optical link is the gate itself (``gate_radius_m``)."""
+
+    @field_validator("law")
+    @classmethod
+    def _known_law(cls, v: str) -> str:
+        if v not in LAWS:
+            raise ValueError(f"must be one of {', '.join(LAWS)}")
+        return v
 
     @model_validator(mode="after")
     def _mavlink_runs_in_real_time(self) -> Scenario:
@@ -92,7 +102,8 @@ class Scenario(BaseModel):
             "mission": self.mission, "aoi": [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]],
             "cell_m": c, "margin_m": c, "nodes": nodes, "gate_radius_m": self.gate_radius_m,
             "law": self.law, "t_back0": self.t_back0, "delta_t": self.delta_t,
-            "link_range_m": self.link_range_m,
+            "link_range_m": self.link_range_m, "robots": self.robot_ids,
+            "sector_centre_m": list(self.start_xy_m()),
         }
         doc["t_back"] = float("inf") if t_back == "inf" else t_back
         if self.vehicle == "mavlink":

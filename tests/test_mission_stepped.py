@@ -5,6 +5,7 @@ stops cleanly on SIGTERM and leaves its recording."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sim.batch import Setting, simulate
 from sim.mission import MissionRunner, main
@@ -14,10 +15,13 @@ SCENARIO = Scenario(mission="t-mission", width_cells=20, height_cells=20, nodes=
                     steps=200, law="global", t_back="dynamic", targets=3, seed=3)
 
 
-def test_stepped_mission_matches_the_batch_simulator(tmp_path):
-    runner = MissionRunner(SCENARIO, tmp_path / "m")
+@pytest.mark.parametrize("law", ["global", "sector"])
+def test_stepped_mission_matches_the_batch_simulator(tmp_path, law):
+    """``sector`` also shows the roster at work in the field: each agent takes its sector
+    from its place in the mission's ``robots``."""
+    runner = MissionRunner(SCENARIO.model_copy(update={"law": law}), tmp_path / "m")
     s = runner.run()
-    batch = simulate(Setting(law="global", robots=4, t_back="dynamic", width=20, height=20,
+    batch = simulate(Setting(law=law, robots=4, t_back="dynamic", width=20, height=20,
                              nodes=4, steps=200), reps=40, seed=11)
     cov = np.array([r.coverage for r in batch])
     tolerance = max(4 * cov.std(), 0.03)
