@@ -2,7 +2,7 @@
 that appears at a random cell and time (issue 14). Not a test; prints a table.
 
     .venv/bin/python bench/bench_persistence.py [--steps 20000] [--robots 20] [--t-back 250]
-        [--reps 3] [--targets 2000] [--laws local,global,global-finite,frontier,random]
+        [--reps 3] [--targets 2000] [--laws local,global,global-finite,frontier,sector,random]
 
 Each run records the cell every robot enters at every step (``sim.kernel.run_world``'s
 visit log); from it, per AOI cell, the gaps between visits:
@@ -74,7 +74,7 @@ def main() -> int:
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--targets", type=int, default=2000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--laws", default="local,global,global-finite,frontier,random")
+    p.add_argument("--laws", default="local,global,global-finite,frontier,sector,random")
     args = p.parse_args()
     tb = args.t_back if args.t_back in ("dynamic", "swarm") else float(args.t_back)
     print(f"{args.robots} robots, t_back {args.t_back}, {args.steps} steps, 200 x 200, 16 nodes, "

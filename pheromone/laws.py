@@ -542,8 +542,7 @@ def sector_table(accessible: np.ndarray, centre: tuple[int, int], n_sectors: int
 @kernel
 def sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero, p_local, out):
     """``sector``'s far view into ``out``: robot ``r`` prefers the cells of its own sector
-    ``own`` (of :func:`sector_table`). False if it has none (the caller then reads
-    :func:`global_means_finite`, as ``frontier`` does).
+    ``own`` (of :func:`sector_table`). Always True: it always has a view.
 
     Scores, least first (:func:`f_steer` takes one of the least at random):
 
@@ -553,8 +552,13 @@ def sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero, p_l
     2. else the Chebyshev distance from each neighbour to the nearest own-sector cells
        without pheromone, searched ring by ring up to :data:`FRONTIER_RADIUS`
        (:func:`frontier_view` restricted to the sector);
-    3. else ``frontier`` as it is: 0 for any cell of the block without pheromone (Algorithm
-       4), else :func:`frontier_view`.
+    3. else ``frontier``'s choices: 0 for any cell of the block without pheromone
+       (Algorithm 4), else :func:`frontier_view`;
+    4. else (no cell without pheromone within the radius: a patrol) the neighbours'
+       pheromone, so the least visited is taken (eq. 23-24 without staying put), not
+       Algorithm 3's means: a descent of the visit counts revisits the cells that waited
+       longest (f_local's strength in a long mission), where the means led robots to chase
+       regions and leave others unvisited.
 
     Why: without sharing (t_back = inf, or between syncs) robots that start at one cell
     overlap as random sets do; a sector per robot of the fleet is the a priori
@@ -573,7 +577,11 @@ def sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero, p_l
         for k in range(9):
             out[k] = 0.0 if p_local[k] == 0.0 else np.inf
         return True
-    return frontier_view(accessible, cell_id, values, r, i, j, p_local, out)
+    if frontier_view(accessible, cell_id, values, r, i, j, p_local, out):
+        return True
+    for k in range(9):  # patrol: the least visited neighbour (eq. 23-24, never staying)
+        out[k] = np.inf if k == CENTRE else p_local[k]
+    return True
 
 
 def sector_bruteforce(p: np.ndarray, i: int, j: int, sectors: np.ndarray, own: int,
@@ -591,7 +599,10 @@ def sector_bruteforce(p: np.ndarray, i: int, j: int, sectors: np.ndarray, own: i
         return np.where(np.isfinite(loc), view, np.inf)
     if free.any():
         return np.where(free, 0.0, np.inf)
-    return frontier_bruteforce(p, i, j, radius)
+    view = frontier_bruteforce(p, i, j, radius)
+    if view is None:  # every cell near visited: the least visited neighbour
+        view = np.where(np.arange(9) == CENTRE, np.inf, loc)
+    return view
 
 
 LAWS["sector"] = Law("sector", SECTOR, VIEW_SECTOR, True,

@@ -620,7 +620,7 @@ def test_sectors_split_any_aoi_into_equal_counts_by_bearing():
         sector_table(accessible, (20, 15), 0)
 
 
-def test_sector_takes_its_own_free_cells_first_then_heads_for_its_sector():
+def test_sector_takes_its_own_free_cells_first_then_heads_for_its_sector_then_patrols():
     p = open_box(16)
     sectors = np.where(np.isfinite(p), 0, -1)
     sectors[:, 8:][np.isfinite(p[:, 8:])] = 1  # sector 1: the east half
@@ -640,6 +640,13 @@ def test_sector_takes_its_own_free_cells_first_then_heads_for_its_sector():
     view = sector_bruteforce(p, 7, 7, sectors, 1, FRONTIER_RADIUS)
     assert view is not None
     assert_uniform_over(choose_many(f_steer, neighbourhood(p, 7, 7).ravel(), view), {0, 1, 6, 7})
+    # Every cell visited: a patrol, to the least visited neighbour (never staying put).
+    p[np.isfinite(p)] = 3.0
+    p[6, 8] = p[8, 6] = 2.0
+    p[7, 7] = 1.0
+    view = sector_bruteforce(p, 7, 7, sectors, 1, FRONTIER_RADIUS)
+    assert view is not None
+    assert_uniform_over(choose_many(f_steer, neighbourhood(p, 7, 7).ravel(), view), {2, 6})
 
 
 def open_box(size: int) -> np.ndarray:
