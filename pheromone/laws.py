@@ -320,7 +320,7 @@ FRONTIER_RADIUS = 24
 
 
 ANY_SECTOR = -1
-"""``own`` of :func:`ring_distances` for targets in every sector (its ``sector`` unread)."""
+"""``own`` of :func:`ring_scan` for targets in every sector (its ``sector`` unread)."""
 
 
 @kernel
@@ -335,31 +335,35 @@ def frontier_view(accessible, cell_id, values, r, i, j, p_local, out):
     oscillate, since the robot's own deposits only fall on cells it has left behind.
     ``values[r, cell_id[c]]`` is the robot's map at flat cell ``c`` (0 where ``cell_id`` is
     -1), the simulator's compact store and the agent's dense map alike."""
-    return ring_distances(accessible, cell_id, values, r, i, j, accessible, ANY_SECTOR,
-                          p_local, out)
-
-
-@kernel
-def ring_distances(accessible, cell_id, values, r, i, j, sector, own, p_local, out):
-    """:func:`frontier_view`'s ring search with targets only among the AOI cells of sector
-    ``own`` of the table ``sector`` (:func:`sector_table`), or all of them for
-    :data:`ANY_SECTOR`: distances into ``out``; False (``out`` all +inf) if no target is
-    within :data:`FRONTIER_RADIUS` rings."""
-    m, n = accessible.shape
     for k in range(9):
         out[k] = np.inf
     for d in range(2, FRONTIER_RADIUS + 1):
-        found = False
-        a0, a1, b1 = max(i - d, 0), min(i + d, m - 1), min(j + d, n - 1)
-        for a in range(a0, a1 + 1):
-            edge = a == i - d or a == i + d
-            step = 1 if edge else 2 * d
-            b = max(j - d, 0) if edge else j - d
-            while b <= b1:
-                if b >= 0 and accessible[a, b] and (own < 0 or sector[a, b] == own):
-                    cid = cell_id[a * n + b]
-                    if cid < 0 or values[r, cid] == 0:
-                        found = True
+        found, _ = ring_scan(accessible, cell_id, values, r, i, j, d, accessible, ANY_SECTOR,
+                             p_local, out)
+        if found:
+            return True
+    return False
+
+
+@kernel
+def ring_scan(accessible, cell_id, values, r, i, j, d, sector, own, p_local, out):
+    """Ring ``d`` (Chebyshev) around (i, j): each neighbour's distance to the ring's cells
+    without pheromone in sector ``own`` of the table ``sector`` (:func:`sector_table`; every
+    AOI cell for :data:`ANY_SECTOR`, ``sector`` then unread) lowers ``out``. Returns
+    ``(mine, other)``: whether the ring holds such cells of the sector, of other sectors."""
+    m, n = accessible.shape
+    mine, other = False, False
+    a0, a1, b1 = max(i - d, 0), min(i + d, m - 1), min(j + d, n - 1)
+    for a in range(a0, a1 + 1):
+        edge = a == i - d or a == i + d
+        step = 1 if edge else 2 * d
+        b = max(j - d, 0) if edge else j - d
+        while b <= b1:
+            if b >= 0 and accessible[a, b]:
+                cid = cell_id[a * n + b]
+                if cid < 0 or values[r, cid] == 0:
+                    if own < 0 or sector[a, b] == own:
+                        mine = True
                         for k in range(9):
                             if k != 4 and np.isfinite(p_local[k]):
                                 da = abs(a - (i + k // 3 - 1))
@@ -367,10 +371,10 @@ def ring_distances(accessible, cell_id, values, r, i, j, sector, own, p_local, o
                                 dist = da if da > db else db
                                 if dist < out[k]:
                                     out[k] = dist
-                b += step
-        if found:
-            return True
-    return False
+                    else:
+                        other = True
+            b += step
+    return mine, other
 
 
 def global_from_fenwick(fen: Fenwick2D, b, i, j, p_local: np.ndarray) -> np.ndarray:
@@ -571,13 +575,21 @@ def sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero, p_l
             found = True
     if found:
         return True
-    if ring_distances(accessible, cell_id, values, r, i, j, sector, own, p_local, out):
-        return True
+    nearest_other = 0  # the first ring with free cells of other sectors: frontier's targets
+    for d in range(2, FRONTIER_RADIUS + 1):  # one search for steps 2 and 3
+        mine, other = ring_scan(accessible, cell_id, values, r, i, j, d, sector, own,
+                                p_local, out)
+        if mine:
+            return True
+        if other and nearest_other == 0:
+            nearest_other = d
     if has_zero:
         for k in range(9):
             out[k] = 0.0 if p_local[k] == 0.0 else np.inf
         return True
-    if frontier_view(accessible, cell_id, values, r, i, j, p_local, out):
+    if nearest_other:  # frontier_view's result: that ring holds no cell of the own sector
+        ring_scan(accessible, cell_id, values, r, i, j, nearest_other, accessible, ANY_SECTOR,
+                  p_local, out)
         return True
     for k in range(9):  # patrol: the least visited neighbour (eq. 23-24, never staying)
         out[k] = np.inf if k == CENTRE else p_local[k]
