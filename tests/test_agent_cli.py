@@ -3,6 +3,7 @@ a running agent stops cleanly on SIGTERM and closes its recording."""
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -65,3 +66,20 @@ def test_start_position_off_the_grid_is_one_line_and_exit_2(make_fleet, tmp_path
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "start position (-500.0, 40.0) m is outside the grid of the AOI" in lines[0]
+
+
+def test_robot_missing_from_the_sector_roster_is_one_line_and_exit_2(tmp_path):
+    """Checked before any link: no node needs to run."""
+    doc = Scenario(mission="t-cli-roster", width_cells=6, height_cells=6, nodes=1, robots=2,
+                   law="sector").mission_document()
+    mission = tmp_path / "mission.json"
+    mission.write_text(json.dumps(doc))
+    toml = tmp_path / "agent.toml"
+    toml.write_text(f'robot_id = "r07"\nmission_file = "{mission}"\n'
+                    f'connect = ["tcp/127.0.0.1:9"]\nstate_dir = "{tmp_path / "r07"}"\n'
+                    '[sim]\nstart_x_m = 30.0\nstart_y_m = 30.0\n')
+    r = _run("robot_agent", "--config", str(toml))
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "robot 'r07' is not in the roster" in lines[0] and "'r01', 'r02'" in lines[0]
