@@ -3,6 +3,7 @@ its determinism, and the paper's orderings at a reduced size."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 
@@ -28,6 +29,7 @@ from pheromone.readings import READINGS, reading
 from pheromone.tback import evolve_one, p_back
 from sim import batch
 from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
+from sim.kernel import _run_world
 from sim.sweep import paper_settings, run_sweep
 
 
@@ -343,3 +345,19 @@ def test_same_seed_gives_the_numbers_of_596c3f7(fields, expected):
         assert g[2] == pytest.approx(e[2], rel=1e-12, nan_ok=True)
         assert g[3] == pytest.approx(e[3], rel=1e-12)
         assert g[4:] == e[4:]
+
+
+def test_a_fleet_s_sector_table_is_built_once_per_world_and_fleet_size():
+    """Every world of every t_back of a (grid, robots) pair shares one table: no world pays
+    the sort of the AOI's cells (issue 12)."""
+    at = list(inspect.signature(_run_world).parameters).index("sector")
+    a = Setting(law="sector", robots=7, t_back=50, width=30, height=20, nodes=4)
+    b = Setting(law="sector", robots=7, t_back="dynamic", width=30, height=20, nodes=4)
+    table = kernel_args(a, a.world(), 1)[at]
+    assert kernel_args(b, b.world(), 2)[at] is table is batch.world_sectors(a.world(), 7)
+    assert not table.flags.writeable
+    np.testing.assert_array_equal(table, sector_table(a.world().grid.accessible,
+                                                      a.world().start, 7))
+    assert set(np.unique(table[a.world().grid.accessible])) == set(range(7))
+    other = Setting(law="global", robots=7, t_back=50, width=30, height=20, nodes=4)
+    assert kernel_args(other, other.world(), 1)[at].shape == (1, 1)  # no table without sector
