@@ -130,8 +130,8 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
     Returns ``(state, ni, nj, k, far)``: the state after the transitions, the cell to move
     to, the law's choice ``k`` (-1 unless SEARCH) and whether ``p_global`` holds the far view
     it read (Algorithm 4 reads it only when no neighbour is at 0, ``steer`` and ``sector``
-    always). ``p_local`` and
-    ``p_global`` (9 values each) are filled for the caller's decision records.
+    always). ``p_local`` and ``p_global`` (9 values each) are filled for the caller's
+    decision records.
 
     ``tree``, ``rows``, ``cols``, ``totals``: the robots' Fenwick trees of their maps (for a
     far view), rebuilt here first where ``stale[r]``; ``dense`` is their scratch; ``acc`` the
