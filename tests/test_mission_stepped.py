@@ -15,20 +15,23 @@ SCENARIO = Scenario(mission="t-mission", width_cells=20, height_cells=20, nodes=
                     steps=200, law="global", t_back="dynamic", targets=3, seed=3)
 
 
-@pytest.mark.parametrize("law", ["global", "sector"])
-def test_stepped_mission_matches_the_batch_simulator(tmp_path, law):
+@pytest.mark.parametrize(("law", "steps"), [("global", 200), ("sector", 100)])
+def test_stepped_mission_matches_the_batch_simulator(tmp_path, law, steps):
     """``sector`` also shows the roster at work in the field: each agent takes its sector
-    from its place in the mission's ``robots``."""
-    runner = MissionRunner(SCENARIO.model_copy(update={"law": law}), tmp_path / "m")
+    from its place in the mission's ``robots``. At 100 steps the batch simulator gives it
+    0.89 (standard deviation 0.016) against f_global's 0.68 and frontier's 0.69, so agents
+    that ignored their sectors would fail here."""
+    scenario = SCENARIO.model_copy(update={"law": law, "steps": steps})
+    runner = MissionRunner(scenario, tmp_path / "m")
     s = runner.run()
     batch = simulate(Setting(law=law, robots=4, t_back="dynamic", width=20, height=20,
-                             nodes=4, steps=200), reps=40, seed=11)
+                             nodes=4, steps=steps), reps=40, seed=11)
     cov = np.array([r.coverage for r in batch])
     tolerance = max(4 * cov.std(), 0.03)
     assert abs(s["coverage"] - cov.mean()) <= tolerance, (s["coverage"], cov.mean(), cov.std())
     reports = np.mean([r.reports for r in batch])
     assert 0.5 * reports <= s["exchanges_ok"] <= 1.5 * reports + 2, (s["exchanges_ok"], reports)
-    assert s["steps"] == SCENARIO.steps
+    assert s["steps"] == steps
     assert s["errors"] == 0 and s["refusals"] == 0 and s["converged"]
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
     names = sorted(p.name.split("_")[1] for p in runner.fleet.recordings())  # one per process
