@@ -8,14 +8,20 @@ import numpy as np
 
 from pheromone._jit import kernel
 
+STALE_SHARE = 0.1
+"""p* of :func:`stale_t_back`: the share of the free cells a robot's map shows that others may
+cover before it syncs again (tuned on seed 1, one value for every swarm size)."""
+
 
 @dataclass(frozen=True)
 class TBackParams:
     """Initial values of the scheme (DESIGN.md: t_back(0) = 50, Delta_t = 50, k(0) = 1,
-    p_back(0) = 0); t_back never goes below Delta_t (the paper is silent on a floor)."""
+    p_back(0) = 0); t_back never goes below Delta_t (the paper is silent on a floor).
+    ``stale_share``: p* of the ``stale`` scheme (:func:`stale_t_back`)."""
 
     t_back0: float = 50.0
     delta_t: float = 50.0
+    stale_share: float = STALE_SHARE
 
 
 @kernel
@@ -51,8 +57,9 @@ def evolve(t_back, k, p_prev, p_now, delta_t: float):
     return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
 
 
-#: Adaptive t_back kinds of the simulator: the paper's per-robot scheme and the swarm's.
-ADAPTIVE = ("dynamic", "swarm")
+#: Adaptive t_back kinds of the simulator: the paper's per-robot scheme, the swarm's, and
+#: the search time until the robot's map is stale (:func:`stale_t_back`).
+ADAPTIVE = ("dynamic", "swarm", "stale")
 
 
 @kernel
@@ -104,3 +111,21 @@ def evolve_swarm_window(t_backs, gains, t_back: float, k: float, gain_prev: floa
     t, kk = evolve_swarm(ts, gs, ts.size, ts.size, float(t_back), float(k), float(gain_prev),
                          float(gain_now), float(delta_t))
     return float(t), float(kk)
+
+
+@kernel
+def stale_t_back(covered, covered_prev, steps, cells, share, delta_t, t_used):
+    """The ``stale`` t_back: search until about ``share`` of the cells the robot's map shows
+    free have been covered by others, ``t_back = max(Delta_t, share * F / R)``.
+
+    At a report the robot's map is the network's: ``covered`` cells hold pheromone of the
+    AOI's ``cells``, so ``F = cells - covered`` are free; ``covered_prev`` held it at its
+    previous sync, ``steps`` ago, so the swarm covers ``R = (covered - covered_prev) / steps``
+    new cells a step (the robot's own included). After ``s`` steps of search about ``R s / F``
+    of the free cells of its map are no longer free: long searches while the map is empty or
+    the swarm small, short ones as the swarm closes in. A cycle with no new cell counts as
+    one (the robot still comes back); no steps (nothing to measure): ``Delta_t``."""
+    if steps <= 0:
+        return delta_t
+    rate = max(covered - covered_prev, 1) / steps
+    return min(2.0 * t_used, max(delta_t, share * (cells - covered) / rate))

@@ -20,7 +20,7 @@ from pheromone.fenwick import Fenwick2D
 from pheromone.grid import Grid
 from pheromone.laws import LAWS, accessible_prefix
 from pheromone.readings import reading as named_reading
-from pheromone.tback import TBackParams, evolve_swarm_window
+from pheromone.tback import TBackParams, evolve_swarm_window, stale_t_back
 from protocol.messages import SwarmWindow
 
 SEARCH, VISIT, REPORT = fsm.STATE_NAMES
@@ -43,8 +43,9 @@ class Plan:
 
 @dataclass(frozen=True)
 class TBackUpdate:
-    """A t_back update at a report: ``p_back`` is eq. 31's (dynamic), or the report's gain
-    (swarm, :func:`pheromone.tback.evolve_swarm`); ``t_back_used`` the t_back it replaces."""
+    """A t_back update at a report: ``p_back`` is eq. 31's (dynamic), the report's gain
+    (swarm, :func:`pheromone.tback.evolve_swarm`), or the share of the AOI the map shows free
+    (stale, :func:`pheromone.tback.stale_t_back`); ``t_back_used`` the t_back it replaces."""
 
     p_back: float
     k: int
@@ -74,10 +75,14 @@ class Brain:
         self.dynamic = t_back == "dynamic"
         self.swarm = t_back == "swarm"
         """t_back evolves on the swarm's history the nodes keep (the batch kernel's "swarm")."""
+        self.stale = t_back == "stale"
+        """t_back is the search until the map is stale (``pheromone.tback.stale_t_back``)."""
         self._ints, self._floats = fsm.new_robots(
-            1, params.t_back0 if self.dynamic or self.swarm else float(t_back),
+            1, params.t_back0 if self.dynamic or self.swarm or self.stale else float(t_back),
             self.law.visits_nodes)
         self.delta_t = params.delta_t
+        self.stale_share = params.stale_share
+        self._aoi_cells = grid.interior_cells if self.stale else 0
         self.deposit_k = deposit_k
         self.rng = rng
         self.map = grid.initial_map()
@@ -160,8 +165,10 @@ class Brain:
         """After an acknowledged exchange: eq. 31-33 if t_back is dynamic (``others_cells``:
         where others' uploads arrived since the last sync), or :func:`evolve_swarm` on the
         node's window of the swarm's history (``swarm``: the gain of this report and the
-        window; no update where the node kept no report of it); the trace restarts."""
+        window; no update where the node kept no report of it), or the search until the map
+        just downloaded goes stale (stale t_back); the trace restarts."""
         t_used = self.t_back
+        steps = len(self.trace)
         overlap, own = 0, 0
         if self.dynamic:
             self._stamp += 1
@@ -179,6 +186,13 @@ class Brain:
                 swarm.gain, self.delta_t)
             f[fsm.P_PREV] = swarm.gain
             p_now = swarm.gain
+        elif self.stale:  # P_PREV: the cells the map held at the last sync
+            f = self._floats[0]
+            covered = int(np.count_nonzero(np.isfinite(self.map) & (self.map > 0)))
+            f[fsm.T_BACK] = stale_t_back(covered, f[fsm.P_PREV], steps, self._aoi_cells,
+                                         self.stale_share, self.delta_t, t_used)
+            f[fsm.P_PREV] = covered
+            p_now = 1.0 - covered / self._aoi_cells
         elif not self.dynamic:
             return None
         return TBackUpdate(float(p_now), int(self._floats[0, fsm.K_DIR]), self.t_back, t_used)

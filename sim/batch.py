@@ -33,7 +33,7 @@ from pheromone.laws import (
 )
 from pheromone.metrics import density_mse_from_sums, idleness_from_sums
 from pheromone.readings import reading
-from pheromone.tback import ADAPTIVE
+from pheromone.tback import ADAPTIVE, STALE_SHARE
 from sim.kernel import run_world
 
 
@@ -42,13 +42,15 @@ class Setting:
     """One point of a sweep: ``(number, t_back, behaviour_law)`` of Section 6.1, and the world.
 
     :param t_back: re-visit time in steps, ``math.inf`` to never visit, ``"dynamic"`` for
-        the evolution scheme of eq. 31-33, or ``"swarm"`` for the swarm-level scheme of
-        ``pheromone.tback.evolve_swarm`` (ignored by ``law="random"``, which never visits).
+        the evolution scheme of eq. 31-33, ``"swarm"`` for the swarm-level scheme of
+        ``pheromone.tback.evolve_swarm``, or ``"stale"`` for the search until the map is
+        stale, ``pheromone.tback.stale_t_back`` (ignored by ``law="random"``, which never
+        visits).
     """
 
     law: str
     robots: int
-    t_back: float | Literal["dynamic", "swarm"]
+    t_back: float | Literal["dynamic", "swarm", "stale"]
     width: int = 200
     height: int = 200
     nodes: int = 16
@@ -57,6 +59,8 @@ class Setting:
     delta_t: float = 50.0
     reading: str = "normative"
     """A named reading of :mod:`pheromone.readings` (``normative``, ``matlab``, ...)."""
+    stale_share: float = STALE_SHARE
+    """p* of ``t_back = "stale"`` (``pheromone.tback.stale_t_back``)."""
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -68,7 +72,10 @@ class Setting:
         if self.t_back not in ADAPTIVE and not (isinstance(self.t_back, int | float)
                                                 and self.t_back > 0):
             raise InvalidGrid("t_back", self.t_back,
-                              "must be a positive number of steps, inf, 'dynamic' or 'swarm'")
+                              "must be a positive number of steps, inf, 'dynamic', 'swarm' "
+                              "or 'stale'")
+        if not (isinstance(self.stale_share, int | float) and 0 < self.stale_share <= 1):
+            raise InvalidGrid("stale_share", self.stale_share, "must be a share in (0, 1]")
         for name in ("t_back0", "delta_t"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -91,6 +98,8 @@ class Setting:
         )
         if self.reading != "normative":
             key += f"|reading={self.reading}"
+        if self.stale_share != STALE_SHARE:
+            key += f"|stale_share={self.stale_share:g}"
         return key
 
     def world(self) -> World:
@@ -234,6 +243,7 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     law = LAWS[setting.law].read_as(rd.matlab_ties, rd.finite_corners)
     dynamic = setting.t_back == "dynamic"
     swarm = setting.t_back == "swarm"
+    stale = setting.t_back == "stale"
     m, n = world.grid.shape
     net_trees = (m + 1, n + 1) if law.needs_global else (1, 1)
     far_scan = (law.needs_global and not rd.printed and setting.t_back != math.inf
@@ -248,7 +258,7 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     return (
         world.grid.accessible, world.node_cells, world.start[0], world.start[1],
         law.code, law.view, law.visits_nodes, setting.robots, setting.steps,
-        np.inf if dynamic or swarm else float(setting.t_back), dynamic,
+        np.inf if dynamic or swarm or stale else float(setting.t_back), dynamic,
         float(setting.t_back0), float(setting.delta_t), np.random.default_rng(seed),
         np.zeros((setting.robots, *trees), dtype=dtype),
         np.zeros((setting.robots, trees[0]), dtype=dtype),
@@ -260,6 +270,7 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
         *(grid_buffers or (np.full(m * n, -1, dtype=np.int32), np.zeros(m * n, dtype=np.int32),
                             np.zeros(m * n, dtype=np.int32), np.zeros(m * n, dtype=dtype))),
         swarm, far_scan, np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
+        stale, float(setting.stale_share),
     )
 
 

@@ -44,7 +44,7 @@ from pheromone.laws import (
     sums_from_prefixes,
 )
 from pheromone.motion import step_toward
-from pheromone.tback import evolve_swarm, swarm_gain
+from pheromone.tback import evolve_swarm, stale_t_back, swarm_gain
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
 
@@ -58,7 +58,8 @@ neighbours are still at 0)."""
 def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                n_robots, steps, t_back_fixed, dynamic, t_back0, delta_t, rng, tree, rows, cols,
                acc, cycle, deposit_left, printed, report_fail_p, maps, net_tree, net_rows,
-               net_cols, cell_id, visits, seen, network, swarm, far_scan, visit_log):
+               net_cols, cell_id, visits, seen, network, swarm, far_scan, visit_log, stale,
+               stale_share):
     """Step one world; returns ``(reports, t_back, counts, network_sums, covered)``.
 
     :param accessible: ``(m, n)`` bool, the AOI cells (Algorithm 1).
@@ -88,6 +89,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
         grids where N trees outgrow the caches. Not with ``printed`` (its sums are floats).
     :param visit_log: empty, or ``steps * N`` int32 filled with the flat cell each robot
         entered at each step (index ``t * N + r``), for long-run metrics (idleness, detection).
+    :param stale, stale_share: t_back is the search until the robot's map is stale
+        (``pheromone.tback.stale_t_back`` with p* = ``stale_share``), from ``t_back0``.
     :returns: reports per robot, final t_back per robot, ``counts`` (int64: covered cells,
         sum of their last-visit steps, the least of those, deposits, sum of squared deposits
         per cell, most deposits on one cell), ``network_sums`` (its sum and sum of squares)
@@ -139,8 +142,11 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
 
     pos_i = np.full(n_robots, start_i, dtype=np.int64)
     pos_j = np.full(n_robots, start_j, dtype=np.int64)
-    ints, floats = new_robots(n_robots, t_back0 if dynamic or swarm else t_back_fixed,
+    ints, floats = new_robots(n_robots, t_back0 if dynamic or swarm or stale else t_back_fixed,
                               visits_nodes)
+    # stale t_back: the network's cells with pheromone, and the AOI's cells
+    net_covered = 0
+    aoi_cells = accessible.sum() if stale else 0
     hist_t_back = np.zeros(n_robots * steps if swarm else 1)
     hist_gain = np.zeros(n_robots * steps if swarm else 1)
     hist_len = 0
@@ -232,6 +238,14 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                         hist_t_back, hist_gain, hist_len, n_robots, floats[r, T_BACK],
                         floats[r, K_DIR], floats[r, P_PREV], gain, delta_t)
                     floats[r, P_PREV] = gain
+                if ok and stale:  # P_PREV: the network's covered cells at the last sync
+                    stamp += 1
+                    net_covered += _new_cells(trace[r], trace_len[r], id_cell, network,
+                                              own_mark, stamp)
+                    floats[r, T_BACK] = stale_t_back(net_covered, floats[r, P_PREV],
+                                                     trace_len[r], aoi_cells, stale_share,
+                                                     delta_t, floats[r, T_BACK])
+                    floats[r, P_PREV] = net_covered
                 if ok:
                     log_len = _exchange(r, maps, totals, trace, trace_len, log, log_val,
                                         cid_last, log_len, synced, net_ids, n_ids,

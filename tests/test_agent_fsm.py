@@ -11,7 +11,7 @@ import pytest
 
 from pheromone.laws import LAWS
 from pheromone.maps import Delta, NetworkMap
-from pheromone.tback import TBackParams, swarm_gain
+from pheromone.tback import ADAPTIVE, TBackParams, swarm_gain
 from protocol.config import ConfigError, load_mission
 from protocol.messages import SwarmWindow
 from protocol.records import MissionRecord, topic
@@ -31,7 +31,7 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
     world = setting.world()
     grid = world.grid
     rng = np.random.default_rng(seed)
-    params = TBackParams(setting.t_back0, setting.delta_t)
+    params = TBackParams(setting.t_back0, setting.delta_t, setting.stale_share)
     brains = [Brain(grid, world.node_cells, setting.law, setting.t_back, params, 1.0, rng,
                     reading=setting.reading) for _ in range(setting.robots)]
     net = NetworkMap(grid.initial_map())
@@ -67,7 +67,7 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
                     assert net.apply(f"r{r}", seq[r], Delta.from_cells(np.array(brain.trace)))
                     brain.downloaded(others, diff[others], None)
                     update = brain.reported(others, swarm)
-                    assert (update is None) == (setting.t_back not in ("dynamic", "swarm"))
+                    assert (update is None) == (setting.t_back not in ADAPTIVE)
                     bases[r] = net.pheromone.copy()
                     np.testing.assert_array_equal(brain.map, net.pheromone)
             cells[r] = plan.cell
@@ -75,7 +75,7 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
     return visits, brains, net.pheromone, failed, states
 
 
-LAW_CASES = [(law, tb) for law in LAWS for tb in (12.0, "dynamic", "swarm", math.inf)
+LAW_CASES = [(law, tb) for law in LAWS for tb in (12.0, *ADAPTIVE, math.inf)
              if LAWS[law].visits_nodes or tb == math.inf]
 
 
