@@ -6,8 +6,9 @@ deploy/studies/laws.toml): not a test; prints the comparison and writes the runs
 For each law against f_global at every (robots, t_back): the coverage difference and its
 standard error (a law "beats" f_global there if the difference exceeds 3 standard errors), and
 the density MSE of both. For each law and adaptive t_back scheme, coverage against the best
-fixed t_back of that law at every swarm size. Reads the agreed study format itself (the
-settings go through ``sim.sweep.run_sweep``, seeded as any sweep).
+fixed t_back of that law at every swarm size, with the standard error of the difference
+(``deploy/studies/tback.toml`` compares the schemes alone). Reads the agreed study format
+itself (the settings go through ``sim.sweep.run_sweep``, seeded as any sweep).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pheromone.tback import ADAPTIVE  # noqa: E402
 from sim.batch import Setting  # noqa: E402
 from sim.sweep import run_sweep  # noqa: E402
 
@@ -93,8 +95,8 @@ def main() -> int:
             print("\n".join(rows))
     print("\nadaptive t_back against the best fixed t_back of the same law:")
     for law in sorted({k[0] for k in cov}):
-        fixed = [tb for tb in t_backs if tb not in ("dynamic", "swarm")]
-        for scheme in ("dynamic", "swarm"):
+        fixed = [tb for tb in t_backs if tb not in ADAPTIVE]
+        for scheme in ADAPTIVE:
             cells = []
             ok = 0
             for nr in robots:
@@ -103,11 +105,15 @@ def main() -> int:
                 if not s or not means:
                     continue
                 best = max(means, key=means.__getitem__)
-                ok += np.mean(s) >= means[best]
-                cells.append(f"N={nr}: {np.mean(s):.3f} vs {means[best]:.3f} (t_back {best})")
+                fx = cov[(law, nr, best)]
+                se = math.sqrt(np.var(s, ddof=1) / len(s) + np.var(fx, ddof=1) / len(fx))
+                d = float(np.mean(s) - means[best])
+                ok += d >= 0
+                cells.append(f"N={nr}: {np.mean(s):.3f} vs {means[best]:.3f} (t_back {best}, "
+                             f"{d:+.3f} = {d / se if se else math.inf:+.1f} SE)")
             if cells:
-                print(f"  {law:13} {scheme:7} at least the best fixed for {ok}/{len(cells)}: "
-                      + "; ".join(cells))
+                print(f"  {law:13} {scheme:7} at least the best fixed for {ok}/{len(cells)}:\n    "
+                      + "\n    ".join(cells))
     return 0
 
 

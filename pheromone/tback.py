@@ -8,9 +8,13 @@ import numpy as np
 
 from pheromone._jit import kernel
 
-STALE_SHARE = 0.1
-"""p* of :func:`stale_t_back`: the share of the free cells a robot's map shows that others may
-cover before it syncs again (tuned on seed 1, one value for every swarm size)."""
+STALE_SHARE = 0.35
+"""p* of :func:`stale_t_back`: weighs the free cells a robot's map shows that others may have
+covered against the way to a node (tuned on seed 1, one value for every swarm size)."""
+
+RENDEZVOUS = 5
+""":func:`stale_t_back`'s robots leave for a node at mission steps that are multiples of this
+many Delta_t (tuned on seed 1 with p*: 1, 2, 3 and 5 tried)."""
 
 
 @dataclass(frozen=True)
@@ -114,18 +118,27 @@ def evolve_swarm_window(t_backs, gains, t_back: float, k: float, gain_prev: floa
 
 
 @kernel
-def stale_t_back(covered, covered_prev, steps, cells, share, delta_t, t_used):
-    """The ``stale`` t_back: search until about ``share`` of the cells the robot's map shows
-    free have been covered by others, ``t_back = max(Delta_t, share * F / R)``.
+def stale_t_back(covered, covered_prev, steps, cells, share, delta_t, t_used, now):
+    """The ``stale`` t_back, set at a report at mission step ``now`` after a search of
+    ``t_used`` steps: search until about ``share`` (p*) of the cells the robot's map shows
+    free could have been covered by others, counting the way back, and leave for a node at a
+    mission step that is a multiple of ``RENDEZVOUS * Delta_t``.
 
-    At a report the robot's map is the network's: ``covered`` cells hold pheromone of the
-    AOI's ``cells``, so ``F = cells - covered`` are free; ``covered_prev`` held it at its
-    previous sync, ``steps`` ago, so the swarm covers ``R = (covered - covered_prev) / steps``
-    new cells a step (the robot's own included). After ``s`` steps of search about ``R s / F``
-    of the free cells of its map are no longer free: long searches while the map is empty or
-    the swarm small, short ones as the swarm closes in. A cycle with no new cell counts as
-    one (the robot still comes back); no steps (nothing to measure): ``Delta_t``."""
+    At a report the robot's map is the network's: ``covered`` of the AOI's ``cells`` hold
+    pheromone, so ``F = cells - covered`` are free; ``covered_prev`` did at its previous sync,
+    ``steps`` ago, so the swarm covers ``R = (covered - covered_prev) / steps`` new cells a
+    step (its own included; a cycle with none counts one). After ``s`` steps of search about
+    ``R s / F`` of the free cells of its map are no longer free, so a search wastes about
+    ``R s^2 / (2 F)`` steps on stale cells against the way to the node and back, about
+    ``steps - t_used`` (the last cycle's trip): the two balance at
+    ``s = sqrt(2 p* trip F / R)`` (floor Delta_t), long while the map is empty or the swarm
+    small, short as the swarm closes in. Departures on a common lattice of mission steps
+    keep the swarm's syncs together (every map then holds the others' latest searches,
+    where free-running cycles drift apart). Returns the search steps from the next one."""
     if steps <= 0:
         return delta_t
     rate = max(covered - covered_prev, 1) / steps
-    return min(2.0 * t_used, max(delta_t, share * (cells - covered) / rate))
+    trip = max(steps - t_used, 1.0)
+    search = max(delta_t, np.sqrt(2.0 * share * trip * (cells - covered) / rate))
+    lattice = RENDEZVOUS * delta_t
+    return np.ceil((now + 1 + search) / lattice) * lattice - now - 1

@@ -76,10 +76,11 @@ class MissionConfig(Frozen):
     frontier, steer)."""
     reading: str = "normative"
     """A named reading of the paper (``pheromone.readings``): normative, matlab, ..."""
-    t_back: float | Literal["dynamic", "swarm"] = "dynamic"
+    t_back: float | Literal["dynamic", "swarm", "stale"] = "dynamic"
     """Re-visit time in steps (one step = one waypoint reached); ``inf`` never visits;
     ``dynamic`` eq. 31-33 per robot; ``swarm`` eq. 33 on the swarm's history that the nodes
-    keep (``pheromone.tback.evolve_swarm``; README, "Swarm t_back in the field")."""
+    keep (``pheromone.tback.evolve_swarm``; README, "Swarm t_back in the field"); ``stale``
+    the search until the robot's map is stale (``pheromone.tback.stale_t_back``)."""
     t_back0: float = Field(default=50.0, gt=0)
     delta_t: float = Field(default=50.0, gt=0)
     limits: Limits = Limits()
@@ -89,7 +90,8 @@ class MissionConfig(Frozen):
     @classmethod
     def _positive_t_back(cls, v: float | str) -> float | str:
         if isinstance(v, float) and not (v > 0):
-            raise ValueError("must be a positive number of steps, inf, 'dynamic' or 'swarm'")
+            raise ValueError("must be a positive number of steps, inf, 'dynamic', 'swarm' or "
+                             "'stale'")
         return v
 
     @field_validator("law")

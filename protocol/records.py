@@ -129,14 +129,16 @@ class DepositRecord(Record):
 
 class TBackRecord(Record):
     """A t_back update at a report (eq. 31-33; or swarm t_back, ``pheromone.tback.evolve_swarm``,
-    where ``p_back`` is the report's gain and the window is in the exchange's reply)."""
+    where ``p_back`` is the report's gain and the window is in the exchange's reply; or stale
+    t_back, ``pheromone.tback.stale_t_back``, where ``p_back`` is the share of the AOI the
+    robot's map shows free)."""
 
     robot_id: str
     report: int
     p_back: float
     k: int
     t_back: float
-    scheme: Literal["dynamic", "swarm"] = "dynamic"
+    scheme: Literal["dynamic", "swarm", "stale"] = "dynamic"
     t_back_used: float | None = None
     """The t_back the robot searched with before this update (swarm: the one it reported)."""
 

@@ -464,7 +464,8 @@ class Agent:
             self.recorder.record(self._topic("t_back"), TBackRecord(
                 robot_id=self.robot_id, report=self.brain.reports, p_back=update.p_back,
                 k=update.k, t_back=update.t_back,
-                scheme="swarm" if self.brain.swarm else "dynamic", t_back_used=update.t_back_used))
+                scheme="swarm" if self.brain.swarm else "stale" if self.brain.stale else "dynamic",
+                t_back_used=update.t_back_used))
         if self.config.record_map:
             self.recorder.record(self._topic("map"),
                                  map_grid(self.brain.map, self.grid, time.time_ns()))

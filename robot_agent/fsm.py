@@ -83,6 +83,9 @@ class Brain:
         self.delta_t = params.delta_t
         self.stale_share = params.stale_share
         self._aoi_cells = grid.interior_cells if self.stale else 0
+        self.steps = 0
+        """Steps planned so far: the mission step counter (the kernel's ``t`` after this
+        step) on which stale t_back's robots meet."""
         self.deposit_k = deposit_k
         self.rng = rng
         self.map = grid.initial_map()
@@ -121,6 +124,7 @@ class Brain:
         """Table 1's transitions at the start of a step, then the step's target cell."""
         i, j = cell
         u = float(self.rng.random())  # one variate per step whatever the state, as the simulator
+        self.steps += 1
         self._left = (i, j)
         state, ni, nj, k, far = fsm.plan_step(
             self._ints, self._floats, 0, i, j, u, self.law.code, self.law.view,
@@ -190,7 +194,8 @@ class Brain:
             f = self._floats[0]
             covered = int(np.count_nonzero(np.isfinite(self.map) & (self.map > 0)))
             f[fsm.T_BACK] = stale_t_back(covered, f[fsm.P_PREV], steps, self._aoi_cells,
-                                         self.stale_share, self.delta_t, t_used)
+                                         self.stale_share, self.delta_t, t_used,
+                                         self.steps - 1)
             f[fsm.P_PREV] = covered
             p_now = 1.0 - covered / self._aoi_cells
         elif not self.dynamic:

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pheromone.errors import PheromoneError
+from pheromone.tback import ADAPTIVE
 from protocol.config import ConfigError
 
 if TYPE_CHECKING:
@@ -23,13 +24,13 @@ if TYPE_CHECKING:
 
 
 def _t_back(text: str) -> float | str:
-    if text in ("dynamic", "swarm", "inf"):  # swarm: pheromone.tback.evolve_swarm
+    if text in (*ADAPTIVE, "inf"):  # pheromone.tback: evolve_one, evolve_swarm, stale_t_back
         return math.inf if text == "inf" else text
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"t_back={text!r}: not a number, 'inf', 'dynamic' or 'swarm'") from None
+            f"t_back={text!r}: not a number, 'inf', 'dynamic', 'swarm' or 'stale'") from None
     if not value > 0:
         raise argparse.ArgumentTypeError(f"t_back={text!r}: must be positive")
     return value
@@ -355,7 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="repetitions of one setting")
     p.add_argument("--law", default="global", choices=list(LAWS))
     p.add_argument("--robots", type=_positive_int, default=20)
-    p.add_argument("--t-back", type=_t_back, default="dynamic", help="steps, inf, dynamic or swarm")
+    p.add_argument("--t-back", type=_t_back, default="dynamic",
+                   help="steps, inf, dynamic, swarm or stale")
     p.add_argument("--reps", type=_positive_int, default=1)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=_positive_int, default=None, help="processes (all cores)")

@@ -244,7 +244,7 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                                               own_mark, stamp)
                     floats[r, T_BACK] = stale_t_back(net_covered, floats[r, P_PREV],
                                                      trace_len[r], aoi_cells, stale_share,
-                                                     delta_t, floats[r, T_BACK])
+                                                     delta_t, floats[r, T_BACK], t)
                     floats[r, P_PREV] = net_covered
                 if ok:
                     log_len = _exchange(r, maps, totals, trace, trace_len, log, log_val,

@@ -40,6 +40,7 @@ import zenoh
 from pydantic import ValidationError
 
 from pheromone.errors import PheromoneError
+from pheromone.tback import ADAPTIVE
 from protocol import keys
 from protocol.config import ConfigError, describe_validation_error, load_mission
 from protocol.messages import StatusReply, StepDone, Tick, WireError, decode, encode
@@ -348,7 +349,8 @@ def _arguments(p: argparse.ArgumentParser) -> None:
         p.add_argument(f"--{name.replace('_', '-')}", type=float, dest=name)
     p.add_argument("--law", choices=["local", "global", "random"])
     p.add_argument("--t-back", dest="t_back",
-                   help="steps, inf, dynamic, or swarm (t_back on the history the nodes keep)")
+                   help="steps, inf, dynamic, swarm (t_back on the history the nodes keep), "
+                        "or stale (the search until the map is stale)")
     p.add_argument("--clock", choices=["stepped", "realtime"])
     p.add_argument("--vehicle", choices=["sim", "mavlink"],
                    help="mavlink: one sim.mavlink_vehicle per robot, driven through the "
@@ -381,12 +383,12 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         v = getattr(args, name, None)
         if v is not None:
             fields[name] = v
-    if isinstance(fields.get("t_back"), str) and fields["t_back"] not in ("dynamic", "swarm"):
+    if isinstance(fields.get("t_back"), str) and fields["t_back"] not in ADAPTIVE:
         try:
             fields["t_back"] = float(fields["t_back"])
         except ValueError:
-            raise ConfigError(f"--t-back={fields['t_back']!r}: steps, inf, dynamic or "
-                              f"swarm") from None
+            raise ConfigError(f"--t-back={fields['t_back']!r}: steps, inf, dynamic, "
+                              f"swarm or stale") from None
     try:
         scenario = Scenario.model_validate(fields)
         load_mission(scenario.mission_document())

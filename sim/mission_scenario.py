@@ -26,7 +26,7 @@ class Scenario(BaseModel):
     robots: int = Field(default=6, ge=1)
     steps: int = Field(default=300, ge=1)
     law: Literal["local", "global", "random"] = "global"
-    t_back: float | Literal["dynamic", "swarm"] = "dynamic"
+    t_back: float | Literal["dynamic", "swarm", "stale"] = "dynamic"
     t_back0: float = Field(default=50.0, gt=0)
     delta_t: float = Field(default=50.0, gt=0)
     gate_radius_m: float = Field(default=5.0, gt=0)

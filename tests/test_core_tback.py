@@ -8,11 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pheromone.tback import (
+    RENDEZVOUS,
     TBackParams,
     evolve,
     evolve_swarm,
     evolve_swarm_window,
     p_back,
+    stale_t_back,
     swarm_gain,
 )
 
@@ -145,3 +147,40 @@ def test_the_field_window_gives_the_batch_history_result():
                                        hist_g[n - 1], 50.0)
     with pytest.raises(ValueError, match="one of each per report"):
         evolve_swarm_window([50.0], [0.1, 0.2], 50.0, 1.0, 0.0, 0.1, 50.0)
+
+
+# --- stale t_back ------------------------------------------------------------------------------
+
+
+def test_stale_t_back_by_hand():
+    # R = 1000 / 100 = 10 cells a step, trip 100 - 50 = 50 steps, F = 39,000 free cells:
+    # search sqrt(2 * 0.35 * 50 * 39000 / 10) = 369.5 steps from step 101, so the robot leaves
+    # at step 500 (the next multiple of 5 * 50): 399 steps of search.
+    assert stale_t_back(1000, 0, 100, 40000, 0.35, 50.0, 50.0, 100) == 399.0
+    # A full map: the floor Delta_t, then the next departure on the lattice (step 250).
+    assert stale_t_back(40000, 39000, 100, 40000, 0.35, 50.0, 50.0, 100) == 149.0
+    # No new cell in the cycle counts as one; no steps at all gives Delta_t.
+    assert stale_t_back(500, 500, 10, 1000, 0.35, 10.0, 5.0, 9) == pytest.approx(
+        np.ceil((10 + np.sqrt(2 * 0.35 * 5 * 500 / 0.1)) / 50) * 50 - 10)
+    assert stale_t_back(0, 0, 0, 1000, 0.35, 50.0, 50.0, 0) == 50.0
+    assert RENDEZVOUS == 5 and TBackParams().stale_share == 0.35
+
+
+@PROPERTY
+@given(st.integers(0, 40000), st.integers(0, 40000), st.integers(1, 2000), st.integers(1, 2000),
+       st.integers(0, 20000), st.sampled_from([0.05, 0.35, 1.0]), st.sampled_from([10.0, 50.0]))
+def test_stale_t_back_leaves_on_the_lattice_after_the_search_it_needs(covered, prev, steps,
+                                                                     t_used, now, share,
+                                                                     delta_t):
+    covered, prev = max(covered, prev), min(covered, prev)
+    t = stale_t_back(covered, prev, steps, 40000, share, delta_t, float(t_used), now)
+    lattice = RENDEZVOUS * delta_t
+    assert (now + 1 + t) % lattice == 0  # the departure step: the swarm meets
+    rate = max(covered - prev, 1) / steps
+    search = max(delta_t, np.sqrt(2 * share * max(steps - t_used, 1) * (40000 - covered) / rate))
+    assert search <= t < search + lattice
+    # more free cells never shorten the search, a faster swarm never lengthens it
+    assert stale_t_back(max(prev, covered - 100), prev, steps, 40000, share, delta_t,
+                        float(t_used), now) >= t
+    assert stale_t_back(covered, max(0, prev - 100), steps, 40000, share, delta_t,
+                        float(t_used), now) <= t

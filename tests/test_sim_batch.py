@@ -22,7 +22,7 @@ from pheromone.laws import (
 )
 from pheromone.maps import Delta, NetworkMap, delta_since_sync
 from pheromone.readings import READINGS, reading
-from pheromone.tback import evolve_one, p_back
+from pheromone.tback import RENDEZVOUS, evolve_one, p_back
 from sim import batch
 from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
 from sim.sweep import paper_settings, run_sweep
@@ -46,7 +46,9 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     count = [0] * n_r
     dynamic = setting.t_back == "dynamic"
     swarm = setting.t_back == "swarm"  # the swarm-level scheme, pheromone.tback.evolve_swarm
-    t_back = [setting.t_back0 if dynamic or swarm else float(setting.t_back)] * n_r
+    stale = setting.t_back == "stale"  # the search until the map is stale
+    t_back = [setting.t_back0 if dynamic or swarm or stale else float(setting.t_back)] * n_r
+    covered_at_sync = [0] * n_r
     history: list[tuple[float, float]] = []  # (t_back used, gain) of every report, as nodes keep
     if not law.visits_nodes:
         t_back = [math.inf] * n_r
@@ -55,7 +57,7 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     seq = [0] * n_r
     visits = np.zeros(grid.shape, dtype=np.int64)
     nodes = [(int(c[0]), int(c[1])) for c in world.node_cells]
-    for _step in range(setting.steps):
+    for step in range(setting.steps):
         for r in range(n_r):
             u = rng.random()
             i, j = pos[r]
@@ -116,6 +118,16 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
                 else:
                     upload = delta_since_sync(maps[r], bases[r])
                 assert net.apply(f"r{r}", seq[r], upload)
+                if stale:  # sqrt(2 p* trip F / R) steps of search, leaving on the lattice
+                    covered = int(np.count_nonzero(np.isfinite(net.pheromone)
+                                                   & (net.pheromone > 0)))
+                    rate = max(covered - covered_at_sync[r], 1) / len(own)
+                    trip = max(len(own) - t_back[r], 1)
+                    search = max(setting.delta_t, math.sqrt(
+                        2 * setting.stale_share * trip * (grid.interior_cells - covered) / rate))
+                    lattice = RENDEZVOUS * setting.delta_t
+                    t_back[r] = math.ceil((step + 1 + search) / lattice) * lattice - step - 1
+                    covered_at_sync[r] = covered
                 maps[r] = net.pheromone.copy()
                 bases[r] = net.pheromone.copy()
                 traces[r] = []
@@ -143,7 +155,7 @@ def assert_matches_reference(setting: Setting, world, seed: int, fail_p: float):
 
 
 @pytest.mark.parametrize("law", ["local", "global", "random"])
-@pytest.mark.parametrize("t_back", [15, "dynamic", "swarm", math.inf])
+@pytest.mark.parametrize("t_back", [15, "dynamic", "swarm", "stale", math.inf])
 def test_kernel_matches_reference_semantics(law, t_back):
     setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=160,
                       t_back0=10, delta_t=10)
@@ -157,8 +169,8 @@ def test_kernel_matches_reference_semantics(law, t_back):
 @pytest.mark.parametrize("name", sorted(READINGS))
 @pytest.mark.parametrize(("law", "t_back"), [
     ("local", 15), ("global", "dynamic"), ("global-finite", 15), ("frontier", "dynamic"),
-    ("frontier", math.inf), ("frontier", "swarm"), ("steer", 15), ("steer", "dynamic"),
-    ("steer", math.inf), ("random", math.inf),
+    ("frontier", math.inf), ("frontier", "swarm"), ("frontier", "stale"), ("steer", 15),
+    ("steer", "dynamic"), ("steer", math.inf), ("random", math.inf),
 ])
 def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, law, t_back):
     setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=120,
@@ -171,6 +183,7 @@ def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, la
 
 @pytest.mark.parametrize(("law", "t_back", "fail_p"), [
     ("global", 15, 0.0), ("global", "dynamic", 0.3), ("global", "swarm", 0.0),
+    ("global", "stale", 0.3),
     ("global-finite", "dynamic", 0.0), ("frontier", 15, 0.3), ("steer", 15, 0.3),
 ])
 def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, fail_p):
