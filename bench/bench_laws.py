@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pheromone.tback import ADAPTIVE  # noqa: E402
+from pheromone.tback import ADAPTIVE, STALE_SHARE  # noqa: E402
 from sim.batch import Setting  # noqa: E402
 from sim.sweep import run_sweep  # noqa: E402
 
@@ -46,7 +46,9 @@ def study_settings(doc: dict) -> list[Setting]:
     return out
 
 
-def _label(tb) -> str:
+def _label(tb, stale_share: float = STALE_SHARE) -> str:
+    if tb == "stale" and stale_share != STALE_SHARE:  # a p* other than the tuned one
+        return f"stale p*={stale_share:g}"
     return tb if isinstance(tb, str) else ("inf" if math.isinf(tb) else f"{tb:g}")
 
 
@@ -67,7 +69,7 @@ def main() -> int:
     cov: dict[tuple, list[float]] = defaultdict(list)
     mse: dict[tuple, list[float]] = defaultdict(list)
     for r in results:
-        k = (r.setting.law, r.setting.robots, _label(r.setting.t_back))
+        k = (r.setting.law, r.setting.robots, _label(r.setting.t_back, r.setting.stale_share))
         cov[k].append(r.coverage)
         mse[k].append(r.mse)
     print(f"{len(results)} runs of {len(settings)} settings in {wall:.0f} s ({args.study})")
@@ -95,8 +97,9 @@ def main() -> int:
             print("\n".join(rows))
     print("\nadaptive t_back against the best fixed t_back of the same law:")
     for law in sorted({k[0] for k in cov}):
-        fixed = [tb for tb in t_backs if tb not in ADAPTIVE]
-        for scheme in ADAPTIVE:
+        schemes = [tb for tb in t_backs if tb.split()[0] in ADAPTIVE]
+        fixed = [tb for tb in t_backs if tb not in schemes]
+        for scheme in schemes:
             cells = []
             ok = 0
             for nr in robots:
@@ -112,7 +115,7 @@ def main() -> int:
                 cells.append(f"N={nr}: {np.mean(s):.3f} vs {means[best]:.3f} (t_back {best}, "
                              f"{d:+.3f} = {d / se if se else math.inf:+.1f} SE)")
             if cells:
-                print(f"  {law:13} {scheme:7} at least the best fixed for {ok}/{len(cells)}:\n    "
+                print(f"  {law:13} {scheme:11} at least the best fixed for {ok}/{len(cells)}:\n    "
                       + "\n    ".join(cells))
     return 0
 

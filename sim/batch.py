@@ -60,7 +60,8 @@ class Setting:
     reading: str = "normative"
     """A named reading of :mod:`pheromone.readings` (``normative``, ``matlab``, ...)."""
     stale_share: float = STALE_SHARE
-    """p* of ``t_back = "stale"`` (``pheromone.tback.stale_t_back``)."""
+    """p* of ``t_back = "stale"`` (``pheromone.tback.stale_t_back``); 0 leaves the map out:
+    the robots meet on the lattice after the least search, Delta_t."""
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -74,8 +75,8 @@ class Setting:
             raise InvalidGrid("t_back", self.t_back,
                               "must be a positive number of steps, inf, 'dynamic', 'swarm' "
                               "or 'stale'")
-        if not (isinstance(self.stale_share, int | float) and 0 < self.stale_share <= 1):
-            raise InvalidGrid("stale_share", self.stale_share, "must be a share in (0, 1]")
+        if not (isinstance(self.stale_share, int | float) and 0 <= self.stale_share <= 1):
+            raise InvalidGrid("stale_share", self.stale_share, "must be a share in [0, 1]")
         for name in ("t_back0", "delta_t"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
