@@ -3,6 +3,7 @@ its determinism, and the paper's orderings at a reduced size."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 
@@ -23,7 +24,7 @@ from pheromone.laws import (
 from pheromone.maps import Delta, NetworkMap, delta_since_sync
 from pheromone.readings import READINGS, reading
 from pheromone.tback import RENDEZVOUS, evolve_one, p_back
-from sim import batch
+from sim import batch, kernel
 from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
 from sim.sweep import paper_settings, run_sweep
 
@@ -181,6 +182,11 @@ def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, la
     assert_matches_reference(setting, world, seed, fail_p)
 
 
+def _far_scan(args: tuple) -> bool:
+    """The ``far_scan`` argument among :func:`sim.kernel.run_world`'s, found by its name."""
+    return args[list(inspect.signature(kernel._run_world).parameters).index("far_scan")]
+
+
 @pytest.mark.parametrize(("law", "t_back", "fail_p"), [
     ("global", 15, 0.0), ("global", "dynamic", 0.3), ("global", "swarm", 0.0),
     ("global", "stale", 0.3),
@@ -192,7 +198,7 @@ def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, 
                       t_back0=10, delta_t=10)
     world = setting.world()
     seed = world_seed(7, setting.key(), 0)
-    assert kernel_args(setting, world, seed)[-2]  # far_scan
+    assert _far_scan(kernel_args(setting, world, seed))
     assert_matches_reference(setting, world, seed, fail_p)
 
 
@@ -203,7 +209,7 @@ def test_far_view_by_scan_gives_the_results_of_the_trees(monkeypatch, law):
                       steps=500, t_back0=20, delta_t=20)
     world = setting.world()
     seed = world_seed(3, setting.key(), 0)
-    assert not kernel_args(setting, world, seed)[-2]
+    assert not _far_scan(kernel_args(setting, world, seed))
     trees = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
     monkeypatch.setattr(batch, "FAR_SCAN_TREE_CELLS", 0)
     scan = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
