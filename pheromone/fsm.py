@@ -53,7 +53,8 @@ STATE, COUNT, TARGET, REPORTS = 0, 1, 2, 3
 the whole cycle, the same counter, compared with t_back minus the way back), the target
 node, acknowledged reports."""
 T_BACK, K_DIR, P_PREV = 0, 1, 2
-"""Columns of ``floats``: t_back, eq. 33's k, the last p_back."""
+"""Columns of ``floats``: t_back, eq. 33's k, the last p_back (swarm t_back: the last gain;
+stale t_back: the cells the map held at the last sync, ``pheromone.tback.stale_t_back``)."""
 
 
 @kernel

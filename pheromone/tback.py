@@ -120,9 +120,9 @@ def evolve_swarm_window(t_backs, gains, t_back: float, k: float, gain_prev: floa
 @kernel
 def stale_t_back(covered, covered_prev, steps, cells, share, delta_t, t_used, now):
     """The ``stale`` t_back, set at a report at mission step ``now`` after a search of
-    ``t_used`` steps: search until about ``share`` (p*) of the cells the robot's map shows
-    free could have been covered by others, counting the way back, and leave for a node at a
-    mission step that is a multiple of ``RENDEZVOUS * Delta_t``.
+    ``t_used`` steps: search while the steps lost to a map going stale cost less than the way
+    to a node and back (weighed by ``share``, p*), then leave for a node at the first mission
+    step that is a multiple of ``RENDEZVOUS * Delta_t``.
 
     At a report the robot's map is the network's: ``covered`` of the AOI's ``cells`` hold
     pheromone, so ``F = cells - covered`` are free; ``covered_prev`` did at its previous sync,

@@ -5,7 +5,8 @@ One step is one waypoint reached. The FSM is the batch simulator's, the same com
 functions (:mod:`pheromone.fsm`: ``plan_step`` for Table 1's transitions, ``P_local``, the
 far view and the law's choice; ``count_overlap`` and ``reported`` for the exchange's end and
 eq. 31-33; ``pheromone.tback.evolve_swarm`` for swarm t_back, on the window of the swarm's
-history its node returned): this class only keeps the robot's dense map, its Fenwick trees,
+history its node returned; ``pheromone.tback.stale_t_back`` for stale t_back, on its map
+after the download): this class only keeps the robot's dense map, its Fenwick trees,
 its trace since the last sync, and turns int states into the names its records carry.
 """
 
@@ -83,9 +84,9 @@ class Brain:
         self.delta_t = params.delta_t
         self.stale_share = params.stale_share
         self._aoi_cells = grid.interior_cells if self.stale else 0
-        self.steps = 0
-        """Steps planned so far: the mission step counter (the kernel's ``t`` after this
-        step) on which stale t_back's robots meet."""
+        self.planned_steps = 0
+        """Steps planned so far, the robot's mission step counter (the kernel's step index
+        plus one): stale t_back's robots meet on its lattice."""
         self.deposit_k = deposit_k
         self.rng = rng
         self.map = grid.initial_map()
@@ -124,7 +125,7 @@ class Brain:
         """Table 1's transitions at the start of a step, then the step's target cell."""
         i, j = cell
         u = float(self.rng.random())  # one variate per step whatever the state, as the simulator
-        self.steps += 1
+        self.planned_steps += 1
         self._left = (i, j)
         state, ni, nj, k, far = fsm.plan_step(
             self._ints, self._floats, 0, i, j, u, self.law.code, self.law.view,
@@ -195,7 +196,7 @@ class Brain:
             covered = int(np.count_nonzero(np.isfinite(self.map) & (self.map > 0)))
             f[fsm.T_BACK] = stale_t_back(covered, f[fsm.P_PREV], steps, self._aoi_cells,
                                          self.stale_share, self.delta_t, t_used,
-                                         self.steps - 1)
+                                         self.planned_steps - 1)
             f[fsm.P_PREV] = covered
             p_now = 1.0 - covered / self._aoi_cells
         elif not self.dynamic:
