@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 from collections import defaultdict
 
-from pheromone.tback import RENDEZVOUS
+import pytest
+
+from pheromone.tback import ADAPTIVE, RENDEZVOUS
 from protocol.config import load_mission
 from sim.mission import MissionRunner, _arguments, scenario_from_args
 from sim.mission_scenario import Scenario
@@ -54,9 +56,10 @@ def test_robots_search_as_long_as_their_map_says_and_leave_together(tmp_path):
     assert len(t_backs) > 1, t_backs  # the maps set them: not one constant
 
 
-def test_the_mission_flag_and_config_take_stale():
+@pytest.mark.parametrize("kind", ADAPTIVE)
+def test_the_mission_flag_and_config_take_every_adaptive_t_back(kind):
     parser = argparse.ArgumentParser()
     _arguments(parser)
-    scenario = scenario_from_args(parser.parse_args(["--t-back", "stale"]))
-    assert scenario.t_back == "stale"
-    assert load_mission(scenario.mission_document()).t_back == "stale"
+    scenario = scenario_from_args(parser.parse_args(["--t-back", kind]))
+    assert scenario.t_back == kind
+    assert load_mission(scenario.mission_document()).t_back == kind

@@ -6,13 +6,11 @@ nodes' SQLite stores."""
 
 from __future__ import annotations
 
-import argparse
 import sqlite3
 from collections import defaultdict
 
 from pheromone.tback import evolve_swarm_window
-from protocol.config import load_mission
-from sim.mission import MissionRunner, _arguments, scenario_from_args
+from sim.mission import MissionRunner
 from sim.mission_scenario import Scenario
 from sim.mission_summary import robot_records
 
@@ -100,10 +98,3 @@ def test_robots_t_back_follows_the_swarm_history_their_nodes_returned(tmp_path):
                 checked += 1
     assert checked >= 3 * SCENARIO.robots, checked
 
-
-def test_the_mission_flag_and_config_take_swarm():
-    parser = argparse.ArgumentParser()
-    _arguments(parser)
-    scenario = scenario_from_args(parser.parse_args(["--t-back", "swarm"]))
-    assert scenario.t_back == "swarm"
-    assert load_mission(scenario.mission_document()).t_back == "swarm"
