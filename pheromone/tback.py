@@ -8,14 +8,24 @@ import numpy as np
 
 from pheromone._jit import kernel
 
+STALE_SHARE = 0.35
+"""p* of :func:`stale_t_back`: weighs the free cells a robot's map shows that others may have
+covered against the way to a node (tuned on seed 1, one value for every swarm size)."""
+
+RENDEZVOUS = 5
+""":func:`stale_t_back`'s robots leave for a node at mission steps that are multiples of this
+many Delta_t (tuned on seed 1 with p*: 1, 2, 3 and 5 tried)."""
+
 
 @dataclass(frozen=True)
 class TBackParams:
     """Initial values of the scheme (DESIGN.md: t_back(0) = 50, Delta_t = 50, k(0) = 1,
-    p_back(0) = 0); t_back never goes below Delta_t (the paper is silent on a floor)."""
+    p_back(0) = 0); t_back never goes below Delta_t (the paper is silent on a floor).
+    ``stale_share``: p* of the ``stale`` scheme (:func:`stale_t_back`)."""
 
     t_back0: float = 50.0
     delta_t: float = 50.0
+    stale_share: float = STALE_SHARE
 
 
 @kernel
@@ -51,8 +61,9 @@ def evolve(t_back, k, p_prev, p_now, delta_t: float):
     return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
 
 
-#: Adaptive t_back kinds of the simulator: the paper's per-robot scheme and the swarm's.
-ADAPTIVE = ("dynamic", "swarm")
+#: Adaptive t_back kinds of the simulator: the paper's per-robot scheme, the swarm's, and
+#: the search time until the robot's map is stale (:func:`stale_t_back`).
+ADAPTIVE = ("dynamic", "swarm", "stale")
 
 
 @kernel
@@ -104,3 +115,30 @@ def evolve_swarm_window(t_backs, gains, t_back: float, k: float, gain_prev: floa
     t, kk = evolve_swarm(ts, gs, ts.size, ts.size, float(t_back), float(k), float(gain_prev),
                          float(gain_now), float(delta_t))
     return float(t), float(kk)
+
+
+@kernel
+def stale_t_back(covered, covered_prev, steps, cells, share, delta_t, t_used, now):
+    """The ``stale`` t_back, set at a report at mission step ``now`` after a search of
+    ``t_used`` steps: search while the steps lost to a map going stale cost less than the way
+    to a node and back (weighed by ``share``, p*), then leave for a node at the first mission
+    step that is a multiple of ``RENDEZVOUS * Delta_t``.
+
+    At a report the robot's map is the network's: ``covered`` of the AOI's ``cells`` hold
+    pheromone, so ``F = cells - covered`` are free; ``covered_prev`` did at its previous sync,
+    ``steps`` ago, so the swarm covers ``R = (covered - covered_prev) / steps`` new cells a
+    step (its own included; a cycle with none counts one). After ``s`` steps of search about
+    ``R s / F`` of the free cells of its map are no longer free, so a search wastes about
+    ``R s^2 / (2 F)`` steps on stale cells against the way to the node and back, about
+    ``steps - t_used`` (the last cycle's trip): the two balance at
+    ``s = sqrt(2 p* trip F / R)`` (floor Delta_t), long while the map is empty or the swarm
+    small, short as the swarm closes in. Departures on a common lattice of mission steps
+    keep the swarm's syncs together (every map then holds the others' latest searches,
+    where free-running cycles drift apart). Returns the search steps from the next one."""
+    if steps <= 0:
+        return delta_t
+    rate = max(covered - covered_prev, 1) / steps
+    trip = max(steps - t_used, 1.0)
+    search = max(delta_t, np.sqrt(2.0 * share * trip * (cells - covered) / rate))
+    lattice = RENDEZVOUS * delta_t
+    return np.ceil((now + 1 + search) / lattice) * lattice - now - 1

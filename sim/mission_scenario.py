@@ -29,7 +29,7 @@ class Scenario(BaseModel):
     law: str = "global"
     """A behaviour law of ``pheromone.laws.LAWS``; the mission's roster is the robot ids in
     order (``sector`` divides the AOI by it, from the common start)."""
-    t_back: float | Literal["dynamic", "swarm"] = "dynamic"
+    t_back: float | Literal["dynamic", "swarm", "stale"] = "dynamic"
     t_back0: float = Field(default=50.0, gt=0)
     delta_t: float = Field(default=50.0, gt=0)
     gate_radius_m: float = Field(default=5.0, gt=0)
