@@ -15,7 +15,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from shapely.errors import GEOSException
 from shapely.geometry import Polygon, shape
 from shapely.geometry.base import BaseGeometry
@@ -29,6 +37,16 @@ from protocol.geo import LocalFrame
 from protocol.limits import Limits
 
 Identifier = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+
+def _known_law(v: str) -> str:
+    if v not in LAWS:
+        raise ValueError(f"must be one of {', '.join(LAWS)}")
+    return v
+
+
+LawName = Annotated[str, AfterValidator(_known_law)]
+"""A behaviour law of ``pheromone.laws.LAWS``, by name."""
 
 
 class ConfigError(ValueError):
@@ -71,7 +89,7 @@ class MissionConfig(Frozen):
     """How far from a node a robot's link to it reaches: a surfaced robot at a buoy's WiFi
     (default); an AUV's optical or acoustic modem link is the gate itself (``gate_radius_m``)."""
     deposit_k: float = Field(default=1.0, gt=0)
-    law: str = "global"
+    law: LawName = "global"
     """A behaviour law of ``pheromone.laws.LAWS`` (local, global, random, global-finite,
     frontier, steer, sector)."""
     robots: list[Identifier] = []
@@ -98,13 +116,6 @@ class MissionConfig(Frozen):
         if isinstance(v, float) and not (v > 0):
             raise ValueError("must be a positive number of steps, inf, 'dynamic', 'swarm' or "
                              "'stale'")
-        return v
-
-    @field_validator("law")
-    @classmethod
-    def _known_law(cls, v: str) -> str:
-        if v not in LAWS:
-            raise ValueError(f"must be one of {', '.join(LAWS)}")
         return v
 
     @field_validator("reading")

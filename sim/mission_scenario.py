@@ -8,10 +8,10 @@ import math
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from pheromone.grid import lattice_nodes, rectangle_grid
-from pheromone.laws import LAWS
+from protocol.config import LawName
 
 
 class Scenario(BaseModel):
@@ -26,7 +26,7 @@ class Scenario(BaseModel):
     nodes: int = Field(default=4, ge=1)
     robots: int = Field(default=6, ge=1)
     steps: int = Field(default=300, ge=1)
-    law: str = "global"
+    law: LawName = "global"
     """A behaviour law of ``pheromone.laws.LAWS``; the mission's roster is the robot ids in
     order (``sector`` divides the AOI by it, from the common start)."""
     t_back: float | Literal["dynamic", "swarm", "stale"] = "dynamic"
@@ -57,13 +57,6 @@ class Scenario(BaseModel):
     link_range_m: float = Field(default=30.0, gt=0)
     """How far a robot's link to a node reaches (``--network netns``): a surfaced robot at a
     buoy's WiFi; an AUV's optical link is the gate itself (``gate_radius_m``)."""
-
-    @field_validator("law")
-    @classmethod
-    def _known_law(cls, v: str) -> str:
-        if v not in LAWS:
-            raise ValueError(f"must be one of {', '.join(LAWS)}")
-        return v
 
     @model_validator(mode="after")
     def _mavlink_runs_in_real_time(self) -> Scenario:
