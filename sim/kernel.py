@@ -381,7 +381,7 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
     else:
         totals[r] += start - since
     if (trace_len[r] + log_len - since if printed else start - since) * 8 > n_ids:
-        maps[r, :n_ids] = net_ids[:n_ids]
+        _copy_into(maps[r], net_ids, n_ids)
     elif printed:
         for x in range(trace_len[r]):
             maps[r, trace[r, x]] -= 1
@@ -393,9 +393,9 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
     if needs_global and not far_scan:  # its trees lack the uploads since its sync and its
         # deposits past in_tree[r]
         if printed or start - since + trace_len[r] - in_tree[r] > copy_after:
-            tree[r, :, :] = net_tree
-            rows[r, :] = net_rows
-            cols[r, :] = net_cols
+            _copy_rows_into(tree[r], net_tree)
+            _copy_into(rows[r], net_rows, net_rows.size)
+            _copy_into(cols[r], net_cols, net_cols.size)
         else:
             for x in range(since, start):
                 c = id_cell[log[x]]
@@ -406,6 +406,23 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
     synced[r] = log_len
     trace_len[r] = 0
     return log_len
+
+
+@kernel
+def _copy_into(dst, src, count):
+    """``dst[:count] = src[:count]`` as a plain loop: numba compiles the slice assignment
+    element by element with broadcast index checks, this one streams (measured: the copies at
+    reports were 17 % of an f_local world's time and 31 % of an f_global one's)."""
+    for x in range(count):
+        dst[x] = src[x]
+
+
+@kernel
+def _copy_rows_into(dst, src):
+    """``dst[:, :] = src`` for two 2-D arrays of one shape, as :func:`_copy_into`."""
+    for a in range(src.shape[0]):
+        for b in range(src.shape[1]):
+            dst[a, b] = src[a, b]
 
 
 @kernel
