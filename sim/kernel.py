@@ -48,11 +48,13 @@ from pheromone.tback import evolve_swarm, swarm_gain
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
 
-SCAN_DEPOSITS = 256
+SCAN_DEPOSITS = 0
 """How many of a robot's deposits since its sync a far view counts by a scan before they go
-into the robot's Fenwick trees: a scanned deposit costs a few instructions per far view, a
-tree update about log m * log n scattered ones at the deposit (and far views are rare while
-neighbours are still at 0)."""
+into the robot's Fenwick trees (a scanned deposit costs a few instructions at every far view,
+a tree update about log m * log n scattered ones once). Measured at 50 robots on 200 x 200
+(f_global, ms per world, one run, medians of 7): 0: 48.6 (t_back 250), 59.0 (dynamic); 16:
+55.6, 73.5; 256: 62.0, 70.7. So the trees take every deposit at the next far view; the
+scan stays for grids whose trees are replaced by it (``far_scan``)."""
 
 
 def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
