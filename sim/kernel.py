@@ -367,14 +367,22 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
         for x in range(trace_len[r]):
             log[log_len] = trace[r, x]
             log_len += 1
+    # The upload into the network map, its running sums and trees, written out: a call per
+    # cell with arrays costs numba four atomic reference counts (a tenth of an f_local world).
     for x in range(start, log_len):
         cid = log[x]
-        net_ids[cid] += log_val[x] if printed else 1
-        _upload(network, net_sums, id_cell[cid], log_val[x] if printed else 1, needs_global,
-                net_tree, net_rows, net_cols, n)
+        v = log_val[x] if printed else 1
+        net_ids[cid] += v
+        c = id_cell[cid]
+        old = network[c]
+        network[c] = old + v
+        net_sums[0] += v
+        net_sums[1] += 2.0 * old * v + v * v
+        if needs_global:
+            fen_add(net_tree, net_rows, net_cols, c // n, c % n, v)
         cid_last[cid] = x
         if far_scan:
-            log_row[x], log_col[x] = id_cell[cid] // n, id_cell[cid] % n
+            log_row[x], log_col[x] = c // n, c % n
     # P_r = P_net: as printed, its own deposits out and everything since its sync in; else
     # the others' uploads since its sync in. A copy of the ids streams where the download
     # scatters: past an eighth of the ids in updates, the copy is cheaper.
@@ -425,17 +433,6 @@ def _copy_rows_into(dst, src):
     for a in range(src.shape[0]):
         for b in range(src.shape[1]):
             dst[a, b] = src[a, b]
-
-
-@kernel
-def _upload(network, net_sums, c, v, needs_global, net_tree, net_rows, net_cols, n):
-    """``v`` uploaded at flat cell ``c``: the network map, its running sums and trees."""
-    old = network[c]
-    network[c] = old + v
-    net_sums[0] += v
-    net_sums[1] += 2.0 * old * v + v * v
-    if needs_global:
-        fen_add(net_tree, net_rows, net_cols, c // n, c % n, v)
 
 
 if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slow)
