@@ -39,6 +39,7 @@ from pheromone.laws import (
     choose,
     finite_means_from_sums,
     frontier_view,
+    global_sums,
     means_from_sums,
     steer_view,
     sums_from_prefixes,
@@ -47,14 +48,6 @@ from pheromone.motion import step_toward
 from pheromone.tback import evolve_swarm, swarm_gain
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
-
-SCAN_DEPOSITS = 0
-"""How many of a robot's deposits since its sync a far view counts by a scan before they go
-into the robot's Fenwick trees (a scanned deposit costs a few instructions at every far view,
-a tree update about log m * log n scattered ones once). Measured at 50 robots on 200 x 200
-(f_global, ms per world, one run, medians of 7): 0: 48.6 (t_back 250), 59.0 (dynamic); 16:
-55.6, 73.5; 256: 62.0, 70.7. So the trees take every deposit at the next far view; the
-scan stays for grids whose trees are replaced by it (``far_scan``)."""
 
 
 def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
@@ -125,8 +118,12 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     stamp = 0
     # For a far view the cells of the robots' deposits since their sync (with far_scan, also
     # those of the uploads): a robot's trees hold its map at its sync plus the first
-    # ``in_tree[r]`` of those deposits, and a far view counts the rest by a scan
-    # (:func:`_scan_sums`), so a deposit costs two stores instead of a tree update.
+    # ``in_tree[r]`` of those deposits, and a far view first adds the rest, so a deposit
+    # costs two stores and reaches the trees only if a far view comes before the exchange's
+    # copy. With far_scan a far view counts them by a scan instead (:func:`_scan_sums`).
+    # (Counting a robot's own last deposits by a scan too, up to 256 of them before they went
+    # into its trees, was slower where measured: f_global at 50 robots, 200 x 200,
+    # t_back 250, 62.0 ms a world against 48.6 without.)
     log_cap = trace_cap if far_scan else 1
     log_row = np.empty(n_robots * log_cap, dtype=np.int32)
     log_col = np.empty(n_robots * log_cap, dtype=np.int32)
@@ -195,14 +192,10 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                                    log_len, trace_row[r], trace_col[r], 0, trace_len[r],
                                    totals[r], i, j, p_global)
                     elif not found:
-                        if trace_len[r] - in_tree[r] > SCAN_DEPOSITS:
-                            for x in range(in_tree[r], trace_len[r]):
-                                fen_add(tree[r], rows[r], cols[r], trace_row[r, x],
-                                        trace_col[r, x], 1)
-                            in_tree[r] = trace_len[r]
-                        _scan_sums(tree[r], rows[r], cols[r], log_row, log_col, 0, 0,
-                                   trace_row[r], trace_col[r], in_tree[r], trace_len[r],
-                                   totals[r], i, j, p_global)
+                        _deposits_into_trees(tree[r], rows[r], cols[r], trace_row[r],
+                                             trace_col[r], in_tree[r], trace_len[r])
+                        in_tree[r] = trace_len[r]
+                        global_sums(tree[r], rows[r], cols[r], totals[r], i, j, p_global)
                     if not found and view == VIEW_MEANS:
                         means_from_sums(m, n, i, j, p_local, p_global)
                     elif not found:  # VIEW_MEANS_FINITE, and the frontier's fallback
@@ -306,10 +299,9 @@ def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_
     """Algorithm 3, step 2's numerators (:func:`pheromone.laws.sums_from_prefixes`) into
     ``out`` from Fenwick trees corrected by two scans: each prefix sum at (i, j) is the
     trees', less the uploads ``log_row/col[since:log_len]``, plus the robot's own deposits
-    ``own_row/col[own_lo:own_len]``. A robot that keeps no trees (``far_scan``) reads the
-    network's, less the others' uploads since its sync, plus its deposits since; one that
-    does reads its own, which hold its deposits up to ``own_lo``. Exact integer counts, as
-    up-to-date trees would hold them: the same means, bit for bit."""
+    ``own_row/col[own_lo:own_len]``: a robot that keeps no trees (``far_scan``) reads the
+    network's, less the others' uploads since its sync, plus its deposits since. Exact
+    integer counts, as up-to-date trees would hold them: the same means, bit for bit."""
     q11, q10, q01, q00 = fen_quad(tree, i, j)
     r1, r0 = fen_band_pair(rows, i)
     c1, c0 = fen_band_pair(cols, j)
@@ -407,15 +399,25 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
             _copy_into(rows[r], net_rows, net_rows.size)
             _copy_into(cols[r], net_cols, net_cols.size)
         else:
+            own_tree, own_rows, own_cols = tree[r], rows[r], cols[r]  # one view each
             for x in range(since, start):
                 c = id_cell[log[x]]
-                fen_add(tree[r], rows[r], cols[r], c // n, c % n, 1)
-            for x in range(in_tree[r], trace_len[r]):
-                fen_add(tree[r], rows[r], cols[r], trace_row[r, x], trace_col[r, x], 1)
+                fen_add(own_tree, own_rows, own_cols, c // n, c % n, 1)
+            _deposits_into_trees(own_tree, own_rows, own_cols, trace_row[r], trace_col[r],
+                                 in_tree[r], trace_len[r])
         in_tree[r] = 0
     synced[r] = log_len
     trace_len[r] = 0
     return log_len
+
+
+@kernel
+def _deposits_into_trees(tree, rows, cols, row, col, lo, hi):
+    """One robot's deposits at cells ``(row[x], col[x])``, ``lo <= x < hi``, into its trees:
+    in one call (a view or a call with arrays per deposit costs numba atomic reference
+    counts)."""
+    for x in range(lo, hi):
+        fen_add(tree, rows, cols, row[x], col[x], 1)
 
 
 @kernel
