@@ -17,6 +17,7 @@ from typing import TypeVar
 F = TypeVar("F", bound=Callable)
 
 _KERNELS: list[Callable] = []
+_NO_ALLOC: set[Callable] = set()
 _compiling = False
 
 
@@ -26,6 +27,17 @@ def kernel(fn: F) -> F:
     if _compiling:
         _make_jitable(fn)
     return fn
+
+
+def kernel_no_alloc(fn: F) -> F:
+    """:func:`kernel` for a kernel that creates no array (nor calls one that does): numba
+    compiles it without reference counting, so a call with arrays costs no atomic counts.
+    Every call of a counted kernel with arrays costs four to six (``lock``-prefixed
+    increments and decrements): perf put them at a third of an f_local step in the batch
+    simulator, most of them in the law's decision. An allocation in such a kernel fails to
+    compile."""
+    _NO_ALLOC.add(fn)
+    return kernel(fn)
 
 
 def kernels() -> tuple[Callable, ...]:
@@ -48,4 +60,7 @@ def compile_kernels() -> None:
 def _make_jitable(fn: Callable) -> None:
     from numba.extending import register_jitable
 
-    register_jitable(fn)
+    if fn in _NO_ALLOC:
+        register_jitable(_nrt=False)(fn)
+    else:
+        register_jitable(fn)

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pheromone._jit import kernel
+from pheromone._jit import kernel, kernel_no_alloc
 
 
-@kernel
+@kernel_no_alloc
 def fen_add(tree, rows, cols, i, j, v):
     """Add ``v`` at 0-based cell (i, j) of one map's trees."""
     a = i + 1
@@ -34,7 +34,7 @@ def fen_add(tree, rows, cols, i, j, v):
         b += b & -b
 
 
-@kernel
+@kernel_no_alloc
 def fen_prefix(tree, i, j):
     """Sum over rows 0..i and columns 0..j (0 where i or j is -1)."""
     s = 0
@@ -48,7 +48,7 @@ def fen_prefix(tree, i, j):
     return s
 
 
-@kernel
+@kernel_no_alloc
 def fen_quad(tree, i, j):
     """The four prefix sums ``(q(i, j), q(i, j-1), q(i-1, j), q(i-1, j-1))`` (0-based, as
     :func:`fen_prefix`) in one walk: the index chains from i+1 and i (and from j+1 and j)
@@ -82,7 +82,7 @@ def fen_quad(tree, i, j):
     return s11, s10, s01, s00
 
 
-@kernel
+@kernel_no_alloc
 def _row_pair(tree, a, j):
     """Row ``a`` of the tree summed over the column chains of j+1 and of j, each node once."""
     b1, b0 = j + 1, j
@@ -106,7 +106,7 @@ def _row_pair(tree, a, j):
     return c1, c0
 
 
-@kernel
+@kernel_no_alloc
 def fen_band_pair(band, i):
     """``(fen_band(band, i), fen_band(band, i - 1))`` in one walk, each node read once."""
     a1, a0 = i + 1, i
@@ -130,7 +130,7 @@ def fen_band_pair(band, i):
     return s1, s0
 
 
-@kernel
+@kernel_no_alloc
 def fen_band(band, i):
     """Sum of a 1-D tree over positions 0..i: whole rows (``rows``) or columns (``cols``)."""
     s = 0

@@ -15,13 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pheromone._jit import kernel
+from pheromone._jit import kernel, kernel_no_alloc
 from pheromone.fenwick import Fenwick2D, fen_band_pair, fen_quad
 from pheromone.grid import CENTRE
 from pheromone.motion import nearest_node
 
 
-@kernel
+@kernel_no_alloc
 def pick_uniform(candidates, u):
     """The index of a True entry of ``candidates`` (9 bools) chosen uniformly by ``u``;
     the centre if there is none."""
@@ -40,7 +40,7 @@ def pick_uniform(candidates, u):
     return CENTRE
 
 
-@kernel
+@kernel_no_alloc
 def pick_equal(values, target, u):
     """:func:`pick_uniform` over the entries of ``values`` (9) equal to ``target``, without
     building the mask (a decision allocates nothing)."""
@@ -59,7 +59,7 @@ def pick_equal(values, target, u):
     return CENTRE
 
 
-@kernel
+@kernel_no_alloc
 def least_of(values):
     """The least of 9 values."""
     least = values[0]
@@ -69,7 +69,7 @@ def least_of(values):
     return least
 
 
-@kernel
+@kernel_no_alloc
 def pick_least_finite(values, u):
     """A random one of the least of ``values`` (9); the centre if every one is +inf."""
     least = least_of(values)
@@ -78,13 +78,13 @@ def pick_least_finite(values, u):
     return pick_equal(values, least, u)
 
 
-@kernel
+@kernel_no_alloc
 def f_local(p_local, p_global, u):
     """Eq. 23-24: the neighbour (centre included) with the least pheromone; ties at random."""
     return pick_equal(p_local, least_of(p_local), u)
 
 
-@kernel
+@kernel_no_alloc
 def f_global(p_local, p_global, u):
     """Algorithm 4: a random neighbour with no pheromone if there is one (steps 4-10), else a
     random direction of least mean pheromone in ``P_global`` (steps 12-18); the centre if
@@ -95,7 +95,7 @@ def f_global(p_local, p_global, u):
     return pick_least_finite(p_global, u)
 
 
-@kernel
+@kernel_no_alloc
 def f_random(p_local, p_global, u):
     """The random baseline: uniform among the finite neighbours, never staying put."""
     count = 0
@@ -113,15 +113,15 @@ def f_random(p_local, p_global, u):
     return CENTRE
 
 
-@kernel
+@kernel_no_alloc
 def f_local_matlab(p_local, p_global, u):
     """Eq. 23-24 as a Matlab implementation most likely ran it (reading ``matlab``): a random
     neighbour with no pheromone if there is one (as Algorithm 4), else the *first* least cell
     in Matlab's column-major order of the 3x3 block, ``min()``'s index, with no random
     tie-break among visited cells."""
-    zero = p_local == 0.0
-    if zero.any():
-        return pick_uniform(zero, u)
+    for k in range(9):
+        if p_local[k] == 0.0:
+            return pick_equal(p_local, 0.0, u)
     best, least = CENTRE, np.inf
     for col in range(3):  # Matlab's P_local(:): the row offset varies fastest
         for row in range(3):
@@ -136,7 +136,7 @@ LOCAL, GLOBAL, RANDOM, LOCAL_MATLAB, GLOBAL_FINITE, FRONTIER = 0, 1, 2, 3, 4, 5
 ``FRONTIER`` decide as f_global (Algorithm 4) on another far view (:mod:`pheromone.views`)."""
 
 
-@kernel
+@kernel_no_alloc
 def choose(law, p_local, p_global, u):
     """Dispatch on the law's code (compiled kernels cannot take a function table)."""
     if law == LOCAL:
@@ -208,7 +208,7 @@ LAWS: dict[str, Law] = {
 }
 
 
-@kernel
+@kernel_no_alloc
 def global_sums(tree, rows, cols, total, i, j, out):
     """Algorithm 3, step 2's numerators into ``out``: P' summed over the eight overlapping
     regions that include row i / column j (the centre gets 0), from one map's Fenwick trees."""
@@ -218,7 +218,7 @@ def global_sums(tree, rows, cols, total, i, j, out):
     sums_from_prefixes(q_ij, q_ijm, q_imj, q_imjm, r_i, r_im, c_j, c_jm, total, out)
 
 
-@kernel
+@kernel_no_alloc
 def sums_from_prefixes(q_ij, q_ijm, q_imj, q_imjm, r_i, r_im, c_j, c_jm, total, out):
     """Algorithm 3, step 2's numerators into ``out`` from the map's prefix sums at the robot's
     cell (i, j): ``q_ij`` over rows 0..i and columns 0..j, ``q_ijm`` to column j-1, ``q_imj``
@@ -248,7 +248,7 @@ def global_means(tree, rows, cols, total, i, j, p_local, out):
     means_from_sums(tree.shape[0] - 1, tree.shape[1] - 1, i, j, p_local, out)
 
 
-@kernel
+@kernel_no_alloc
 def means_from_sums(m, n, i, j, p_local, out):
     """Algorithm 3, step 2's division and steps 3-4 on the numerators in ``out``
     (:func:`global_sums`) for an ``m x n`` map, as :func:`global_means` states them."""
@@ -269,7 +269,7 @@ def means_from_sums(m, n, i, j, p_local, out):
             out[k] = np.inf
 
 
-@kernel
+@kernel_no_alloc
 def region_count(acc, a0, a1, b0, b1):
     """Cells of rows a0..a1, columns b0..b1 counted by ``acc``, an ``(m+1, n+1)`` inclusive
     prefix count with a leading zero row and column (:func:`accessible_prefix`)."""
@@ -294,7 +294,7 @@ def global_means_finite(tree, rows, cols, total, acc, i, j, p_local, out):
     finite_means_from_sums(acc, i, j, p_local, out)
 
 
-@kernel
+@kernel_no_alloc
 def finite_means_from_sums(acc, i, j, p_local, out):
     """:func:`global_means_finite`'s division and steps 3-4 on the numerators in ``out``."""
     m = acc.shape[0] - 1
@@ -433,7 +433,7 @@ STEER_LATE = 1000.0
 left: taken only when no free neighbour is in time, nearest the node first."""
 
 
-@kernel
+@kernel_no_alloc
 def f_steer(p_local, p_global, u):
     """The neighbour with the least score in ``p_global`` (:func:`steer_view`), ties at
     random; the centre if every score is +inf."""

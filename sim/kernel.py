@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from pheromone._jit import compile_kernels, kernel
+from pheromone._jit import compile_kernels, kernel, kernel_no_alloc
 from pheromone.fenwick import fen_add, fen_band_pair, fen_quad
 from pheromone.fsm import (
     COUNT,
@@ -280,7 +280,7 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     return ints[:, REPORTS].copy(), floats[:, T_BACK].copy(), counts, net_sums, covered[:n_covered]
 
 
-@kernel
+@kernel_no_alloc
 def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
     """How many distinct cells of ``trace[:trace_len]`` the network map has no pheromone in."""
     new = 0
@@ -293,7 +293,7 @@ def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
     return new
 
 
-@kernel
+@kernel_no_alloc
 def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_col, own_lo,
                own_len, total, i, j, out):
     """Algorithm 3, step 2's numerators (:func:`pheromone.laws.sums_from_prefixes`) into
@@ -314,7 +314,7 @@ def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_
                        out)
 
 
-@kernel
+@kernel_no_alloc
 def _count_prefixes(row, col, lo, hi, i, j):
     """How many of the cells ``(row[x], col[x])``, ``lo <= x < hi``, fall in each prefix
     region of :func:`pheromone.laws.sums_from_prefixes` at (i, j)."""
@@ -411,7 +411,7 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
     return log_len
 
 
-@kernel
+@kernel_no_alloc
 def _deposits_into_trees(tree, rows, cols, row, col, lo, hi):
     """One robot's deposits at cells ``(row[x], col[x])``, ``lo <= x < hi``, into its trees:
     in one call (a view or a call with arrays per deposit costs numba atomic reference
@@ -420,7 +420,7 @@ def _deposits_into_trees(tree, rows, cols, row, col, lo, hi):
         fen_add(tree, rows, cols, row[x], col[x], 1)
 
 
-@kernel
+@kernel_no_alloc
 def _copy_into(dst, src, count):
     """``dst[:count] = src[:count]`` as a plain loop: numba compiles the slice assignment
     element by element with broadcast index checks, this one streams (measured: the copies at
@@ -429,7 +429,7 @@ def _copy_into(dst, src, count):
         dst[x] = src[x]
 
 
-@kernel
+@kernel_no_alloc
 def _copy_rows_into(dst, src):
     """``dst[:, :] = src`` for two 2-D arrays of one shape, as :func:`_copy_into`."""
     for a in range(src.shape[0]):
@@ -451,9 +451,11 @@ else:
     compile_kernels()
 
     def _sources_stamp() -> str:
-        """A hash of this file and of every core kernel's module: numba's cache would only
-        look at this file, and serve stale machine code after an edit of a core kernel."""
-        files = sorted({inspect.getfile(fn) for fn in kernels()} | {__file__})
+        """A hash of this file, of every core kernel's module and of the module that says how
+        they compile: numba's cache would only look at this file, and serve stale machine
+        code after an edit of a core kernel."""
+        files = sorted({inspect.getfile(fn) for fn in kernels()}
+                       | {__file__, inspect.getfile(compile_kernels)})
         return hashlib.sha256(b"".join(open(f, "rb").read() for f in files)).hexdigest()
 
     class _WorldStamp:
