@@ -377,12 +377,15 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
             log_row[x], log_col[x] = c // n, c % n
     # P_r = P_net: as printed, its own deposits out and everything since its sync in; else
     # the others' uploads since its sync in. A copy of the ids streams where the download
-    # scatters: past an eighth of the ids in updates, the copy is cheaper.
+    # scatters: past a 32nd of the ids in updates, the copy is cheaper (an eighth before the
+    # copy was a plain loop; measured side by side, 32 against 8, three runs each: f_local
+    # 50 robots, 200 x 200, t_back 250, 25.4 against 26.5 ms a world; 20 robots, 2000 x 2000,
+    # dynamic, 7.6 against 9.0 ms).
     if printed:
         totals[r] = net_sums[0]
     else:
         totals[r] += start - since
-    if (trace_len[r] + log_len - since if printed else start - since) * 8 > n_ids:
+    if (trace_len[r] + log_len - since if printed else start - since) * 32 > n_ids:
         _copy_into(maps[r], net_ids, n_ids)
     elif printed:
         for x in range(trace_len[r]):
