@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from pheromone._jit import compile_kernels, kernel
+from pheromone._jit import compile_kernels, kernel, kernel_no_alloc
 from pheromone.fenwick import fen_add, fen_band_pair, fen_quad
 from pheromone.fsm import (
     COUNT,
@@ -40,6 +40,7 @@ from pheromone.laws import (
     choose,
     finite_means_from_sums,
     frontier_view,
+    global_sums,
     means_from_sums,
     sector_view,
     steer_view,
@@ -49,12 +50,6 @@ from pheromone.motion import step_toward
 from pheromone.tback import evolve_swarm, stale_t_back, swarm_gain
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
-
-SCAN_DEPOSITS = 256
-"""How many of a robot's deposits since its sync a far view counts by a scan before they go
-into the robot's Fenwick trees: a scanned deposit costs a few instructions per far view, a
-tree update about log m * log n scattered ones at the deposit (and far views are rare while
-neighbours are still at 0)."""
 
 
 def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
@@ -130,8 +125,12 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     stamp = 0
     # For a far view the cells of the robots' deposits since their sync (with far_scan, also
     # those of the uploads): a robot's trees hold its map at its sync plus the first
-    # ``in_tree[r]`` of those deposits, and a far view counts the rest by a scan
-    # (:func:`_scan_sums`), so a deposit costs two stores instead of a tree update.
+    # ``in_tree[r]`` of those deposits, and a far view first adds the rest, so a deposit
+    # costs two stores and reaches the trees only if a far view comes before the exchange's
+    # copy. With far_scan a far view counts them by a scan instead (:func:`_scan_sums`).
+    # (Counting a robot's own last deposits by a scan too, up to 256 of them before they went
+    # into its trees, was slower where measured: f_global at 50 robots, 200 x 200,
+    # t_back 250, 62.0 ms a world against 48.6 without.)
     log_cap = trace_cap if far_scan else 1
     log_row = np.empty(n_robots * log_cap, dtype=np.int32)
     log_col = np.empty(n_robots * log_cap, dtype=np.int32)
@@ -206,14 +205,10 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                                    log_len, trace_row[r], trace_col[r], 0, trace_len[r],
                                    totals[r], i, j, p_global)
                     elif not found:
-                        if trace_len[r] - in_tree[r] > SCAN_DEPOSITS:
-                            for x in range(in_tree[r], trace_len[r]):
-                                fen_add(tree[r], rows[r], cols[r], trace_row[r, x],
-                                        trace_col[r, x], 1)
-                            in_tree[r] = trace_len[r]
-                        _scan_sums(tree[r], rows[r], cols[r], log_row, log_col, 0, 0,
-                                   trace_row[r], trace_col[r], in_tree[r], trace_len[r],
-                                   totals[r], i, j, p_global)
+                        _deposits_into_trees(tree[r], rows[r], cols[r], trace_row[r],
+                                             trace_col[r], in_tree[r], trace_len[r])
+                        in_tree[r] = trace_len[r]
+                        global_sums(tree[r], rows[r], cols[r], totals[r], i, j, p_global)
                     if not found and view == VIEW_MEANS:
                         means_from_sums(m, n, i, j, p_local, p_global)
                     elif not found:  # VIEW_MEANS_FINITE, and the frontier's fallback
@@ -306,7 +301,7 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
     return ints[:, REPORTS].copy(), floats[:, T_BACK].copy(), counts, net_sums, covered[:n_covered]
 
 
-@kernel
+@kernel_no_alloc
 def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
     """How many distinct cells of ``trace[:trace_len]`` the network map has no pheromone in."""
     new = 0
@@ -319,16 +314,15 @@ def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
     return new
 
 
-@kernel
+@kernel_no_alloc
 def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_col, own_lo,
                own_len, total, i, j, out):
     """Algorithm 3, step 2's numerators (:func:`pheromone.laws.sums_from_prefixes`) into
     ``out`` from Fenwick trees corrected by two scans: each prefix sum at (i, j) is the
     trees', less the uploads ``log_row/col[since:log_len]``, plus the robot's own deposits
-    ``own_row/col[own_lo:own_len]``. A robot that keeps no trees (``far_scan``) reads the
-    network's, less the others' uploads since its sync, plus its deposits since; one that
-    does reads its own, which hold its deposits up to ``own_lo``. Exact integer counts, as
-    up-to-date trees would hold them: the same means, bit for bit."""
+    ``own_row/col[own_lo:own_len]``: a robot that keeps no trees (``far_scan``) reads the
+    network's, less the others' uploads since its sync, plus its deposits since. Exact
+    integer counts, as up-to-date trees would hold them: the same means, bit for bit."""
     q11, q10, q01, q00 = fen_quad(tree, i, j)
     r1, r0 = fen_band_pair(rows, i)
     c1, c0 = fen_band_pair(cols, j)
@@ -341,7 +335,7 @@ def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_
                        out)
 
 
-@kernel
+@kernel_no_alloc
 def _count_prefixes(row, col, lo, hi, i, j):
     """How many of the cells ``(row[x], col[x])``, ``lo <= x < hi``, fall in each prefix
     region of :func:`pheromone.laws.sums_from_prefixes` at (i, j)."""
@@ -386,23 +380,34 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
         for x in range(trace_len[r]):
             log[log_len] = trace[r, x]
             log_len += 1
+    # The upload into the network map, its running sums and trees, written out: a call per
+    # cell with arrays costs numba four atomic reference counts (a tenth of an f_local world).
     for x in range(start, log_len):
         cid = log[x]
-        net_ids[cid] += log_val[x] if printed else 1
-        _upload(network, net_sums, id_cell[cid], log_val[x] if printed else 1, needs_global,
-                net_tree, net_rows, net_cols, n)
+        v = log_val[x] if printed else 1
+        net_ids[cid] += v
+        c = id_cell[cid]
+        old = network[c]
+        network[c] = old + v
+        net_sums[0] += v
+        net_sums[1] += 2.0 * old * v + v * v
+        if needs_global:
+            fen_add(net_tree, net_rows, net_cols, c // n, c % n, v)
         cid_last[cid] = x
         if far_scan:
-            log_row[x], log_col[x] = id_cell[cid] // n, id_cell[cid] % n
+            log_row[x], log_col[x] = c // n, c % n
     # P_r = P_net: as printed, its own deposits out and everything since its sync in; else
     # the others' uploads since its sync in. A copy of the ids streams where the download
-    # scatters: past an eighth of the ids in updates, the copy is cheaper.
+    # scatters: past a 32nd of the ids in updates, the copy is cheaper (an eighth before the
+    # copy was a plain loop; measured side by side, 32 against 8, three runs each: f_local
+    # 50 robots, 200 x 200, t_back 250, 25.4 against 26.5 ms a world; 20 robots, 2000 x 2000,
+    # dynamic, 7.6 against 9.0 ms).
     if printed:
         totals[r] = net_sums[0]
     else:
         totals[r] += start - since
-    if (trace_len[r] + log_len - since if printed else start - since) * 8 > n_ids:
-        maps[r, :n_ids] = net_ids[:n_ids]
+    if (trace_len[r] + log_len - since if printed else start - since) * 32 > n_ids:
+        _copy_into(maps[r], net_ids, n_ids)
     elif printed:
         for x in range(trace_len[r]):
             maps[r, trace[r, x]] -= 1
@@ -414,30 +419,46 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
     if needs_global and not far_scan:  # its trees lack the uploads since its sync and its
         # deposits past in_tree[r]
         if printed or start - since + trace_len[r] - in_tree[r] > copy_after:
-            tree[r, :, :] = net_tree
-            rows[r, :] = net_rows
-            cols[r, :] = net_cols
+            _copy_rows_into(tree[r], net_tree)
+            _copy_into(rows[r], net_rows, net_rows.size)
+            _copy_into(cols[r], net_cols, net_cols.size)
         else:
+            own_tree, own_rows, own_cols = tree[r], rows[r], cols[r]  # one view each
             for x in range(since, start):
                 c = id_cell[log[x]]
-                fen_add(tree[r], rows[r], cols[r], c // n, c % n, 1)
-            for x in range(in_tree[r], trace_len[r]):
-                fen_add(tree[r], rows[r], cols[r], trace_row[r, x], trace_col[r, x], 1)
+                fen_add(own_tree, own_rows, own_cols, c // n, c % n, 1)
+            _deposits_into_trees(own_tree, own_rows, own_cols, trace_row[r], trace_col[r],
+                                 in_tree[r], trace_len[r])
         in_tree[r] = 0
     synced[r] = log_len
     trace_len[r] = 0
     return log_len
 
 
-@kernel
-def _upload(network, net_sums, c, v, needs_global, net_tree, net_rows, net_cols, n):
-    """``v`` uploaded at flat cell ``c``: the network map, its running sums and trees."""
-    old = network[c]
-    network[c] = old + v
-    net_sums[0] += v
-    net_sums[1] += 2.0 * old * v + v * v
-    if needs_global:
-        fen_add(net_tree, net_rows, net_cols, c // n, c % n, v)
+@kernel_no_alloc
+def _deposits_into_trees(tree, rows, cols, row, col, lo, hi):
+    """One robot's deposits at cells ``(row[x], col[x])``, ``lo <= x < hi``, into its trees:
+    in one call (a view or a call with arrays per deposit costs numba atomic reference
+    counts)."""
+    for x in range(lo, hi):
+        fen_add(tree, rows, cols, row[x], col[x], 1)
+
+
+@kernel_no_alloc
+def _copy_into(dst, src, count):
+    """``dst[:count] = src[:count]`` as a plain loop: numba compiles the slice assignment
+    element by element with broadcast index checks, this one streams (measured: the copies at
+    reports were 17 % of an f_local world's time and 31 % of an f_global one's)."""
+    for x in range(count):
+        dst[x] = src[x]
+
+
+@kernel_no_alloc
+def _copy_rows_into(dst, src):
+    """``dst[:, :] = src`` for two 2-D arrays of one shape, as :func:`_copy_into`."""
+    for a in range(src.shape[0]):
+        for b in range(src.shape[1]):
+            dst[a, b] = src[a, b]
 
 
 if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slow)
@@ -454,9 +475,11 @@ else:
     compile_kernels()
 
     def _sources_stamp() -> str:
-        """A hash of this file and of every core kernel's module: numba's cache would only
-        look at this file, and serve stale machine code after an edit of a core kernel."""
-        files = sorted({inspect.getfile(fn) for fn in kernels()} | {__file__})
+        """A hash of this file, of every core kernel's module and of the module that says how
+        they compile: numba's cache would only look at this file, and serve stale machine
+        code after an edit of a core kernel."""
+        files = sorted({inspect.getfile(fn) for fn in kernels()}
+                       | {__file__, inspect.getfile(compile_kernels)})
         return hashlib.sha256(b"".join(open(f, "rb").read() for f in files)).hexdigest()
 
     class _WorldStamp:
