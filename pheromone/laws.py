@@ -543,6 +543,12 @@ def sector_table(accessible: np.ndarray, centre: tuple[int, int], n_sectors: int
     return out.reshape(accessible.shape)
 
 
+NO_SECTORS = np.full((1, 1), -1, dtype=np.int32)
+NO_SECTORS.setflags(write=False)
+"""The sector table of a law without sectors (never read): one array type for every law, so
+the batch simulator compiles one world and the Brain calls one ``plan_step``."""
+
+
 @kernel
 def sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero, p_local, out):
     """``sector``'s far view into ``out``: robot ``r`` prefers the cells of its own sector

@@ -19,7 +19,7 @@ import numpy as np
 from pheromone import fsm
 from pheromone.fenwick import Fenwick2D
 from pheromone.grid import Grid
-from pheromone.laws import LAWS, VIEW_SECTOR, accessible_prefix, sector_table
+from pheromone.laws import LAWS, NO_SECTORS, VIEW_SECTOR, accessible_prefix, sector_table
 from pheromone.readings import reading as named_reading
 from pheromone.tback import TBackParams, evolve_swarm_window, stale_t_back
 from protocol.messages import SwarmWindow
@@ -84,7 +84,7 @@ class Brain:
                 raise ValueError(f"law {law!r} needs the sectors' centre cell")
             self._sectors = sector_table(grid.accessible, sector_centre, roster[1])
         else:
-            self._sectors = np.full((1, 1), -1, dtype=np.int32)
+            self._sectors = NO_SECTORS
         self.dynamic = t_back == "dynamic"
         self.swarm = t_back == "swarm"
         """t_back evolves on the swarm's history the nodes keep (the batch kernel's "swarm")."""

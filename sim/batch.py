@@ -26,6 +26,7 @@ from pheromone.errors import InvalidGrid
 from pheromone.grid import Grid, lattice_nodes, rectangle_grid
 from pheromone.laws import (
     LAWS,
+    NO_SECTORS,
     VIEW_FRONTIER,
     VIEW_MEANS_FINITE,
     VIEW_SECTOR,
@@ -168,11 +169,6 @@ def world_sectors(world: World, robots: int) -> np.ndarray:
     return table
 
 
-_NO_SECTORS = np.full((1, 1), -1, dtype=np.int32)
-_NO_SECTORS.setflags(write=False)  # the tables' type: one compiled world for every law
-"""The kernel's ``sector`` argument for laws without sectors (never read)."""
-
-
 @dataclass(frozen=True)
 class RunResult:
     """The outcome of one world after its last step."""
@@ -274,7 +270,7 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     acc = (world.accessible_prefix
            if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER, VIEW_SECTOR)
            else np.zeros((1, 1), dtype=np.int64))
-    sectors = world_sectors(world, setting.robots) if law.view == VIEW_SECTOR else _NO_SECTORS
+    sectors = world_sectors(world, setting.robots) if law.view == VIEW_SECTOR else NO_SECTORS
     return (
         world.grid.accessible, world.node_cells, world.start[0], world.start[1],
         law.code, law.view, law.visits_nodes, setting.robots, setting.steps,
