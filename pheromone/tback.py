@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -61,9 +62,11 @@ def evolve(t_back, k, p_prev, p_now, delta_t: float):
     return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
 
 
-#: Adaptive t_back kinds of the simulator: the paper's per-robot scheme, the swarm's, and
-#: the search time until the robot's map is stale (:func:`stale_t_back`).
-ADAPTIVE = ("dynamic", "swarm", "stale")
+AdaptiveKind = Literal["dynamic", "swarm", "stale"]
+"""Adaptive t_back kinds: the paper's per-robot scheme, the swarm's, and the search time until
+the robot's map is stale (:func:`stale_t_back`)."""
+
+ADAPTIVE: tuple[str, ...] = get_args(AdaptiveKind)
 
 
 @kernel

@@ -12,7 +12,7 @@ import math
 import tomllib
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import (
@@ -32,7 +32,7 @@ from pheromone.errors import InvalidGrid
 from pheromone.grid import Grid, grid_from_polygon
 from pheromone.laws import LAWS, VIEW_SECTOR
 from pheromone.readings import reading
-from pheromone.tback import TBackParams
+from pheromone.tback import AdaptiveKind, TBackParams
 from protocol.geo import LocalFrame
 from protocol.limits import Limits
 
@@ -100,7 +100,7 @@ class MissionConfig(Frozen):
     start; default the AOI cell nearest the AOI cells' centroid."""
     reading: str = "normative"
     """A named reading of the paper (``pheromone.readings``): normative, matlab, ..."""
-    t_back: float | Literal["dynamic", "swarm", "stale"] = "dynamic"
+    t_back: float | AdaptiveKind = "dynamic"
     """Re-visit time in steps (one step = one waypoint reached); ``inf`` never visits;
     ``dynamic`` eq. 31-33 per robot; ``swarm`` eq. 33 on the swarm's history that the nodes
     keep (``pheromone.tback.evolve_swarm``; README, "Swarm t_back in the field"); ``stale``

@@ -18,7 +18,6 @@ import threading
 import zlib
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
-from typing import Literal
 
 import numpy as np
 
@@ -36,7 +35,7 @@ from pheromone.laws import (
 )
 from pheromone.metrics import density_mse_from_sums, idleness_from_sums
 from pheromone.readings import reading
-from pheromone.tback import ADAPTIVE, STALE_SHARE
+from pheromone.tback import ADAPTIVE, STALE_SHARE, AdaptiveKind
 from sim.kernel import run_world
 
 
@@ -53,7 +52,7 @@ class Setting:
 
     law: str
     robots: int
-    t_back: float | Literal["dynamic", "swarm", "stale"]
+    t_back: float | AdaptiveKind
     width: int = 200
     height: int = 200
     nodes: int = 16

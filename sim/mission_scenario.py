@@ -11,6 +11,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from pheromone.grid import lattice_nodes, rectangle_grid
+from pheromone.tback import AdaptiveKind
 from protocol.config import LawName
 
 
@@ -29,7 +30,7 @@ class Scenario(BaseModel):
     law: LawName = "global"
     """A behaviour law of ``pheromone.laws.LAWS``; the mission's roster is the robot ids in
     order (``sector`` divides the AOI by it, from the common start)."""
-    t_back: float | Literal["dynamic", "swarm", "stale"] = "dynamic"
+    t_back: float | AdaptiveKind = "dynamic"
     t_back0: float = Field(default=50.0, gt=0)
     delta_t: float = Field(default=50.0, gt=0)
     gate_radius_m: float = Field(default=5.0, gt=0)
