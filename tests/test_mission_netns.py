@@ -114,7 +114,7 @@ def test_a_secured_fleet_in_namespaces_keeps_its_field_endpoints_and_delivers_on
     assert not netns.namespaces(runner.fleet.prefix)  # type: ignore[attr-defined]
 
 
-MAVLINK = REALTIME.model_copy(update={"mission": "t-ns-mav", "robots": 2, "steps": 16,
+MAVLINK = REALTIME.model_copy(update={"mission": "t-ns-mav", "robots": 2, "steps": 30,
                                       "vehicle": "mavlink", "targets": 3,
                                       "sensor_range_m": 60.0})
 """Each robot drives a MAVLink vehicle simulator in its own namespace (its loopback is the
