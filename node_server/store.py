@@ -4,7 +4,7 @@ SQLite.
 WAL journal with ``synchronous=FULL``: a commit returns only once the delta is on disk, so
 what the node acknowledged survives SIGKILL and power loss. The primary key
 ``(robot_id, seq)`` is the delta's identity; ``INSERT OR IGNORE`` makes applying it again a
-no-op whatever node or robot resends it (DESIGN.md, "The exchange"). Each delta keeps the
+no-op whatever node or robot resends it (docs/SPEC.md, "The exchange"). Each delta keeps the
 digest of its content (:func:`delta_digest`: cells, values and the steps it covers): one
 identity, one content; a different content offered for a held identity is a conflict, kept in
 ``conflicts`` for the operator.

@@ -6,7 +6,7 @@ A robot's FSM is one row ``r`` of two arrays: ``ints[r]`` (:data:`STATE`, :data:
 :data:`P_PREV`). States are ints (:data:`SEARCH`, :data:`VISIT`, :data:`REPORT`); their names
 (:data:`STATE_NAMES`) are for records only.
 
-One step of one robot, DESIGN.md "Simulation semantics" 5-7:
+One step of one robot, docs/SPEC.md "Simulation semantics" 5-7:
 
 1. :func:`plan_step`: Table 1's transitions at the start of the step, (1) SEARCH -> VISIT
    after t_back steps of search (the nearest node becomes the target), (2) VISIT -> REPORT

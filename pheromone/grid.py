@@ -163,7 +163,7 @@ def lattice_nodes(width_cells: int, height_cells: int, count: int) -> np.ndarray
     """Node cells of a uniform sqrt(K) x sqrt(K) lattice, as grid indices ``(K, 2)``.
 
     Node (a, b) sits in interior cell (floor(W/s*a + W/(2s)), floor(H/s*b + H/(2s))),
-    s = sqrt(K) (DESIGN.md, simulation semantics 2); +1 for the border.
+    s = sqrt(K) (docs/SPEC.md, simulation semantics 2); +1 for the border.
     """
     if not isinstance(count, numbers.Integral) or count < 1 or math.isqrt(count) ** 2 != count:
         raise InvalidGrid("nodes", count, "must be a perfect square (a sqrt(K) x sqrt(K) lattice)")

@@ -5,7 +5,7 @@ everything the robot had downloaded. The text says the robot uploads "the change
 pheromone map caused by its behaviour", so a robot uploads the *delta* since its last sync
 and the network adds it. Deltas add, so nodes that apply the same set of deltas hold the
 same map in any order; an identity ``(robot id, sequence number)`` makes applying one twice
-a no-op (DESIGN.md, "The exchange").
+a no-op (docs/SPEC.md, "The exchange").
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ def coverage(visited: np.ndarray, accessible: np.ndarray) -> float:
 def density_mse(pheromone: np.ndarray, accessible: np.ndarray) -> float:
     """The "mean square error of the density of pheromone" of Section 6.2, which the paper does
     not define: the mean over AOI cells of ``(p / mean(p) - 1) ** 2`` (0 for a uniform map,
-    DESIGN.md). Returns NaN for a map with no pheromone."""
+    docs/SPEC.md). Returns NaN for a map with no pheromone."""
     p = pheromone[accessible].astype(np.float64)
     mean = p.mean()
     if mean <= 0:

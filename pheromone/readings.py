@@ -1,6 +1,6 @@
 """Readings: named sets of choices where the paper can be read more than one way.
 
-DESIGN.md "Simulation semantics (normative)" fixes one reading, ``normative`` (the default).
+docs/SPEC.md "Simulation semantics (normative)" fixes one reading, ``normative`` (the default).
 Each switch below names the sentence of the paper it reads; a reading is a ``+``-joined list
 of named readings, each setting some switches (``matlab+deposit-left``), applied left to
 right on top of ``normative``.

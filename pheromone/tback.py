@@ -20,7 +20,7 @@ many Delta_t (tuned on seed 1 with p*: 1, 2, 3 and 5 tried)."""
 
 @dataclass(frozen=True)
 class TBackParams:
-    """Initial values of the scheme (DESIGN.md: t_back(0) = 50, Delta_t = 50, k(0) = 1,
+    """Initial values of the scheme (docs/SPEC.md: t_back(0) = 50, Delta_t = 50, k(0) = 1,
     p_back(0) = 0); t_back never goes below Delta_t (the paper is silent on a floor).
     ``stale_share``: p* of the ``stale`` scheme (:func:`stale_t_back`)."""
 

@@ -1,7 +1,7 @@
 """Every Zenoh key expression of pheronet, in one place; agents, nodes and the runner import it.
 
 All keys live under ``pheronet/<mission>/``. Queryables reply on their own concrete key
-(DESIGN.md, "Zenoh facts"): a reply on a wildcard would be consolidated away.
+(docs/SPEC.md, "Transport"): a reply on a wildcard would be consolidated away.
 
 ========================================  ===========  =====================================
 key                                       kind         who

@@ -5,7 +5,7 @@ unknown keys and non-finite numbers; :func:`decode` also bounds its size. A pher
 travels sparse, as flat cell indices (``i * n + j`` on the mission's grid, Algorithm 1) and
 the values added there (eq. 19-20), so bytes follow new information, not the map size.
 
-The exchange (DESIGN.md, "The exchange"): the robot sends an :class:`ExchangeRequest` with
+The exchange (docs/SPEC.md, "The exchange"): the robot sends an :class:`ExchangeRequest` with
 its fix, the version it holds (:mod:`protocol.versions`), every delta not yet acknowledged
 and the targets it detected since its last exchange; the node answers with an
 :class:`ExchangeReply`: the sequence numbers it made durable, and the download, i.e. the
@@ -35,7 +35,7 @@ Seq = Annotated[int, Field(ge=1, le=MAX_SEQ)]
 Step = Annotated[int, Field(ge=0, le=MAX_SEQ)]
 RobotStep = Annotated[int, Field(ge=1, le=MAX_SEQ)]
 """A step of one robot as its ledger counts them: its n-th deposit is step n (one deposit per
-step, DESIGN.md simulation semantics 4)."""
+step, docs/SPEC.md simulation semantics 4)."""
 
 
 class Code(StrEnum):

@@ -332,7 +332,7 @@ class RunAnalysis:
             self._visit(self.deposits, rec.cell_i, rec.cell_j, rec.step, t_s, rec.k)
         elif isinstance(rec, FixRecord):
             if rec.trusted and rec.robot_id not in self.started:
-                # the start: visited at step 0 without a deposit (DESIGN.md semantics 3-4,
+                # the start: visited at step 0 without a deposit (docs/SPEC.md semantics 3-4,
                 # the agent and sim.kernel); a robot's first trusted fix says where it was
                 self.started.add(rec.robot_id)
                 self._visit_position(rec.x_m, rec.y_m, step, t_s)

@@ -4,7 +4,7 @@ Which map (``--source``):
 
 - ``network`` (default): the network map P_net the nodes held at T, reconstructed from the
   robots' DepositRecords: a robot's deposits join P_net at its next successful exchange
-  (an ``ok`` ExchangeRecord from either side), as the delta it uploads (DESIGN.md, the
+  (an ``ok`` ExchangeRecord from either side), as the delta it uploads (docs/SPEC.md, the
   exchange). Needs only robot logs (node logs add nothing but are accepted).
 - ``deposits``: every deposit made up to T (what P_net will be once every robot reports).
 - ``node``: the last ``foxglove.Grid`` a node server recorded on ``/node/<id>/map`` at or

@@ -1,5 +1,5 @@
 """The robot's side of the exchange: its deltas until a node acknowledges them, and the
-version of its map (DESIGN.md, "The exchange").
+version of its map (docs/SPEC.md, "The exchange").
 
 Deposits since the last exchange are sealed into a delta with the next sequence number when
 an exchange starts; every unacknowledged delta goes with every exchange, so a refused, failed

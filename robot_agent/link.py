@@ -241,7 +241,7 @@ class RealTimeClock:
 
 class SteppedClock:
     """Simulated time ``tick * step_s``: enough per tick for the vehicle to reach the next
-    cell, so one tick is one step (DESIGN.md, simulation semantics)."""
+    cell, so one tick is one step (docs/SPEC.md, simulation semantics)."""
 
     def __init__(self, link: Link, step_s: float, stop: threading.Event) -> None:
         self.link, self.step_s, self.stop = link, step_s, stop

@@ -3,7 +3,7 @@ the caller passes times (the adapter's clock) and positions (mission-local metre
 
 ArduPilot echoing a waypoint does not mean the vehicle gets there: Rover counts a target
 reached inside WP_RADIUS and stops driving, an undriven boat drifts with wind and tide
-(DESIGN.md, "ArduPilot facts"), a failing thruster or a foul current slows it. A :class:`Leg`
+(docs/MAVLINK.md, "ArduPilot as measured"), a failing thruster or a foul current slows it. A :class:`Leg`
 judges one waypoint's leg, from when it was commanded, on three counts:
 
 - the vehicle stays inside the AOI (grown by ``aoi_slack_m``: overshoot at the edge cells);

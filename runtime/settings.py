@@ -99,8 +99,8 @@ def announced_lease_s(conf: zenoh.Config) -> float:
 
 def zenoh_config(mode: str, listen: list[str], connect: list[str],
                  base_file: Path | None = None) -> zenoh.Config:
-    """A Zenoh config with multicast and gossip scouting off and explicit endpoints (DESIGN.md,
-    "Zenoh facts"); ``base_file`` (JSON5: TLS, credentials, ACLs) is loaded first.
+    """A Zenoh config with multicast and gossip scouting off and explicit endpoints (docs/SPEC.md,
+    "Transport"); ``base_file`` (JSON5: TLS, credentials, ACLs) is loaded first.
 
     Links retry quickly (every 0.1 s rising to 1 s), so that a restarted node or a healed
     partition reconnects within a second; a client does not exit when its router is away.

@@ -1,6 +1,6 @@
 """The batch simulator: settings of Section 6.1, worlds, results, seeds.
 
-Semantics are exactly DESIGN.md "Simulation semantics (normative)", stepped by the compiled
+Semantics are exactly docs/SPEC.md "Simulation semantics (normative)", stepped by the compiled
 kernel :func:`sim.kernel.run_world` through the same core kernels the robot agent calls
 (``pheromone.laws.choose`` and ``global_means`` for decisions and Algorithm 3,
 ``pheromone.fenwick`` for prefix sums, ``pheromone.tback`` for eq. 31-33).

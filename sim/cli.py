@@ -78,7 +78,7 @@ _WORLD_FIELDS = ("width", "height", "nodes", "steps", "t_back0", "delta_t", "rea
 
 def _add_world_flags(p: argparse.ArgumentParser, study: bool = False) -> None:
     """The world's Setting fields; under ``sweep`` (``study=True``) they default to the study's."""
-    g = p.add_argument_group("world (DESIGN.md simulation semantics)" + (
+    g = p.add_argument_group("world (docs/SPEC.md simulation semantics)" + (
         "; default: the study's, for every world" if study else ""))
 
     def add(flag: str, kind, default, text: str) -> None:
@@ -336,7 +336,7 @@ def cmd_lake(args: argparse.Namespace) -> int:
         for law, r in rows.items():
             print(f"f_{law:6} {r['coverage_mean']:7.1%} [{r['coverage_min']:.0%}-{r['coverage_max']:.0%}]"
                   f" {r['paper_coverage']:7.0%} {r['mse_mean']:8.4f} {r['paper_mse']:7.4f}")
-        print(f"MSE: mean over AOI cells of (p / mean(p) - 1)^2 of the deposits (DESIGN.md); wrote {png}")
+        print(f"MSE: mean over AOI cells of (p / mean(p) - 1)^2 of the deposits (docs/SPEC.md); wrote {png}")
     return 0
 
 

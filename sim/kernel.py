@@ -1,4 +1,4 @@
-"""One world of the batch simulator, compiled: DESIGN.md "Simulation semantics (normative)".
+"""One world of the batch simulator, compiled: docs/SPEC.md "Simulation semantics (normative)".
 
 Robots act in index order within a step; one uniform variate per robot per step is drawn
 from the world's generator whatever the robot does, so a world's result depends only on its

@@ -1,6 +1,6 @@
 """A MAVLink 2 vehicle that answers like ArduPilot Rover (boat frame) or ArduSub, for tests.
 
-It behaves as DESIGN.md's "ArduPilot facts" describe SITL (ArduPilot master of 2025-07):
+It behaves as docs/MAVLINK.md's "ArduPilot as measured" describe SITL (ArduPilot master of 2025-07):
 
 - Boot: INITIALISING (Rover; ArduSub reports MAV_STATE_BOOT) for ``--boot-s`` of simulated
   time, with the boot STATUSTEXT burst, then ``--mode`` (MANUAL); the EKF has no absolute

@@ -1,5 +1,5 @@
 """A simulated mission's scenario and the documents it needs: the mission (AOI, grid, nodes)
-in the batch simulator's geometry (DESIGN.md "Simulation semantics" 1-3), robot ids, start
+in the batch simulator's geometry (docs/SPEC.md "Simulation semantics" 1-3), robot ids, start
 and targets."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The summary ``swarm-sim mission`` prints, from what its processes recorded (MCAP), by the one
 analysis of recordings that ``swarm-review summary`` also runs (:mod:`review.analysis`):
-coverage from the robots' deposits (ground truth, DESIGN.md semantics 8), exchanges, refusals,
+coverage from the robots' deposits (ground truth, docs/SPEC.md semantics 8), exchanges, refusals,
 bytes and latency from the robots' ExchangeRecords, targets from their detections, and the
 long-run idleness of the cells."""
 

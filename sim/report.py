@@ -449,9 +449,9 @@ def write_report(study: Study, results: list[RunResult], claims: dict[Any, list[
     if study.description:
         lines += [study.description, ""]
     lines += [f"- {k}: {v}" for k, v in meta.items()]
-    lines += ["", "Semantics: DESIGN.md, \"Simulation semantics (normative)\"; nothing was tuned to",
+    lines += ["", "Semantics: docs/SPEC.md, \"Simulation semantics (normative)\"; nothing was tuned to",
               "match the paper. Coverage is the share of AOI cells any robot visited by the last step;",
-              "MSE the density MSE of the deposits (DESIGN.md).", ""]
+              "MSE the density MSE of the deposits (docs/SPEC.md).", ""]
     if claims:
         lines += ["## Claims", "", *_claim_lines(claims)]
         lines += ["", "## Where we disagree with the paper", ""]

@@ -74,7 +74,7 @@ def mission_doc(
     law: str = "local",
     georeferenced: bool = True,
 ) -> dict:
-    """A rectangle mission with a sqrt(K) x sqrt(K) lattice of nodes (DESIGN.md, item 2)."""
+    """A rectangle mission with a sqrt(K) x sqrt(K) lattice of nodes (docs/SPEC.md, item 2)."""
     s = math.isqrt(nodes)
     w, h = width_cells * cell_m, height_cells * cell_m
     node_specs = [

@@ -1,4 +1,4 @@
-"""The batch simulator against a direct reference of DESIGN.md's normative semantics,
+"""The batch simulator against a direct reference of docs/SPEC.md's normative semantics,
 its determinism, and the paper's orderings at a reduced size."""
 
 from __future__ import annotations
