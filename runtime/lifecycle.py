@@ -19,16 +19,25 @@ A process is healthy only while every stage is alive: :meth:`Lifecycle.run` feed
 watchdog from :meth:`Stages.check` and :meth:`Lifecycle.healthy`, never from its own loop's
 heartbeat, and a stage that ends while the process is not stopping ends the process with
 :data:`EXIT_STAGE_DIED` and one journal line naming the stage, so systemd restarts it.
+
+That a process dies of each of its stages is tested by killing one (:class:`StageFaults`,
+the settings key ``debug_kill_stage``): once the process has fed its watchdog the first time,
+:meth:`Stages.kill` raises :class:`InjectedFault` in that stage's thread, wherever it is, as
+an unforeseen exception would; the stage's code carries no test branch.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import enum
 import logging
 import threading
 from collections.abc import Callable
 
+from pydantic import Field
+
+from protocol.config import Frozen
 from runtime.systemd import Watchdog, notify_ready, notify_status, notify_stopping
 
 log = logging.getLogger(__name__)
@@ -59,6 +68,20 @@ class StageDied(RuntimeError):
         super().__init__(f"stage {stage!r} died: {reason}")
         self.stage = stage
         self.reason = reason
+
+
+class InjectedFault(BaseException):
+    """Raised into a stage's thread by :meth:`Stages.kill`. A BaseException, so that no
+    ``except Exception`` of the stage (one that answers a query ``internal``) takes it for a
+    bug of one query: it ends the thread."""
+
+
+class StageFaults(Frozen):
+    """The settings key of fault injection, in every process's settings (tests only)."""
+
+    debug_kill_stage: str | None = Field(default=None, min_length=1)
+    """Tests only: the stage to kill once the process has fed its watchdog the first time
+    (the process must then exit :data:`EXIT_STAGE_DIED`). None in the field."""
 
 
 class Stages:
@@ -103,6 +126,17 @@ class Stages:
                 self._died = StageDied(name, reason)
                 log.error("%s", self._died)
         self._changed.set()
+
+    def kill(self, name: str) -> None:
+        """Raise :class:`InjectedFault` in stage ``name``'s thread (fault injection): it is
+        delivered when the thread next runs Python code: within a stage's wait period (every
+        stage waits with a timeout; one blocked in an untimed wait would get it only on waking)."""
+        with self._lock:
+            thread = self._threads.get(name)
+        if thread is None or thread.ident is None:
+            raise LifecycleError(f"no stage {name!r} to kill; the stages are {self.names()}")
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident),
+                                                   ctypes.py_object(InjectedFault))
 
     def names(self) -> list[str]:
         with self._lock:
@@ -156,8 +190,10 @@ class Lifecycle:
     name = "process"
 
     def __init__(self, stop: threading.Event, *, watchdog: Watchdog | None = None,
-                 period_s: float = 0.5) -> None:
+                 period_s: float = 0.5, kill_stage: str | None = None) -> None:
         self.stop = stop
+        self.kill_stage = kill_stage
+        """Fault injection (``StageFaults.debug_kill_stage``): the stage to kill."""
         self.state = State.UNCONFIGURED
         self.parts = contextlib.ExitStack()
         self.stages = Stages(stop)
@@ -240,6 +276,9 @@ class Lifecycle:
                 self.tick()
                 if self.stages.alive() and self.healthy():
                     self.watchdog.ping()
+                    if self.kill_stage is not None:
+                        self.stages.kill(self.kill_stage)
+                        self.kill_stage = None
                 self.stages.wait(self.period_s)
             return EXIT_OK
         except StageDied as exc:

@@ -532,6 +532,13 @@ class Recorder:
             self._workers = [*self._workers, worker]
         return worker
 
+    def remove_sink(self, worker: SinkWorker) -> None:
+        """Stop sending records to ``worker``'s sink: drain its queue and close it (an owner
+        closes a live sink before the session it publishes on)."""
+        with self._lock:
+            self._workers = [w for w in self._workers if w is not worker]
+        worker.stop()
+
     # -- writing ---------------------------------------------------------------------------
 
     def record(self, topic: str, message: BaseModel, log_time_ns: int | None = None) -> None:

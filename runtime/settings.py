@@ -15,7 +15,8 @@ from typing import Any, Literal, TypeVar
 import zenoh
 from pydantic import BaseModel, Field, ValidationError
 
-from protocol.config import ConfigError, Frozen, describe_validation_error, load_document
+from protocol.config import ConfigError, describe_validation_error, load_document
+from runtime.lifecycle import StageFaults
 from runtime.recording import Recorder
 from runtime.security import open_session_or_explain
 
@@ -23,7 +24,7 @@ S = TypeVar("S", bound=BaseModel)
 log = logging.getLogger(__name__)
 
 
-class ProcessSettings(Frozen):
+class ProcessSettings(StageFaults):
     """What the settings of every pheronet process hold: its mission, its Zenoh base config,
     its state directory and its recordings."""
 

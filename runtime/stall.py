@@ -10,7 +10,7 @@ for as long as watched (15-120 s), though every TCP link was up and it saw them;
 next break of its links healed it. Its own stale transports, closed by its lease timers
 as it wakes, race the new ones its peers open. A router that closes its session and opens a
 new one (a new Zenoh id) is learnt at once, as after a restart: so a node that was stalled
-longer than its lease reopens its session (``node_server.__main__``)."""
+longer than its lease reopens its session (``node_server.process``)."""
 
 from __future__ import annotations
 
@@ -21,10 +21,12 @@ from types import TracebackType
 
 
 class StallWatch:
-    """A daemon thread that wakes every ``tick_s`` and sets :attr:`stalled` when it finds
-    that more than ``threshold_s`` passed since it last woke (``clock``: monotonic time, which
-    runs on while the process is stopped). :attr:`gap_s` is the longest such gap since
-    :meth:`take`."""
+    """Wakes every ``tick_s`` and sets :attr:`stalled` when it finds that more than
+    ``threshold_s`` passed since it last woke (``clock``: monotonic time, which runs on while
+    the process is stopped). :attr:`gap_s` is the longest such gap since :meth:`take`.
+
+    It watches in :meth:`run`: a process's stage (``runtime.lifecycle``), or a daemon thread
+    of its own between ``with`` and the end of the block. Building one starts nothing."""
 
     def __init__(self, threshold_s: float, tick_s: float = 0.1,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -35,11 +37,13 @@ class StallWatch:
         self.gap_s = 0.0
         self._last = clock()
         self._closed = threading.Event()
-        self._thread = threading.Thread(target=self._watch, daemon=True, name="stall-watch")
-        self._thread.start()
+        self._thread: threading.Thread | None = None
 
-    def _watch(self) -> None:
-        while not self._closed.wait(self.tick_s):
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Watch until ``stop`` (or :meth:`close`) is set."""
+        until = stop or self._closed
+        self._last = self._clock()
+        while not until.wait(self.tick_s) and not self._closed.is_set():
             now = self._clock()
             if now - self._last > self.threshold_s:
                 self.gap_s = max(self.gap_s, now - self._last)
@@ -60,9 +64,12 @@ class StallWatch:
 
     def close(self) -> None:
         self._closed.set()
-        self._thread.join()
+        if self._thread is not None:
+            self._thread.join()
 
     def __enter__(self) -> StallWatch:
+        self._thread = threading.Thread(target=self.run, daemon=True, name="stall-watch")
+        self._thread.start()
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

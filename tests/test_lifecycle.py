@@ -110,3 +110,15 @@ def test_a_failing_configure_closes_what_it_opened():
     with pytest.raises(ValueError):
         Bad(threading.Event(), lambda: None, closed).run()
     assert closed == ["session"]
+
+
+def test_a_killed_stage_ends_the_process_after_its_first_watchdog_ping(caplog):
+    stop = threading.Event()
+    def stage() -> None:
+        while not stop.wait(0.01):  # a stage wakes: an exception is delivered between waits
+            pass
+
+    proc = Proc(stop, stage, [])
+    proc.kill_stage = "work"
+    assert proc.run() == EXIT_STAGE_DIED
+    assert "stage 'work' died: InjectedFault" in caplog.text
