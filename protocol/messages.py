@@ -72,6 +72,9 @@ class Code(StrEnum):
     """A delta identity (robot, seq) already held with different content."""
     BUSY = "busy"
     """The node's ingress is full, or this robot already has an exchange in flight."""
+    SUPERSEDED = "superseded"
+    """A newer exchange of the same robot arrived before this one was served (a robot sends
+    one at a time: it gave up on this one); the newer one is served."""
     INTERNAL = "internal"
     """A bug in the node; it logged it once and keeps serving."""
 
@@ -85,8 +88,14 @@ class WireError(ValueError):
         super().__init__(f"{self.code.value}: {reason}")
 
 
+WIRE = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
+"""Every wire model's config: unknown keys and non-finite numbers refused, and strict types
+(pydantic's strict mode: ``"yes"`` is no bool, ``"3"`` no int; an int is a float), so a
+sender of the wrong type is answered ``invalid``, never taken at a guess."""
+
+
 class Message(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = WIRE
 
     LATER_FIELDS: ClassVar[frozenset[str]] = frozenset()
     """Fields added after the message's first version, left off the wire (:func:`encode`)
@@ -169,7 +178,7 @@ class ExchangeHead(Message):
     """The part of an exchange request a node checks (mission, identity, the proximity gate)
     before it decodes a single delta: the rest of the object is ignored here."""
 
-    model_config = ConfigDict(extra="ignore", frozen=True, allow_inf_nan=False)
+    model_config = WIRE | ConfigDict(extra="ignore")
 
     kind: Literal["exchange"] = "exchange"
     mission: Identifier
@@ -183,7 +192,7 @@ class ExchangeHead(Message):
 
 
 class ExchangeRequest(ExchangeHead):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    model_config = WIRE
     LATER_FIELDS = frozenset({"t_back"})
 
     have: WireVersion = {}
@@ -302,8 +311,8 @@ class StatusReply(Message):
     """Queries dropped unanswered because their caller had given up, and peers' samples
     dropped because the ingress was full."""
     superseded: int = 0
-    """Exchanges dropped unanswered because a newer one of the same robot arrived while they
-    still waited (a robot sends one at a time: it had given up on the older one)."""
+    """Exchanges answered ``superseded`` because a newer one of the same robot arrived while
+    they still waited (a robot sends one at a time: it had given up on the older one)."""
     sync_asked: int = 0
     """Anti-entropy queries this node sent (one per peer per round or ``more`` follow-up)."""
     sync_answered: int = 0

@@ -13,13 +13,16 @@ import bisect
 from collections.abc import Iterable
 from typing import Annotated
 
-from pydantic import Field
+from pydantic import Field, Strict
 
 from protocol.limits import MAX_LIST, MAX_SEQ
 
 _Seq = Annotated[int, Field(ge=1, le=MAX_SEQ)]
 _RobotId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
-WireVersion = dict[_RobotId, Annotated[list[tuple[_Seq, _Seq]], Field(max_length=MAX_LIST)]]
+_Range = Annotated[tuple[_Seq, _Seq], Strict(False)]
+"""A JSON array of two seqs: lax only in taking a list for the tuple (the node validates JSON
+it parsed already, where a range is a list); its numbers stay strict."""
+WireVersion = dict[_RobotId, Annotated[list[_Range], Field(max_length=MAX_LIST)]]
 """Robot id -> ranges; every number a sequence number (1 <= seq < 2^53), bounded lists."""
 
 

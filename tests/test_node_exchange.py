@@ -149,6 +149,10 @@ BAD_INPUTS = {
     "no step range": (json.dumps({**_good(), "deltas": [
         {k: v for k, v in _good()["deltas"][0].items() if k != "first_step"}]}).encode(),
         "invalid"),
+    "seq as a string": (_with("deltas.0.seq", "1"), "invalid"),
+    "value as a string": (_with("deltas.0.values", ["1.0"]), "invalid"),
+    "accuracy as a bool": (_with("fix.accuracy_m", True), "invalid"),
+    "timeout as a string": (_with("timeout_s", "5"), "invalid"),
     "timeout of 1e9 s": (_with("timeout_s", 1e9), "invalid"),
     "negative timeout": (_with("timeout_s", -1.0), "invalid"),
     "target at 1.7e308": (_target(1.7e308, 1.7e308), "implausible"),
@@ -203,6 +207,10 @@ def test_every_error_reply_on_every_key_has_a_code(node):
             assert raw is not None, (key, payload)
             doc = json.loads(raw)
             assert doc["outcome"] == "error" and doc["code"], (key, payload, doc)
+    # a wrong type is an error, not taken at a guess (pydantic's strict mode)
+    raw = swarm.query(keys.status(m, "n01"), json.dumps(
+        {"kind": "status", "mission": m, "include_map": "yes"}).encode(), timeout_s=5)
+    assert raw is not None and json.loads(raw)["code"] == "invalid", raw
     # a sync from a node that is not the mission's
     raw = swarm.query(keys.sync(m, "n01"), json.dumps(
         {"kind": "sync", "mission": m, "node_id": "n99", "version": {}}).encode(), timeout_s=5)
