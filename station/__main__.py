@@ -9,17 +9,21 @@ open it in Foxglove with "Open connection") and records the same to one MCAP fil
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
+import threading
 import time
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import foxglove
+import zenoh
 from pydantic import Field
 
-from protocol.config import ConfigError, Frozen, load_document, load_mission
+from protocol.config import ConfigError, MissionConfig, load_document, load_mission
 from protocol.records import MissionRecord, topic
+from runtime.lifecycle import Lifecycle, StageFaults
 from runtime.recording import Recorder, RecordingError
 from runtime.settings import load_settings, open_session, zenoh_config
 from runtime.systemd import setup_logging, stop_on_signals
@@ -29,7 +33,11 @@ from station.server import FoxgloveSink, Station
 PROG = "swarm-station"
 
 
-class StationSettings(Frozen):
+class ServeError(RuntimeError):
+    """The Foxglove WebSocket server could not start (a port in use ...)."""
+
+
+class StationSettings(StageFaults):
     """The station's settings (TOML ``--config``, flags on top)."""
 
     mission_file: Path
@@ -72,6 +80,59 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+class StationProcess(Lifecycle):
+    """The station's composition root: the recorder, the Foxglove server and its sink, the
+    Zenoh session and the subscriptions, opened in order and closed in reverse; its stages
+    are the picture (:meth:`Station.run_picture`) and the status poll."""
+
+    name = PROG
+
+    def __init__(self, stop: threading.Event, settings: StationSettings, mission: MissionConfig,
+                 document: dict[str, Any], conf: zenoh.Config) -> None:
+        super().__init__(stop, kill_stage=settings.debug_kill_stage)
+        self.settings, self.mission, self.document, self._conf = settings, mission, document, conf
+        self.station: Station | None = None
+
+    def on_configure(self) -> None:
+        st, parts, started = self.settings, self.parts, time.time()
+        recorder = parts.enter_context(
+            Recorder(st.record) if st.record is not None else
+            Recorder.for_process(st.record_dir, self.mission.mission, "station", "station",
+                                 start_unix_s=started, fsync=False))
+        recorder.record(topic("station", "station", "mission"), MissionRecord(
+            process="station", process_id="station", mission=self.mission.mission,
+            mission_config=self.document, started_unix_s=started))
+        context = foxglove.Context()
+        try:
+            server = foxglove.start_server(
+                name=f"pheronet {self.mission.mission}", host=st.host, port=st.port,
+                context=context, message_backlog_size=st.client_backlog)
+        except Exception as exc:  # the SDK raises its own error types (port in use ...)
+            raise ServeError(f"cannot serve on {st.host}:{st.port}: {exc}") from exc
+        parts.callback(server.stop)
+        sink = recorder.add_sink(FoxgloveSink(context, fixed_channels(self.mission)))
+        parts.callback(recorder.remove_sink, sink)
+        session = parts.enter_context(open_session(self._conf, "the station"))
+        self.station = Station(self.mission, session, recorder, poll_s=st.poll_s,
+                               map_period_s=st.map_period_s)
+        print(f"{PROG}: serving ws://{st.host}:{server.port} (mission {self.mission.mission}),"
+              f" recording to {recorder.paths[0]}", flush=True)
+
+    def on_activate(self) -> None:
+        station, stop = self.station, self.stop
+        assert station is not None
+        for declared in station.declare():
+            self.parts.callback(_undeclare, declared)
+        self.parts.callback(station.undeclare_robots)
+        self.stages.start("picture", lambda: station.run_picture(stop))
+        self.stages.start("poll", lambda: station.run_poll(stop))
+
+
+def _undeclare(declared: Any) -> None:
+    with contextlib.suppress(zenoh.ZError):
+        declared.undeclare()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     setup_logging(logging.INFO if args.verbose else logging.WARNING)
@@ -89,42 +150,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
-    started = time.time()
     try:
-        recorder = (Recorder(settings.record) if settings.record is not None else
-                    Recorder.for_process(settings.record_dir, mission.mission, "station",
-                                         "station", start_unix_s=started, fsync=False))
+        return StationProcess(stop, settings, mission, doc, conf).run()
     except RecordingError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2
-    server = None
-    try:
-        recorder.record(topic("station", "station", "mission"), MissionRecord(
-            process="station", process_id="station", mission=mission.mission,
-            mission_config=doc, started_unix_s=started))
-        context = foxglove.Context()
-        try:
-            server = foxglove.start_server(
-                name=f"pheronet {mission.mission}", host=settings.host, port=settings.port,
-                context=context, message_backlog_size=settings.client_backlog)
-        except Exception as exc:  # the SDK raises its own error types (port in use ...)
-            print(f"{PROG}: cannot serve on {settings.host}:{settings.port}: {exc}",
-                  file=sys.stderr)
-            return 1
-        recorder.add_sink(FoxgloveSink(context, fixed_channels(mission)))
-        with open_session(conf, "the station") as session:
-            print(f"{PROG}: serving ws://{settings.host}:{server.port} (mission "
-                  f"{mission.mission}), recording to {recorder.paths[0]}", flush=True)
-            Station(mission, session, recorder, poll_s=settings.poll_s,
-                    map_period_s=settings.map_period_s).run(stop)
-    except ConfigError as exc:
+    except (ConfigError, ServeError) as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 1
-    finally:
-        recorder.close()
-        if server is not None:
-            server.stop()
-    return 0
 
 
 if __name__ == "__main__":

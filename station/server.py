@@ -77,7 +77,9 @@ class FoxgloveSink:
 
 
 class Station:
-    """Watches mission ``mission`` over ``session``; records what it shows to ``recorder``."""
+    """Watches mission ``mission`` over ``session``; records what it shows to ``recorder``.
+    Building one declares and starts nothing: the owner (``station.__main__``) calls
+    :meth:`declare` and runs :meth:`run_picture` and :meth:`run_poll` as its stages."""
 
     def __init__(self, mission: MissionConfig, session: zenoh.Session, recorder: Recorder, *,
                  poll_s: float = 1.0, map_period_s: float = 3.0, query_timeout_s: float = 1.0,
@@ -118,39 +120,38 @@ class Station:
 
     # -- running ---------------------------------------------------------------------------
 
-    def run(self, stop: threading.Event) -> None:
+    def declare(self) -> list[Any]:
+        """Subscribe to the mission's liveliness tokens and the nodes' telemetry; the owner
+        undeclares what this returns (and :meth:`undeclare_robots`) on the way out."""
         m = self.mission.mission
-        base = f"{keys.ROOT}/{m}"
-        declared = [
-            self.session.liveliness().declare_subscriber(f"{base}/**", self._on_token,
+        return [
+            self.session.liveliness().declare_subscriber(f"{keys.ROOT}/{m}/**", self._on_token,
                                                          history=True),
             self.session.declare_subscriber(keys.node_telemetry(m, keys.ANY), self._on_telemetry),
         ]
 
-        poller = threading.Thread(target=self._poll, args=(stop,), name="station-poll",
-                                  daemon=True)
-        poller.start()
+    def undeclare_robots(self) -> None:
+        for sub in self._robot_subs.values():
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    def run_picture(self, stop: threading.Event) -> None:
+        """The stage that owns the picture: take the inputs, refresh every ``TICK_S``."""
         next_tick = time.monotonic()
-        try:
-            while not stop.is_set():
-                left = next_tick - time.monotonic()
-                if left <= 0:
-                    self._show(self.picture.tick(time.time()))
-                    next_tick = time.monotonic() + TICK_S
-                    continue
-                try:
-                    kind, item = self._inputs.get(timeout=left)
-                except queue.Empty:
-                    continue
-                try:
-                    self._show(self._take(kind, item))
-                except Exception:  # one bad input must not end the watch
-                    log.exception("station: failed to take a %s", kind)
-        finally:
-            for d in [*reversed(declared), *self._robot_subs.values()]:
-                with contextlib.suppress(zenoh.ZError):
-                    d.undeclare()
-            poller.join(timeout=self.query_timeout_s * 3)
+        while not stop.is_set():
+            left = next_tick - time.monotonic()
+            if left <= 0:
+                self._show(self.picture.tick(time.time()))
+                next_tick = time.monotonic() + TICK_S
+                continue
+            try:
+                kind, item = self._inputs.get(timeout=left)
+            except queue.Empty:
+                continue
+            try:
+                self._show(self._take(kind, item))
+            except Exception:  # one bad input must not end the watch
+                log.exception("station: failed to take a %s", kind)
 
     def _take(self, kind: str, item: Any) -> list:
         now = time.time()
@@ -180,7 +181,8 @@ class Station:
 
     # -- the status poller -----------------------------------------------------------------
 
-    def _poll(self, stop: threading.Event) -> None:
+    def run_poll(self, stop: threading.Event) -> None:
+        """The stage that asks the nodes for their status (and the map when it changed)."""
         m = self.mission.mission
         last_map = float("-inf")
         shown_version = -1
