@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from node_server.__main__ import STALL_SHARE  # noqa: E402
+from node_server.process import STALL_SHARE  # noqa: E402
 from runtime.settings import announced_lease_s, open_session, zenoh_config  # noqa: E402
 from runtime.stall import StallWatch  # noqa: E402
 from sim.mission_fleet import Fleet  # noqa: E402

@@ -48,7 +48,8 @@ HEAD_PREFIX_BYTES = 4096
 robot id, exchange id and fix first: a few hundred bytes)."""
 HEAD_FIELDS = ("mission", "robot_id", "exchange_id", "fix")
 
-REFUSED_CODES = frozenset({Code.OUTSIDE_GATE, Code.GATE, Code.STALE_FIX, Code.BUSY})
+REFUSED_CODES = frozenset({Code.OUTSIDE_GATE, Code.GATE, Code.STALE_FIX, Code.BUSY,
+                           Code.SUPERSEDED})
 """Codes of a well-formed request the node will not serve now (outcome ``refused``); every
 other code is an ``error``: the request itself is wrong."""
 
@@ -105,10 +106,7 @@ class Admission:
         self.mission = mission
         self.node_id = node_id
         self.limits = limits or mission.limits
-        spec = next((n for n in mission.nodes if n.id == node_id), None)
-        if spec is None:
-            raise ValueError(f"node_id={node_id!r}: not among the mission's nodes "
-                             f"{[n.id for n in mission.nodes]}")
+        spec = mission.node(node_id)
         self.x_m, self.y_m = spec.x_m, spec.y_m
         self.fleet = frozenset(fleet)
         self.peers = frozenset(n.id for n in mission.nodes) - {node_id}

@@ -67,6 +67,35 @@ log = logging.getLogger("node_server")
 Identity = tuple[str, int]
 
 
+class ExchangeCounts:
+    """Exchanges served, refused and in error: counted by two stages (admission refuses, the
+    state serves), so behind their own lock, the one thing of the node both stages touch."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.exchanges = self.refusals = self.errors = 0
+
+    def add(self, outcome: str) -> None:
+        with self._lock:
+            self.exchanges += 1
+            if outcome == "refused":
+                self.refusals += 1
+            elif outcome != "ok":
+                self.errors += 1
+
+    def snapshot(self) -> tuple[int, int, int]:
+        """(exchanges, refusals, errors), read at once."""
+        with self._lock:
+            return self.exchanges, self.refusals, self.errors
+
+
+def refusal_reply(node_id: str, r: Refusal, map_version: int) -> ExchangeReply:
+    """The reply to an exchange that was not served. ``map_version``: the one the state stage
+    published last (a refusal on the admission stage never reads the state's version)."""
+    return ExchangeReply(node_id=node_id, exchange_id=r.exchange_id, outcome=r.outcome,
+                         reason=r.reason, code=r.code.value, map_version=map_version)
+
+
 @dataclass
 class ExchangeOutcome:
     reply: ExchangeReply
@@ -81,9 +110,7 @@ class NodeState:
                  limits: Limits | None = None) -> None:
         self.mission = mission
         self.node_id = node_id
-        if node_id not in {n.id for n in mission.nodes}:
-            raise ValueError(f"node_id={node_id!r}: not among the mission's nodes "
-                             f"{[n.id for n in mission.nodes]}")
+        mission.node(node_id)
         self.fleet = frozenset(fleet)
         self.store = store
         self.limits = limits or mission.limits
@@ -103,8 +130,8 @@ class NodeState:
         self._fix_unix_s: dict[str, float] = {}
         """Per robot, when (unix s) the newest fix the node accepted was taken."""
         self.robots_seen: set[str] = set()
-        self.exchanges = self.refusals = self.errors = self.conflicts = 0
-        self._count_lock = threading.Lock()  # refusals are counted on the admission thread
+        self.counts = ExchangeCounts()
+        self.conflicts = 0
         for d in store.deltas():
             self._apply(d.robot_id, d.seq, d.steps, d.delta, d.digest)
         for s in store.sightings():
@@ -308,8 +335,7 @@ class NodeState:
                 fresh, adm.sightings, self.node_id, [report] if report else [])
         except WireError as exc:
             return ExchangeOutcome(self.refusal(Refusal.of(exc, req.exchange_id)), request)
-        with self._count_lock:
-            self.exchanges += 1
+        self.counts.add("ok")
         self._fix_unix_s[req.robot_id] = max(fix_unix_s, newest or fix_unix_s)
         self.robots_seen.add(req.robot_id)
         reply = ExchangeReply(
@@ -321,15 +347,9 @@ class NodeState:
         return ExchangeOutcome(reply, request, new_deltas, new_sightings, new_reports)
 
     def refusal(self, r: Refusal) -> ExchangeReply:
-        """The reply to a request that was not served (counted as a refusal or an error)."""
-        with self._count_lock:
-            self.exchanges += 1
-            if r.outcome == "refused":
-                self.refusals += 1
-            else:
-                self.errors += 1
-        return ExchangeReply(node_id=self.node_id, exchange_id=r.exchange_id, outcome=r.outcome,
-                             reason=r.reason, code=r.code.value, map_version=self.version.count())
+        """The reply to an exchange the state did not serve (counted as a refusal or an error)."""
+        self.counts.add(r.outcome)
+        return refusal_reply(self.node_id, r, self.version.count())
 
     # -- status, registry ------------------------------------------------------------------
 
@@ -344,14 +364,14 @@ class NodeState:
         with np.errstate(over="ignore", invalid="ignore"):
             total = float(acc[finite].sum())
         overflow = not math.isfinite(total)  # finite cells whose sum is not: say so, answer
+        exchanges, refusals, errors = self.counts.snapshot()
         return StatusReply(
             node_id=self.node_id, mission=self.mission.mission,
             map_version=self.version.count(), version=self.version.to_wire(),
             robots_seen=sorted(self.robots_seen), targets=self.registry(),
             map_total=0.0 if overflow else total,
             nonfinite_cells=int(acc.size - int(finite.sum())) + int(overflow),
-            exchanges=self.exchanges, refusals=self.refusals, errors=self.errors,
-            conflicts=self.conflicts, map=full,
+            exchanges=exchanges, refusals=refusals, errors=errors, conflicts=self.conflicts, map=full,
         )
 
     def status_error(self, r: Refusal) -> StatusReply:

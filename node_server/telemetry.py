@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import zenoh
 
@@ -27,41 +27,45 @@ from protocol.records import (
 )
 from runtime.recording import Entry, Recorder
 
-if TYPE_CHECKING:
-    from node_server.server import NodeServer
-
 log = logging.getLogger(__name__)
 
 
 class NodeTelemetryPublisher:
-    """Builds :class:`NodeTelemetry` from the node's records; publishes every ``period_s``."""
+    """Builds :class:`NodeTelemetry` from the node's records; publishes every ``period_s``
+    on the session it is bound to (:meth:`bind`; none: it only counts).
+
+    :param recorder: whose MCAP file's health the telemetry reports (None: not reported).
+    """
 
     name = "telemetry"
 
-    def __init__(self, session: zenoh.Session, mission: str, node_id: str, period_s: float,
-                 map_version: int = 0, deltas_applied: int = 0) -> None:
+    def __init__(self, mission: str, node_id: str, period_s: float, *,
+                 recorder: Recorder | None = None, map_version: int = 0,
+                 deltas_applied: int = 0) -> None:
         self.tick_s: float | None = period_s
         self._key = keys.node_telemetry(mission, node_id)
-        self._pub = self._declare(session)
+        self._pub: zenoh.Publisher | None = None
         self._now: dict[str, Any] = {"node_id": node_id, "map_version": map_version,
                                      "deltas_applied": deltas_applied}
         self._seen: dict[str, RobotSeen] = {}
         self.sent = 0
         self.sent_bytes = 0
-        self.recorder: Recorder | None = None
-        """Whose MCAP file's health the telemetry reports (set by ``attach_telemetry``)."""
+        self.recorder = recorder
 
-    def _declare(self, session: zenoh.Session) -> zenoh.Publisher:
-        return session.declare_publisher(self._key, congestion_control=zenoh.CongestionControl.DROP,
-                                         priority=zenoh.Priority.DATA_LOW)
-
-    def rebind(self, session: zenoh.Session) -> None:
-        """Publish on ``session`` from now on (the node reopened its session), keeping the
+    def bind(self, session: zenoh.Session) -> None:
+        """Publish on ``session`` from now on (the node opened or reopened it), keeping the
         counts so far."""
-        old, self._pub = self._pub, self._declare(session)
-        with contextlib.suppress(zenoh.ZError):
-            old.undeclare()
+        self.unbind()
+        self._pub = session.declare_publisher(
+            self._key, congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA_LOW)
 
+    def unbind(self) -> None:
+        """Stop publishing (before the session closes)."""
+        pub, self._pub = self._pub, None
+        if pub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                pub.undeclare()
     def write(self, entry: Entry) -> None:
         m, now = entry.message, self._now
         if isinstance(m, ExchangeRecord):
@@ -88,11 +92,14 @@ class NodeTelemetryPublisher:
                 now["replicas_sent"] = now.get("replicas_sent", 0) + 1
 
     def tick(self) -> None:
+        pub = self._pub
+        if pub is None:
+            return
         msg = NodeTelemetry(time_unix_s=time.time(), last_seen=list(self._seen.values()),
                             **self._now, **(self.recorder.file_health() if self.recorder else {}))
         payload = msg.model_dump_json().encode()
         try:
-            self._pub.put(payload)
+            pub.put(payload)
         except zenoh.ZError as exc:  # best effort: a closed session at shutdown
             log.debug("telemetry not sent: %s", exc)
             return
@@ -102,26 +109,4 @@ class NodeTelemetryPublisher:
     def flush(self) -> None: ...
 
     def close(self) -> None:
-        with contextlib.suppress(zenoh.ZError):
-            self._pub.undeclare()
-
-
-def attach_telemetry(server: NodeServer, previous: NodeTelemetryPublisher | None = None
-                     ) -> NodeTelemetryPublisher | None:
-    """Publish ``server``'s health (the one call site: ``NodeServer.__init__``); None when its
-    settings turn telemetry off (``telemetry_period_s = None``). ``previous``: the publisher
-    of the same node before it reopened its session, moved onto the new one."""
-    period_s = getattr(server.config, "telemetry_period_s", None)
-    if period_s is None:
-        return None
-    if previous is not None:
-        previous.rebind(server.session)
-        return previous
-    st = server.state
-    publisher = NodeTelemetryPublisher(server.session, server.mission, server.node_id, period_s,
-                                       map_version=st.version.count(),
-                                       deltas_applied=len(st.deltas))
-    publisher.recorder = server.recorder
-    server.recorder.add_sink(publisher, max_items=1000, max_bytes=4 * 2**20)
-    return publisher
-
+        self.unbind()

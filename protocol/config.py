@@ -179,6 +179,14 @@ class MissionConfig(Frozen):
         """Algorithm 1 on the AOI; raises :class:`InvalidGrid` naming the bad field."""
         return grid_from_polygon(self.aoi_polygon, self.cell_m, self.margin_m)
 
+    def node(self, node_id: str) -> NodeSpec:
+        """The node ``node_id`` of the mission; ValueError naming the mission's nodes."""
+        spec = next((n for n in self.nodes if n.id == node_id), None)
+        if spec is None:
+            raise ValueError(f"node_id={node_id!r}: not among the mission's nodes "
+                             f"{[n.id for n in self.nodes]}")
+        return spec
+
     @cached_property
     def node_cells(self) -> np.ndarray:
         """``(K, 2)`` grid cells of the nodes; raises if a node lies outside the AOI."""

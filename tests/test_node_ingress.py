@@ -11,6 +11,7 @@ load).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 import signal
@@ -104,3 +105,22 @@ def wait_until(ready, what: str, timeout_s: float = 10.0) -> None:
     while not ready():
         assert time.monotonic() < deadline, what
         time.sleep(0.01)
+
+
+def test_every_one_of_16_concurrent_exchanges_of_one_robot_is_answered(one_node):
+    """An outside client sends 16 exchanges on one robot's key at once: the node serves one
+    at a time per robot, and answers each of the others ``superseded`` (a newer one came
+    before it was served) or ``busy`` (one was being served): never silence."""
+    fleet, swarm, n = one_node(SCENARIO)
+    key = keys.exchange(SCENARIO.mission, "n01", "r01")
+    d1 = WireDelta(robot_id="r01", seq=1, first_step=1, last_step=1, cells=[CELL], values=[1.0])
+    pending = [swarm.session.get(key, timeout=10, payload=encode(ExchangeRequest(
+        mission=SCENARIO.mission, robot_id="r01", exchange_id=f"x{k}", deltas=[d1],
+        fix=Fix(x_m=n["x_m"], y_m=n["y_m"], age_s=0.1)))) for k in range(16)]
+    replies = [[decode(r.ok.payload.to_bytes(), ExchangeReply) for r in p if r.ok is not None]
+               for p in pending]
+    assert [len(r) for r in replies] == [1] * 16, "an exchange got no reply"
+    codes = collections.Counter(r[0].code for r in replies)
+    assert set(codes) <= {"", "busy", "superseded"} and codes[""] >= 1, codes
+    status = swarm.status("n01")
+    assert status.superseded == codes["superseded"] and status.map_version == 1

@@ -44,7 +44,7 @@ def test_a_node_frozen_past_its_lease_reopens_its_session_and_is_reached_again(m
         stopped = time.monotonic()
         try:
             swarm.wait_gone("node", [FROZEN], timeout_s=20)  # its peers expired its links
-            # past the lease, the threshold of a stall (node_server.__main__.STALL_SHARE)
+            # past the lease, the threshold of a stall (node_server.process.STALL_SHARE)
             time.sleep(max(0.0, 1.5 * LEASE_MS / 1000 - (time.monotonic() - stopped)))
         finally:
             fleet.procs.signal(FROZEN, signal.SIGCONT)

@@ -106,7 +106,8 @@ def test_an_auv_publishes_only_after_an_exchange(session, tmp_path: Path) -> Non
 
 def test_node_telemetry_heartbeat_with_versions_and_last_seen_robots(session, tmp_path) -> None:
     heard = _Heard(session, keys.node_telemetry("m", "n01"))
-    pub = NodeTelemetryPublisher(session, "m", "n01", period_s=0.2)
+    pub = NodeTelemetryPublisher("m", "n01", period_s=0.2)
+    pub.bind(session)
     with Recorder(tmp_path / "n.mcap") as rec:
         rec.add_sink(pub)
         rec.record("/node/n01/exchange", _exchange("ok").model_copy(update={"side": "node"}))
