@@ -70,6 +70,15 @@ class NodeSpec(Frozen):
     y_m: float
 
 
+class TargetSpec(Frozen):
+    """A rehearsal's target at a fixed position, local metres: what the simulated vehicles'
+    sensors find (``swarm-sim mission --mission``); a deployment's processes ignore it."""
+
+    id: Identifier
+    x_m: float
+    y_m: float
+
+
 class MissionConfig(Frozen):
     """What every robot agent and node server of one mission agrees on."""
 
@@ -109,6 +118,15 @@ class MissionConfig(Frozen):
     delta_t: float = Field(default=50.0, gt=0)
     limits: Limits = Limits()
     """What node servers enforce (``[limits]``; see protocol/limits.py)."""
+    start_m: tuple[float, float] | None = None
+    """Where a rehearsal's simulated robots start, local metres (``swarm-sim mission
+    --mission``, ``swarm-sim run --mission``; default the first node). A deployed vehicle
+    starts where it is."""
+    robot_starts_m: dict[Identifier, tuple[float, float]] = {}
+    """A robot's own start in a rehearsal, over ``start_m``."""
+    targets: list[TargetSpec] = []
+    """A rehearsal's targets (``[[targets]]``: id, x_m, y_m), for the simulated vehicles'
+    sensors; unique ids."""
 
     @field_validator("t_back")
     @classmethod
@@ -141,6 +159,11 @@ class MissionConfig(Frozen):
             raise ValueError(f"node ids must be unique, got {ids}")
         if len(set(self.robots)) != len(self.robots):
             raise ValueError(f"robots: the roster's ids must be unique, got {self.robots}")
+        if self.robots and (stray := sorted(set(self.robot_starts_m) - set(self.robots))):
+            raise ValueError(f"robot_starts_m: {stray} not in the roster {self.robots}")
+        targets = [t.id for t in self.targets]
+        if len(set(targets)) != len(targets):
+            raise ValueError(f"targets: ids must be unique, got {targets}")
         if self.uses_sectors and not self.robots:
             raise ValueError(f"law {self.law!r} needs the fleet's roster: robots = [ids in order]")
         return self
@@ -214,6 +237,15 @@ class MissionConfig(Frozen):
                               f"that law {self.law!r} divides the AOI by")
         return 0, max(len(self.robots), 1)
 
+    def rehearsal_start_m(self, robot_id: str | None = None) -> tuple[float, float]:
+        """Where a rehearsal's simulated robot starts: its own start (``robot_starts_m``), the
+        mission's (``start_m``), else the first node."""
+        if robot_id is not None and robot_id in self.robot_starts_m:
+            return self.robot_starts_m[robot_id]
+        if self.start_m is not None:
+            return self.start_m
+        return self.nodes[0].x_m, self.nodes[0].y_m
+
     @property
     def t_back_params(self) -> TBackParams:
         return TBackParams(t_back0=self.t_back0, delta_t=self.delta_t)
@@ -221,6 +253,12 @@ class MissionConfig(Frozen):
     def check(self) -> MissionConfig:
         """Build the grid and place the nodes now, so that errors surface at load time."""
         _ = self.node_cells
+        if self.start_m is not None:
+            self.grid.require_accessible("start_m", *self.start_m)
+        for robot_id, (x, y) in self.robot_starts_m.items():
+            self.grid.require_accessible(f"robot_starts_m[{robot_id}]", x, y)
+        for t in self.targets:
+            self.grid.require_accessible(f"targets[{t.id}]", t.x_m, t.y_m)
         if self.uses_sectors or self.sector_centre_m is not None:
             _ = self.sector_centre_cell
         return self

@@ -115,20 +115,25 @@ def _world(args: argparse.Namespace) -> dict:
 
 def _mission_world(path: str, start: str | None):
     """The world of a mission file: its AOI grid (Algorithm 1), its nodes, and a start cell
-    (``--start X,Y`` in local metres; default the first node)."""
+    (``--start X,Y`` in local metres; default the file's ``start_m``, else the first node)."""
     from protocol.config import load_document, load_mission
     from sim.batch import World
 
     mission = load_mission(load_document(Path(path)))
-    if start is None:
-        start_cell = (int(mission.node_cells[0][0]), int(mission.node_cells[0][1]))
-    else:
-        try:
-            x, y = (float(v) for v in start.split(","))
-        except ValueError:
-            raise ConfigError(f"start={start!r}: expected X,Y in metres") from None
-        start_cell = mission.grid.require_accessible("start", x, y)
+    x, y = mission.rehearsal_start_m() if start is None else parse_xy("start", start)
+    start_cell = mission.grid.require_accessible("start", x, y)
     return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell)
+
+
+def parse_xy(name: str, text: str) -> tuple[float, float]:
+    """``X,Y`` in local metres; raises :class:`ConfigError` naming ``name``."""
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{name}={text!r}: expected X,Y in metres") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ConfigError(f"{name}={text!r}: expected X,Y in metres")
+    return x, y
 
 
 def cmd_run(args: argparse.Namespace) -> int:

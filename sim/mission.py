@@ -45,6 +45,8 @@ from pheromone.tback import ADAPTIVE
 from protocol import keys
 from protocol.config import ConfigError, describe_validation_error, load_mission
 from protocol.messages import StatusReply, StepDone, Tick, WireError, decode, encode
+from sim.cli import parse_xy
+from sim.mission_file import file_scenario
 from sim.mission_fleet import Fleet, make_fleet
 from sim.mission_procs import MissionError, SwarmClient
 from sim.mission_scenario import Scenario
@@ -205,8 +207,7 @@ class MissionRunner:
         finally:
             restarts = dict(fleet.procs.restarts)
             codes = fleet.close()
-        start = (sc.width_cells // 2 + 1, sc.height_cells // 2 + 1)
-        summary = summarize(fleet.recordings(), self.grid, start)
+        summary = summarize(fleet.recordings(), self.grid, sc.start_cell())
         summary.update({
             "scenario": sc.model_dump(), "wall_s": time.monotonic() - t0, "run_s": run_s,
             "exit_codes": codes, "converged": converged, "lost": self.lost,
@@ -341,6 +342,13 @@ def add_parser(subparsers) -> None:
 
 
 def _arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mission", dest="mission_file", type=Path, metavar="FILE",
+                   help="rehearse this mission file (TOML/JSON) unchanged: its AOI and holes, "
+                        "nodes, law, t_back, limits, origin, roster, start and targets "
+                        "(docs/MISSIONS.md)")
+    p.add_argument("--start", metavar="X,Y",
+                   help="with --mission: every robot starts here, local metres (default: a "
+                        "robot's own start in the file, the file's start_m, the first node)")
     p.add_argument("--paper-scale", action="store_true",
                    help="50 robots, 16 nodes, 200 x 200 cells, 2000 steps")
     for name in ("width_cells", "height_cells", "nodes", "robots", "steps", "targets", "seed"):
@@ -355,7 +363,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clock", choices=["stepped", "realtime"])
     p.add_argument("--vehicle", choices=["sim", "mavlink"],
                    help="mavlink: one sim.mavlink_vehicle per robot, driven through the "
-                        "MAVLink adapter (realtime clock)")
+                        "MAVLink adapter (on the realtime clock, chosen for it)")
     p.add_argument("--secure", choices=["off", "mtls", "password"],
                    help="authenticate every process as a deployed fleet does (swarm-fleet "
                         "credentials in OUT/credentials, the fleet ACL); default off")
@@ -390,8 +398,21 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         except ValueError:
             raise ConfigError(f"--t-back={fields['t_back']!r}: steps, inf, dynamic, "
                               f"swarm or stale") from None
+    if fields.get("vehicle") == "mavlink":
+        if fields.get("clock") == "stepped":
+            raise ConfigError("--clock stepped: a MAVLink vehicle runs on the realtime clock "
+                              "(its autopilot keeps its own time)")
+        fields["clock"] = "realtime"
+    start = parse_xy("start", args.start) if args.start else None
     try:
-        scenario = Scenario.model_validate(fields)
+        if args.mission_file is not None:
+            if args.paper_scale:
+                raise ConfigError("--paper-scale: the mission file sets the mission")
+            scenario: Scenario = file_scenario(args.mission_file, fields, start)
+        elif start is not None:
+            raise ConfigError("--start: needs --mission (the rectangle starts at its centre)")
+        else:
+            scenario = Scenario.model_validate(fields)
         load_mission(scenario.mission_document())
     except ValidationError as exc:
         raise ConfigError(describe_validation_error(exc)) from None
@@ -413,7 +434,10 @@ def run(args: argparse.Namespace) -> int:
         with stop_signals():
             runner = runner_from_args(args)
             summary = runner.run()
-    except (ConfigError, MissionError) as exc:
+    except ConfigError as exc:
+        print(f"swarm-sim mission: {exc}", file=sys.stderr)
+        return 2
+    except MissionError as exc:
         print(f"swarm-sim mission: {exc}", file=sys.stderr)
         return 1
     except MissionStopped as exc:

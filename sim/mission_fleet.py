@@ -10,7 +10,7 @@ from pathlib import Path
 
 from protocol.config import ConfigError
 from protocol.geo import LocalFrame
-from runtime.fleet import FleetFile, FleetNode, init_fleet
+from runtime.fleet import FleetFile, init_fleet
 from runtime.security import robot_connector, robot_listener
 from sim.mission_procs import (
     Child,
@@ -19,7 +19,7 @@ from sim.mission_procs import (
     endpoint,
     free_port,
     mission_host,
-    write_json,
+    write_settings,
 )
 from sim.mission_scenario import Scenario
 
@@ -61,13 +61,22 @@ class Fleet:
         self.node_ports = ({n: free_port(host=self.host) for n in sc.node_ids}
                            if sc.secure == "password" else dict(self.ports))
         self.link_ports = dict(self.node_ports)
-        self.mission_file = write_json(self.root / "mission.json", sc.mission_document())
+        self.mission_file = sc.write_mission(self.root)
         self.credentials = self.root / "credentials" if sc.secure != "off" else None
+        fleet = self.fleet_document()
+        write_settings(self.root / "config" / "fleet.toml", fleet)
         if sc.secure != "off" and self.credentials is not None:
-            fleet = FleetFile(mission=sc.mission, robots=sc.robot_ids, runners=["runner"],
-                              nodes=[FleetNode(id=n, listen=self.listen(n), connect=self.links(n))
-                                     for n in sc.node_ids])
-            init_fleet(fleet, self.credentials, auth=sc.secure)
+            init_fleet(FleetFile.model_validate(fleet), self.credentials, auth=sc.secure)
+
+    def fleet_document(self) -> dict:
+        """Who is in this mission, as ``swarm-fleet init`` takes it (deploy/examples/fleet.toml):
+        the robots, the nodes with the endpoints their routers listen on (tcp/ and tls/; a
+        rehearsal's Unix sockets are no field link) and link to, and the runner when secured."""
+        sc = self.scenario
+        nodes = [{"id": n, "listen": [e for e in self.listen(n) if e.startswith(("tcp/", "tls/"))],
+                  "connect": self.links(n)} for n in sc.node_ids]
+        runners = {"runners": ["runner"]} if sc.secure != "off" else {}
+        return {"mission": sc.mission, "robots": sc.robot_ids, **runners, "nodes": nodes}
 
     @property
     def _client_proto(self) -> str:
@@ -126,7 +135,7 @@ class Fleet:
             "connect": self.links(node_id) if connect is None else connect,
             "state_dir": str(self.node_state_dir(node_id)), **self._secured(node_id), **settings,
         }
-        path = write_json(self.root / "config" / f"{node_id}.json", config)
+        path = write_settings(self.root / "config" / f"node-{node_id}.toml", config)
         return self.procs.start(node_id, "node_server", ["--config", str(path)],
                                 self.netns_of(node_id))
 
@@ -136,8 +145,14 @@ class Fleet:
         return eps[k:] + eps[:k]
 
     def start_robot(self, robot_id: str, **settings) -> Child:
+        """Start one robot agent. Its settings file is the one a vehicle installs (the
+        simulated vehicle is its adapter section, ``adapter`` and ``[sim]``); what only a
+        simulation takes, the stepped clock and a step budget, goes on its command line."""
         sc = self.scenario
-        x, y = sc.start_xy_m()
+        x, y = sc.start_xy_m(robot_id)
+        flags = ["--clock", sc.clock]
+        if (max_steps := settings.pop("max_steps", None)) is not None:
+            flags += ["--max-steps", str(max_steps)]
         if sc.vehicle == "mavlink":
             settings = {"adapter": "mavlink", "mavlink": self.start_vehicle(robot_id, x, y),
                         **settings}
@@ -146,17 +161,19 @@ class Fleet:
             "connect": self.robot_connect(robot_id),
             "state_dir": str(self.root / "robots" / robot_id),
             "seed": sc.seed * 1000 + sc.robot_ids.index(robot_id),
-            "clock": sc.clock, "record_decisions": sc.record_decisions,
+            "record_decisions": sc.record_decisions,
             "exchange_timeout_s": sc.exchange_timeout_s,
-            "sim": {
+            "adapter": "sim", "sim": {
                 "start_x_m": x, "start_y_m": y, "speed_m_s": sc.speed_m_s,
                 "time_scale": sc.time_scale, "sensor_range_m": sc.sensor_range_m,
                 "targets": sc.target_positions(),
             },
             **self._secured(robot_id), **settings,
         }
-        path = write_json(self.root / "config" / f"{robot_id}.json", config)
-        return self.procs.start(robot_id, "robot_agent", ["--config", str(path)],
+        if config["adapter"] != "sim":
+            del config["sim"]
+        path = write_settings(self.root / "config" / f"robot-{robot_id}.toml", config)
+        return self.procs.start(robot_id, "robot_agent", ["--config", str(path), *flags],
                                 self.netns_of(robot_id))
 
     def start_vehicle(self, robot_id: str, x_m: float, y_m: float) -> dict:

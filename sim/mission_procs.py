@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import ctypes
 import itertools
-import json
 import os
 import random
 import signal
@@ -311,7 +310,10 @@ class SwarmClient:
         self.session.close()
 
 
-def write_json(path: Path, doc: dict) -> Path:
+def write_settings(path: Path, doc: dict) -> Path:
+    """A process's settings as the TOML file a deployment installs (deploy/examples)."""
+    import tomli_w
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=1))
+    path.write_text(tomli_w.dumps(doc))
     return path

@@ -4,7 +4,9 @@ and targets."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -76,10 +78,20 @@ class Scenario(BaseModel):
     def grid(self):
         return rectangle_grid(self.width_cells, self.height_cells, self.cell_m)
 
-    def start_xy_m(self) -> tuple[float, float]:
+    def start_xy_m(self, robot_id: str | None = None) -> tuple[float, float]:
         """Centre of the interior's centre cell, where every robot starts."""
-        x, y = self.grid().centre_of(self.width_cells // 2 + 1, self.height_cells // 2 + 1)
+        x, y = self.grid().centre_of(*self.start_cell())
         return float(x), float(y)
+
+    def start_cell(self) -> tuple[int, int]:
+        """The robots' common start cell (docs/SPEC.md "Simulation semantics" 3)."""
+        return self.width_cells // 2 + 1, self.height_cells // 2 + 1
+
+    def write_mission(self, directory: Path) -> Path:
+        """The mission file every process of the mission reads, written into ``directory``."""
+        path = directory / "mission.json"
+        path.write_text(json.dumps(self.mission_document(), indent=1))
+        return path
 
     def mission_document(self) -> dict:
         """The mission: a W x H cell rectangle, nodes at their lattice cells' centres."""

@@ -11,6 +11,7 @@ import math
 import signal
 import statistics
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -55,7 +56,7 @@ def test_a_whole_mission_runs_secured(tmp_path, auth):
     runner = MissionRunner(scenario, tmp_path / "m", on_step=on_step)
     s = runner.run()
     assert refused
-    config = json.loads((runner.fleet.root / "config" / "r01.json").read_text())
+    config = tomllib.loads((runner.fleet.root / "config" / "robot-r01.toml").read_text())
     assert config["zenoh_config"].endswith("credentials/r01/zenoh-r01.json5")
     assert all(e.startswith("tls/") for e in config["connect"])  # password: over TLS too
     assert s["exchanges_ok"] > 0 and s["steps"] == scenario.steps

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -102,12 +103,12 @@ def test_a_secured_fleet_in_namespaces_keeps_its_field_endpoints_and_delivers_on
     assert s["exchanges_ok"] >= 2 and s["errors"] == 0 and s["refusals"] == 0, format_summary(s)
     config = runner.fleet.root / "config"
     for n in scenario.node_ids:
-        node = json.loads((config / f"{n}.json").read_text())
+        node = tomllib.loads((config / f"node-{n}.toml").read_text())
         assert node["listen"] and all(e.startswith("tls/198.1") for e in node["listen"]), node
         base = Path(node["zenoh_config"]).read_text()
         assert '"access_control"' in base and '"enabled": true' in base
     for r in scenario.robot_ids:
-        robot = json.loads((config / f"{r}.json").read_text())
+        robot = tomllib.loads((config / f"robot-{r}.toml").read_text())
         assert all(e.startswith("tls/198.19.") for e in robot["connect"]), robot
     log = RobotExchanges.read(runner.fleet.recordings())
     assert_exactly_once(runner.final_status, _grid(scenario), log, must_hold=log.acked())

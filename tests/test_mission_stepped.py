@@ -41,6 +41,6 @@ def test_stepped_mission_matches_the_batch_simulator(tmp_path, law, steps):
 
 
 def test_mission_cli_rejects_bad_flags_in_one_line(capsys, tmp_path):
-    assert main(["--nodes", "3", "--out", str(tmp_path)]) == 1
+    assert main(["--nodes", "3", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("swarm-sim mission: ") and "\n" not in err and "perfect square" in err
