@@ -49,12 +49,11 @@ class SchemaNotShipped(LookupError):
 def json_schema(name: str) -> dict[str, Any]:
     """The JSON Schema of the well-known message ``name`` (``"foxglove.Grid"`` or ``"Grid"``),
     derived from the descriptor foxglove-sdk ships for it."""
-    import foxglove.messages
     from google.protobuf import descriptor_pb2
 
     short = name.removeprefix("foxglove.")
-    message = getattr(foxglove.messages, short, None)
-    if message is None or not hasattr(message, "get_schema"):
+    message = _messages().get(f"foxglove.{short}")
+    if message is None:
         raise SchemaNotShipped(f"foxglove-sdk {_sdk_version()} ships no foxglove.{short}")
     sdk_schema = message.get_schema()
     files = descriptor_pb2.FileDescriptorSet.FromString(sdk_schema.data)
@@ -67,6 +66,15 @@ def json_schema(name: str) -> dict[str, Any]:
             enums[f"{f.package}.{e.name}"] = e
     root = _message(sdk_schema.name, messages, enums)
     return {"title": sdk_schema.name, **root}
+
+
+@functools.cache
+def _messages() -> dict[str, Any]:
+    """The SDK's message classes by schema name (``foxglove.GeoJSON`` is class ``GeoJson``)."""
+    import foxglove.messages
+
+    return {cls.get_schema().name: cls for cls in vars(foxglove.messages).values()
+            if hasattr(cls, "get_schema")}
 
 
 def _index(full: str, m: descriptor_pb2.DescriptorProto, messages: dict, enums: dict) -> None:

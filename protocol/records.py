@@ -14,6 +14,9 @@ topic                     model                used by review for
                                                in each rotated file): process, grid, nodes, runs
 /robot/<id>/fix           FixRecord            tracks (map, export); the Recorder adds
 /robot/<id>/location      foxglove.LocationFix   automatically when the mission is georeferenced
+/<proc>/<id>/chart        foxglove.GeoJSON     (georeferenced) the AOI, islands, nodes: Map panel
+/node/<id>/location       foxglove.LocationFix (georeferenced) where the node is: Map panel
+/node/<id>/target_location foxglove.LocationFix (georeferenced) a registry's target: Map panel
 /robot/<id>/waypoint      WaypointRecord       tracks; coverage if a robot records no deposits
 /robot/<id>/decision      DecisionRecord       counted only (Foxglove, export of raw messages)
 /robot/<id>/state         StateRecord          state changes per robot
@@ -40,6 +43,7 @@ nanoseconds since the Unix epoch (or the simulated clock of a simulated mission)
 from __future__ import annotations
 
 import base64
+import json
 import math
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
@@ -50,6 +54,7 @@ from protocol import foxglove_schemas
 
 if TYPE_CHECKING:
     from pheromone.grid import Grid
+    from protocol.config import MissionConfig
     from protocol.geo import LocalFrame
 
 
@@ -258,10 +263,13 @@ def topic(process: Literal["robot", "node", "station"], process_id: str, kind: s
 #   /robot/<id>/map     foxglove.Grid of the robot's map P_i: the agent, after each report
 #   /robot/<id>/location foxglove.LocationFix: written by the Recorder itself beside every
 #                       FixRecord when the mission is georeferenced (origin or aoi_geojson)
+#   /<proc>/<id>/chart  foxglove.GeoJSON, /node/<id>/location and /node/<id>/target_location
+#                       foxglove.LocationFix: the Recorder's too (map_panel_records)
 # The station (``swarm-station``) serves and records the same topics live, and its own:
 #   /station/log        foxglove.Log: node and robot health lines
 #   /station/scene      foxglove.SceneUpdate: nodes, vehicles and targets with their ids
 #   /station/status     StationStatus (station.model): the status table
+#   /station/chart      foxglove.GeoJSON: the mission's chart, every few seconds (georeferenced)
 # The JSON Schemas of foxglove.* are derived from the ones foxglove-sdk ships
 # (protocol.foxglove_schemas), never copied.
 
@@ -310,6 +318,20 @@ class FoxgloveLocationFix(Record):
     altitude: float
     position_covariance: list[float]
     position_covariance_type: int
+    metadata: list[dict[str, str]] = []
+    """Key-value pairs the Map panel shows in the point's tooltip (what the point is)."""
+
+    @classmethod
+    def mcap_json_schema(cls) -> dict[str, Any]:
+        return foxglove_schemas.json_schema(cls.mcap_schema_name)
+
+
+class FoxgloveGeoJSON(Record):
+    """``foxglove.GeoJSON``: shapes for Foxglove's Map panel (a GeoJSON text in WGS84)."""
+
+    mcap_schema_name: ClassVar[str] = "foxglove.GeoJSON"
+
+    geojson: str
 
     @classmethod
     def mcap_json_schema(cls) -> dict[str, Any]:
@@ -347,17 +369,87 @@ def grid_values(message: FoxgloveGrid) -> np.ndarray:
 
 def location_fix(frame: LocalFrame, fix: FixRecord, log_time_ns: int) -> FoxgloveLocationFix:
     """A :class:`FixRecord` (local metres) as a ``foxglove.LocationFix`` (WGS84)."""
-    lon, lat = frame.to_wgs84(fix.x_m, fix.y_m)
-    var = fix.accuracy_m**2 if math.isfinite(fix.accuracy_m) else 0.0
+    return position_fix(frame, "robot", fix.robot_id, fix.x_m, fix.y_m, log_time_ns,
+                        depth_m=fix.depth_m, accuracy_m=fix.accuracy_m)
+
+
+def position_fix(frame: LocalFrame, kind: str, ident: str, x_m: float, y_m: float,
+                 log_time_ns: int, *, depth_m: float = 0.0, accuracy_m: float = 0.0
+                 ) -> FoxgloveLocationFix:
+    """Where robot, node or target ``ident`` (``kind``) is, local metres, as a
+    ``foxglove.LocationFix`` in WGS84 (``frame_id`` and the tooltip name it)."""
+    lon, lat = frame.to_wgs84(x_m, y_m)
+    var = accuracy_m**2 if math.isfinite(accuracy_m) else 0.0
     return FoxgloveLocationFix(
         timestamp=FoxgloveTime.from_ns(log_time_ns),
-        frame_id=fix.robot_id,
+        frame_id=ident,
         latitude=float(lat),
         longitude=float(lon),
-        altitude=-fix.depth_m,
+        altitude=-depth_m,
         position_covariance=[var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, var],
         position_covariance_type=2 if var > 0 else 0,  # DIAGONAL_KNOWN / UNKNOWN
+        metadata=[{"key": kind, "value": ident}],
     )
+
+
+def mission_chart(mission: MissionConfig) -> FoxgloveGeoJSON:
+    """The mission's chart for the Map panel: the AOI (its islands as holes), each island,
+    and the nodes, as a GeoJSON FeatureCollection in WGS84. ``mission`` is georeferenced."""
+    frame = mission.frame
+    assert frame is not None, "a chart needs a georeferenced mission"
+    aoi = mission.aoi_polygon
+
+    def ring(coords) -> list[list[float]]:
+        xs, ys = np.asarray(coords, dtype=float).T[:2]
+        lon, lat = frame.to_wgs84(xs, ys)
+        return [[float(a), float(b)] for a, b in zip(lon, lat, strict=True)]
+
+    def polygon(rings: list, name: str, style: dict) -> dict:
+        return {"type": "Feature", "properties": {"name": name, "style": style},
+                "geometry": {"type": "Polygon", "coordinates": rings}}
+
+    holes = [ring(r.coords) for r in aoi.interiors]
+    features = [polygon([ring(aoi.exterior.coords), *holes], f"AOI of mission {mission.mission}",
+                        {"color": "#1f77b4", "weight": 2, "fillOpacity": 0.05})]
+    features += [polygon([h], f"island {k + 1}", {"color": "#8c564b", "weight": 1,
+                                                  "fillOpacity": 0.5})
+                 for k, h in enumerate(holes)]
+    for n in mission.nodes:
+        (lon, lat), = ring([(n.x_m, n.y_m)])
+        features.append({"type": "Feature", "properties": {"name": f"node {n.id}"},
+                         "geometry": {"type": "Point", "coordinates": [lon, lat]}})
+    return FoxgloveGeoJSON(geojson=json.dumps({"type": "FeatureCollection",
+                                               "features": features}))
+
+
+def map_panel_records(topic: str, message: BaseModel, mission: MissionConfig,
+                      log_time_ns: int) -> list[tuple[str, BaseModel]]:
+    """What Foxglove's Map panel shows beside a record of a georeferenced ``mission``, on
+    the record's process's topics: a fix's position (``.../location``), a target's
+    (``.../target_location``), and beside a process's :class:`MissionRecord` the mission's
+    chart (``.../chart``) and, for a node, where it is (``.../location``)."""
+    frame = mission.frame
+    if frame is None:
+        return []
+    if isinstance(message, FixRecord):
+        return [(_sibling(topic, "location"), location_fix(frame, message, log_time_ns))]
+    if isinstance(message, TargetRecord):
+        return [(_sibling(topic, "target_location"), position_fix(
+            frame, "target", message.target_id, message.x_m, message.y_m, log_time_ns))]
+    if isinstance(message, MissionRecord):
+        out: list[tuple[str, BaseModel]] = [(_sibling(topic, "chart"), mission_chart(mission))]
+        if message.process == "node":
+            out += [(_sibling(topic, "location"), position_fix(
+                frame, "node", n.id, n.x_m, n.y_m, log_time_ns))
+                for n in mission.nodes if n.id == message.process_id]
+        return out
+    return []
+
+
+def _sibling(topic: str, kind: str) -> str:
+    """``/robot/r1/fix`` -> ``/robot/r1/<kind>``."""
+    head, _, _ = topic.rpartition("/")
+    return f"{head}/{kind}"
 
 
 class FoxgloveLog(Record):
@@ -510,6 +602,7 @@ RECORD_KINDS: dict[str, type[Record]] = {
         TargetRecord,
         FoxgloveGrid,
         FoxgloveLocationFix,
+        FoxgloveGeoJSON,
         FoxgloveLog,
         FoxgloveSceneUpdate,
         RobotTelemetry,

@@ -31,12 +31,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any, Literal, Protocol
+from typing import IO, TYPE_CHECKING, Any, Literal, Protocol
 
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
-from protocol.records import FixRecord, MissionRecord, location_fix
+from protocol.records import FixRecord, MissionRecord, TargetRecord, map_panel_records
+
+if TYPE_CHECKING:
+    from protocol.config import MissionConfig
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +93,8 @@ class Entry:
     data: bytes
     log_time_ns: int
     derived: bool = False
-    """Made by the recorder from the entry before it (a LocationFix beside a FixRecord):
+    """Made by the recorder from the entry before it (a LocationFix beside a FixRecord,
+    ``protocol.records.map_panel_records``):
     written into the same file as that entry."""
 
     @property
@@ -439,6 +443,10 @@ class McapSink:
         self._start_file()
 
 
+MAP_PANEL_SOURCES = (FixRecord, TargetRecord, MissionRecord)
+"""The records ``map_panel_records`` adds to (checked before calling it: the hot path)."""
+
+
 class Recorder:
     """Writes ``(topic, pydantic message)`` pairs to MCAP and to any added live sink; close it
     in ``finally:``.
@@ -454,8 +462,10 @@ class Recorder:
     :param fsync: also ``os.fsync`` at each flush (survives power loss, not only SIGKILL).
     :param rotate_bytes: start a new file once the current one exceeds this size.
     :param rotate_s: start a new file once the current one is this old (monotonic clock).
-    :param foxglove: also record a ``foxglove.LocationFix`` beside each :class:`FixRecord`
-        (topic ``.../location``) when the mission is georeferenced.
+    :param foxglove: in a georeferenced mission, also record what Foxglove's Map panel shows
+        (``protocol.records.map_panel_records``): a ``foxglove.LocationFix`` beside each
+        fix and target, the mission's chart (``foxglove.GeoJSON``) and a node's own position
+        beside the MissionRecord.
     :param retry_s: after a write failure (disk full), records are dropped for this long,
         then a new file is tried.
     :param queue_items, queue_bytes: the bound of the MCAP sink's queue.
@@ -485,7 +495,8 @@ class Recorder:
         self._lock = threading.Lock()
         self._closed = False
         self._mission: MissionRecord | None = None
-        self._frame: Any = None
+        self._geo: MissionConfig | None = None
+        """The mission, once its MissionRecord is recorded, if it is georeferenced."""
         self._mcap = McapSink(
             self.path, profile=profile, chunk_size_bytes=chunk_size_bytes,
             flush_interval_s=flush_interval_s, flush_bytes=flush_bytes, fsync=fsync,
@@ -547,12 +558,11 @@ class Recorder:
             if isinstance(message, MissionRecord) and self._mission is None:
                 first = True
                 self._remember_mission(message)
-            workers, frame = self._workers, self._frame
+            workers, geo = self._workers, self._geo
         entries = [entry]
-        if self._foxglove and frame is not None and isinstance(message, FixRecord):
-            fix = location_fix(frame, message, now)
-            entries.append(Entry(_sibling(topic, "location"), fix, fix.model_dump_json().encode(), now,
-                                 derived=True))
+        if self._foxglove and geo is not None and isinstance(message, MAP_PANEL_SOURCES):
+            entries += [Entry(t, m, m.model_dump_json().encode(), now, derived=True)
+                        for t, m in map_panel_records(topic, message, geo, now)]
         for worker in workers:
             for e in entries:
                 worker.offer(e)
@@ -623,12 +633,7 @@ class Recorder:
         try:  # imported here: protocol.config pulls in shapely and pyproj
             from protocol.config import ConfigError, load_mission
 
-            self._frame = load_mission(message.mission_config).frame
+            mission = load_mission(message.mission_config)
+            self._geo = mission if mission.frame is not None else None
         except ConfigError as exc:
             log.warning("mission config not usable for foxglove.LocationFix: %s", exc)
-
-
-def _sibling(topic: str, kind: str) -> str:
-    """``/robot/r1/fix`` -> ``/robot/r1/<kind>``."""
-    head, _, _ = topic.rpartition("/")
-    return f"{head}/{kind}"

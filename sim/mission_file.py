@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from pheromone.errors import InvalidGrid
 from pheromone.grid import Grid
 from protocol.config import ConfigError, MissionConfig, load_document, load_mission
 from sim.mission_scenario import Scenario
@@ -104,7 +105,10 @@ def file_scenario(path: Path, fields: dict[str, Any], start: tuple[float, float]
         raise ConfigError(f"--targets: the mission file {path} places its targets "
                           f"([[targets]], {len(config.targets)} of them)")
     if start is not None:
-        config.grid.require_accessible("start", *start)
+        try:
+            config.grid.require_accessible("start", *start)
+        except InvalidGrid as exc:
+            raise ConfigError(str(exc)) from None
     if fields.get("vehicle") == "mavlink" and config.frame is None:
         raise ConfigError(f"--vehicle mavlink: the mission file {path} has no origin (a MAVLink "
                           "vehicle navigates in latitude and longitude)")

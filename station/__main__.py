@@ -91,9 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     started = time.time()
     try:
-        recorder = (Recorder(settings.record) if settings.record is not None else
-                    Recorder.for_process(settings.record_dir, mission.mission, "station",
-                                         "station", start_unix_s=started, fsync=False))
+        # foxglove=False: the picture itself shows what the Map panel needs (station.model)
+        recorder = (Recorder(settings.record, foxglove=False) if settings.record is not None
+                    else Recorder.for_process(settings.record_dir, mission.mission, "station",
+                                              "station", start_unix_s=started, fsync=False,
+                                              foxglove=False))
     except RecordingError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 2

@@ -9,7 +9,11 @@ clock (Unix seconds), which telemetry times are compared with.
 Topics: those of the recordings wherever they exist (``/node/<id>/map_version``,
 ``/node/<id>/target``, ``/robot/<id>/location``), so one Foxglove layout serves live and
 post-trial; the station's own under ``/station/`` (``map``, ``map_version``, ``scene``,
-``log``, ``status``).
+``log``, ``status``, and a georeferenced mission's ``chart``).
+
+A georeferenced mission (an origin, or an AOI in WGS84) is also shown on Foxglove's Map panel
+as its recordings show it (``protocol.records.map_panel_records``): robots, nodes and targets
+as ``foxglove.LocationFix``, the AOI, its islands and the nodes as ``foxglove.GeoJSON``.
 """
 
 from __future__ import annotations
@@ -25,7 +29,9 @@ from protocol.config import MissionConfig
 from protocol.messages import StatusReply, TargetEntry
 from protocol.records import (
     FixRecord,
+    FoxgloveGeoJSON,
     FoxgloveGrid,
+    FoxgloveLocationFix,
     FoxgloveLog,
     FoxgloveSceneUpdate,
     FoxgloveTime,
@@ -36,8 +42,10 @@ from protocol.records import (
     StationStatus,
     StatusRow,
     TargetRecord,
-    location_fix,
     map_grid,
+    map_panel_records,
+    mission_chart,
+    position_fix,
     topic,
 )
 
@@ -48,6 +56,10 @@ MAP_VERSION_TOPIC = "/station/map_version"
 SCENE_TOPIC = "/station/scene"
 LOG_TOPIC = "/station/log"
 STATUS_TOPIC = "/station/status"
+CHART_TOPIC = "/station/chart"
+CHART_PERIOD_S = 2.0
+"""The chart and the nodes' positions never change, but a client that connects later sees
+only what is sent from then on (Foxglove's WebSocket protocol has no latched topics)."""
 
 
 def fixed_channels(mission: MissionConfig) -> list[tuple[str, type[BaseModel]]]:
@@ -61,6 +73,11 @@ def fixed_channels(mission: MissionConfig) -> list[tuple[str, type[BaseModel]]]:
     for n in mission.nodes:
         out += [(topic("node", n.id, "map_version"), MapVersionRecord),
                 (topic("node", n.id, "target"), TargetRecord)]
+    if mission.frame is not None:
+        out.append((CHART_TOPIC, FoxgloveGeoJSON))
+        for n in mission.nodes:
+            out += [(topic("node", n.id, "location"), FoxgloveLocationFix),
+                    (topic("node", n.id, "target_location"), FoxgloveLocationFix)]
     return out
 
 
@@ -136,6 +153,8 @@ class Picture:
         self.map_version = -1
         self.coverage: float | None = None
         self._node_versions: dict[str, int] = {}
+        self._chart = mission_chart(mission) if self.frame is not None else None
+        self._chart_due_s = -math.inf
 
     # -- inputs ----------------------------------------------------------------------------
 
@@ -204,9 +223,12 @@ class Picture:
                 t = t.model_copy(update={"reported_by": sorted({*known.reported_by,
                                                                 *t.reported_by})})
             self.targets[t.target_id] = t
-            out.append((topic("node", reply.node_id, "target"), TargetRecord(
+            record = TargetRecord(
                 node_id=reply.node_id, target_id=t.target_id, x_m=t.x_m, y_m=t.y_m,
-                reported_by=t.reported_by, first_detected_step=t.first_step)))
+                reported_by=t.reported_by, first_detected_step=t.first_step)
+            where = topic("node", reply.node_id, "target")
+            out += [(where, record),
+                    *map_panel_records(where, record, self.mission, int(now_s * 1e9))]
             if known is None:
                 text = (f"target {t.target_id} found at ({t.x_m:.0f}, {t.y_m:.0f}) m by "
                         f"{', '.join(t.reported_by)} (first at step {t.first_step}), in "
@@ -245,7 +267,19 @@ class Picture:
             out += self._robot_health(robot, now_s)
         out.append((SCENE_TOPIC, self._scene(now_s)))
         out.append((STATUS_TOPIC, self._status(now_s)))
+        if self._chart is not None and now_s >= self._chart_due_s:
+            out += self._chart_and_nodes(now_s)
+            self._chart_due_s = now_s + CHART_PERIOD_S
         return out
+
+    def _chart_and_nodes(self, now_s: float) -> Out:
+        """The mission's chart and where its nodes are, for the Map panel."""
+        assert self._chart is not None and self.frame is not None
+        t_ns = int(now_s * 1e9)
+        return [(CHART_TOPIC, self._chart), *(
+            (topic("node", n.id, "location"),
+             position_fix(self.frame, "node", n.id, n.x_m, n.y_m, t_ns))
+            for n in self.mission.nodes)]
 
     # -- health ----------------------------------------------------------------------------
 
@@ -348,11 +382,8 @@ class Picture:
         or "seen at <node>") and, in a georeferenced mission, a foxglove.LocationFix."""
         fix = FixRecord(robot_id=robot_id, x_m=x_m, y_m=y_m, depth_m=depth_m, accuracy_m=0.0,
                         age_s=0.0, source=source, trusted=True)
-        out: Out = [(topic("robot", robot_id, "fix"), fix)]
-        if self.frame is not None:
-            out.append((topic("robot", robot_id, "location"),
-                        location_fix(self.frame, fix, int(unix_s * 1e9))))
-        return out
+        where = topic("robot", robot_id, "fix")
+        return [(where, fix), *map_panel_records(where, fix, self.mission, int(unix_s * 1e9))]
 
     def _log(self, now_s: float, level: int, message: str) -> tuple[str, BaseModel]:
         return LOG_TOPIC, FoxgloveLog(timestamp=FoxgloveTime.from_ns(int(now_s * 1e9)),

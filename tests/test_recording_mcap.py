@@ -32,7 +32,8 @@ def test_every_kind_reads_back_equal(tmp_path: Path) -> None:
         for n, (kind, msg) in enumerate(records):
             rec.record(topic("robot", "r1", kind), msg, log_time_ns=EPOCH_NS + n)
     log = open_log(tmp_path / "r1.mcap")
-    back: list[Any] = [m for m in log.messages() if m.schema != "foxglove.LocationFix"]
+    back: list[Any] = [m for m in log.messages()  # less what the Map panel gets beside them
+                       if m.schema not in ("foxglove.LocationFix", "foxglove.GeoJSON")]
     assert not log.truncated
     assert [m.decode() for m in back] == [msg for _, msg in records]
     assert [m.log_time_ns for m in back] == [EPOCH_NS + n for n in range(len(records))]
@@ -54,13 +55,20 @@ def test_foxglove_schemas_and_location_fix(tmp_path: Path) -> None:
         assert all(s.encoding == "jsonschema" for s in schemas.values())
         assert all(c.message_encoding == "json" for c in summary.channels.values())
         assert json.loads(schemas["foxglove.Grid"].data)["title"] == "foxglove.Grid"
-        fixes = [json.loads(m.data) for s, c, m in reader.iter_messages()
+        fixes = [(c.topic, json.loads(m.data)) for s, c, m in reader.iter_messages()
                  if s is not None and s.name == "foxglove.LocationFix"]
+        charts = [json.loads(json.loads(m.data)["geojson"]) for s, c, m in reader.iter_messages()
+                  if s is not None and s.name == "foxglove.GeoJSON"]
     topics = {c.topic for c in summary.channels.values()}
     assert {"/robot/r1/location", "/robot/r1/map", "/robot/r1/exchange"} <= topics
-    (fix,) = fixes  # the mission is georeferenced: one LocationFix per FixRecord
+    # The mission is georeferenced: one LocationFix per FixRecord, one per TargetRecord
+    (fix,) = [f for t, f in fixes if t == "/robot/r1/location"]
     assert fix["latitude"] == pytest.approx(41.9349, abs=1e-3)
     assert fix["altitude"] == -3.0 and fix["position_covariance"][0] == 25.0
+    assert [t for t, _ in fixes].count("/robot/r1/target_location") == 1
+    (chart,) = charts  # beside the MissionRecord: the AOI and the nodes
+    kinds = [f["geometry"]["type"] for f in chart["features"]]
+    assert kinds[0] == "Polygon" and kinds.count("Point") == 4, kinds
 
 
 def test_process_file_naming_and_rotation_by_size(tmp_path: Path) -> None:
