@@ -29,7 +29,7 @@ from runtime.fleet import FleetFile
 from runtime.settings import load_settings
 from sim.cli import _mission_world
 from sim.cli import main as swarm_sim
-from sim.mission import MissionRunner, _arguments, main, scenario_from_args
+from sim.mission import MissionRunner, _arguments, format_summary, main, scenario_from_args
 from sim.mission_file import file_scenario
 from sim.mission_procs import free_port
 from sim.mission_summary import robot_records
@@ -302,3 +302,32 @@ def test_the_batch_simulator_starts_where_the_file_says(tmp_path, capsys) -> Non
     path.write_text(path.read_text().replace("[1100, 100]", "[250, 250]"))  # on the island
     assert swarm_sim(["run", "--mission", str(path), "--robots", "2", "--steps", "5"]) == 2
     assert "start_m=(250.0, 250.0): outside the area of interest" in capsys.readouterr().err
+
+
+# -- an island between the robots and the only node ---------------------------------------
+
+ISLAND_BETWEEN = "\n".join([
+    'mission = "behind-island"', "aoi = [[0, 0], [1000, 0], [1000, 1000], [0, 1000]]",
+    "aoi_holes = [[[400, 200], [600, 200], [600, 800], [400, 800]]]", "cell_m = 20",
+    'nodes = [{ id = "n1", x_m = 800, y_m = 500 }]', "start_m = [200, 500]", "law = 'global'",
+    "t_back = T_BACK", ""])
+"""A 1 km square, the start west of a 200 x 600 m island, the only node east of it: the
+straight line from the start to the node is land."""
+
+
+@pytest.mark.xfail(strict=True, reason="needs paths by water (the VISIT step around islands, "
+                   "branch water): robots stop at the island's west shore and never report")
+@pytest.mark.parametrize("t_back", [10, 40])
+def test_robots_behind_an_island_report_at_every_t_back(tmp_path, t_back) -> None:
+    """Every robot reports: it finds its way round the island to the node, and back."""
+    path = tmp_path / "behind-island.toml"
+    path.write_text(ISLAND_BETWEEN.replace("T_BACK", str(t_back)))
+    assert Point(500, 500).within(load_mission(load_document(path)).aoi_polygon) is False
+    scenario = file_scenario(path, {"robots": 3, "steps": t_back + 70, "targets": 0,
+                                    "record_decisions": False})
+    runner = MissionRunner(scenario, tmp_path / "m", quiet=True)
+    s = runner.run()
+    log = RobotExchanges.read(runner.fleet.recordings())
+    reported = {e.robot_id for e in log.exchanges if e.outcome == "ok"}
+    assert reported == set(scenario.robot_ids), (reported, format_summary(s))
+    assert_exactly_once(runner.final_status, runner.grid, log, must_hold=log.acked())
