@@ -95,10 +95,11 @@ class StationProcess(Lifecycle):
 
     def on_configure(self) -> None:
         st, parts, started = self.settings, self.parts, time.time()
+        # foxglove=False: the picture itself shows what the Map panel needs (station.model)
         recorder = parts.enter_context(
-            Recorder(st.record) if st.record is not None else
+            Recorder(st.record, foxglove=False) if st.record is not None else
             Recorder.for_process(st.record_dir, self.mission.mission, "station", "station",
-                                 start_unix_s=started, fsync=False))
+                                 start_unix_s=started, fsync=False, foxglove=False))
         recorder.record(topic("station", "station", "mission"), MissionRecord(
             process="station", process_id="station", mission=self.mission.mission,
             mission_config=self.document, started_unix_s=started))
