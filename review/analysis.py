@@ -369,7 +369,9 @@ class RunAnalysis:
             )
         elif isinstance(rec, DetectionRecord):
             seen = self.detections.get(rec.target_id)
-            if seen is None or rec.step < seen["step"]:  # the first in mission time
+            # the first by log time, then step: steps are each robot's own count, which do not
+            # order robots in real time nor an agent whose state directory was lost
+            if seen is None or (t_s, rec.step) < (seen["t_s"], seen["step"]):
                 self.detections[rec.target_id] = {
                     "t_s": t_s,
                     "robot": rec.robot_id,

@@ -118,7 +118,7 @@ class Agent:
                                                              mission.gate_radius_m / 2)
         self.initial = self.grid.initial_map()
         self.unreported: dict[str, TargetReport] = {}
-        self.step = 0
+        self.step = self.ledger.last_step  # a restart carries on from the last step
         self._exchanges = 0
         self._state = SEARCH
         self._holding = ""

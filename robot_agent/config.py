@@ -73,7 +73,8 @@ class AgentConfig(ProcessSettings):
     clock: Literal["realtime", "stepped"] = "realtime"
     """``stepped``: take one step per tick of the mission runner's clock (simulation only)."""
     max_steps: int | None = Field(default=None, ge=0)
-    """Stop moving after this many steps (waypoints reached) and hold; None: run until SIGTERM."""
+    """Stop moving after this many steps (waypoints reached) and hold; None: run until SIGTERM.
+    Steps count across restarts (the ledger keeps them, :mod:`robot_agent.ledger`)."""
     max_fix_age_s: float = Field(default=5.0, gt=0)
     """A fix older than this (adapter clock) is not trusted: no deposit, no exchange, the agent
     waits for a fresh one. The MAVLink adapter relies on this to hold during GPS/TRN loss."""

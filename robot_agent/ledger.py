@@ -4,14 +4,15 @@ version of its map (docs/SPEC.md, "The exchange").
 Deposits since the last exchange are sealed into a delta with the next sequence number when
 an exchange starts; every unacknowledged delta goes with every exchange, so a refused, failed
 or timed-out exchange loses nothing and the next visit, at any node, sends it again. The next
-sequence number and the unacknowledged deltas are kept in ``ledger.json`` in the state
-directory (written atomically), so a restarted agent neither loses them nor reuses a number.
+sequence number, the unacknowledged deltas and the deposits not yet sealed are kept in
+``ledger.json`` in the state directory (written atomically at every deposit, seal and
+acknowledgement), so a restarted agent neither loses them nor reuses a number.
 
 Each delta names the robot's steps it covers (``first_step..last_step``), by which a node
 bounds it (``deposit_k`` per step, eq. 19-20). The ledger counts the steps itself, one per
-deposit (a robot deposits once per step), and keeps the count in ``ledger.json``: ranges
-follow the sequence numbers across restarts. Deposits not yet sealed when the agent dies are
-lost, and so are their steps: a range never claims a step twice.
+deposit (a robot deposits once per step, and step 0, the start, has none): :attr:`last_step`
+is the robot's step, which a restarted agent carries on from, so that its records' steps
+keep growing across restarts and a range never claims a step twice.
 """
 
 from __future__ import annotations
@@ -51,9 +52,17 @@ class Ledger:
                 self.pending[wire.seq] = wire
                 self.next_step = max(self.next_step, wire.last_step + 1)
             self.next_step = max(self.next_step, int(doc.get("next_step", 1)))
+            self.unsealed = [int(c) for c in doc.get("unsealed", [])]
+
+    @property
+    def last_step(self) -> int:
+        """The robot's latest step: that of its latest deposit, 0 before the first."""
+        return self.next_step - 1 + len(self.unsealed)
 
     def deposited(self, flat_cell: int) -> None:
-        self.unsealed.append(flat_cell)
+        """One step's deposit, kept on disk before this returns."""
+        self.unsealed.append(int(flat_cell))
+        self.save()
 
     def seal(self, k: float) -> None:
         """Turn the deposits since the last seal into the next delta."""
@@ -108,7 +117,7 @@ class Ledger:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_suffix(".tmp")
         doc = {"next_seq": self.next_seq, "next_step": self.next_step,
-               "pending": [d.model_dump() for d in self.outgoing()]}
+               "pending": [d.model_dump() for d in self.outgoing()], "unsealed": self.unsealed}
         tmp.write_text(json.dumps(doc))
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())

@@ -68,25 +68,27 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
 
 
 def test_the_ledger_numbers_the_steps_of_its_deltas_across_restarts(tmp_path):
-    """One step per deposit, kept in ledger.json: a restarted agent's next delta begins
-    after the last sealed step; unsealed deposits lost with the agent take their steps."""
+    """One step per deposit, kept in ledger.json: a restarted agent carries on from its last
+    step, and the deposits it had not sealed yet go into its next delta."""
     path = tmp_path / "ledger.json"
     ledger = Ledger("r01", path, deposit_k=2.0)
+    assert ledger.last_step == 0
     for cell in (13, 14, 13):
         ledger.deposited(cell)
     ledger.seal(2.0)
-    ledger.deposited(15)  # never sealed: lost with the agent
+    ledger.deposited(15)  # not sealed when the agent dies
     again = Ledger("r01", path, deposit_k=2.0)
+    assert again.last_step == 4
     again.deposited(16)
     again.seal(2.0)
     got = [(d.seq, d.first_step, d.last_step, d.cells, d.values) for d in again.outgoing()]
-    assert got == [(1, 1, 3, [13, 14], [4.0, 2.0]), (2, 4, 4, [16], [2.0])]
+    assert got == [(1, 1, 3, [13, 14], [4.0, 2.0]), (2, 4, 5, [15, 16], [2.0, 2.0])]
     # a ledger.json of an earlier version (no steps): each delta its deposits' worth
     doc = json.loads(path.read_text())
     for d in doc["pending"]:
         del d["first_step"], d["last_step"]
-    del doc["next_step"]
+    del doc["next_step"], doc["unsealed"]
     path.write_text(json.dumps(doc))
     old = Ledger("r01", path, deposit_k=2.0)
-    assert [(d.first_step, d.last_step) for d in old.outgoing()] == [(1, 3), (4, 4)]
-    assert old.next_step == 5
+    assert [(d.first_step, d.last_step) for d in old.outgoing()] == [(1, 3), (4, 5)]
+    assert old.next_step == 6
