@@ -188,9 +188,12 @@ class Session:
     """The MAVLink side of one vehicle: state, replies, our heartbeat, commands with ACKs."""
 
     def __init__(self, link: Link, *, source_system: int, source_component: int,
-                 target_system: int, target_component: int, heartbeat_hz: float = 1.0) -> None:
+                 target_system: int, target_component: int, heartbeat_hz: float = 1.0,
+                 heartbeat_type: int = mavlink.MAV_TYPE_GCS) -> None:
         self.link = link
         self.heartbeat_period_s = 1.0 / heartbeat_hz
+        self.heartbeat_type = heartbeat_type
+        """Our HEARTBEAT's MAV_TYPE: a GCS (the agent), or an onboard component (a payload)."""
         self.target = (target_system, target_component)
         self._mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self._parser = mavlink.MAVLink(None)
@@ -336,7 +339,7 @@ class Session:
                 now = time.monotonic()
                 if now >= next_heartbeat:
                     self.send(self._mav.heartbeat_encode(
-                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                        self.heartbeat_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                         mavlink.MAV_STATE_ACTIVE))
                     next_heartbeat = now + self.heartbeat_period_s
                 data = self.link.recv(min(0.05, max(0.0, next_heartbeat - now)))

@@ -7,18 +7,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 
 import numpy as np
 
 from adapters.base import AdapterError, Detection, PositionFix, Startup, VehicleStatus, Waypoint
+from adapters.range_sensor import KnownTarget, RangeSensor
 
-
-@dataclass(frozen=True, kw_only=True)
-class SimTarget:
-    target_id: str
-    x_m: float
-    y_m: float
+SimTarget = KnownTarget
+"""A target of the simulated vehicle's sensor."""
 
 
 class ScaledClock:
@@ -53,9 +49,7 @@ class SimVehicle:
         self.noise_m = noise_m
         self._clock = clock
         self._rng = np.random.default_rng(seed)
-        self._targets = list(targets)
-        self._range_m = sensor_range_m
-        self._seen: set[str] = set()
+        self._sensor = RangeSensor(targets, sensor_range_m)
         self._new: list[Detection] = []
         self._goal: tuple[float, float] | None = None
         self._t = 0.0
@@ -124,17 +118,5 @@ class SimVehicle:
 
     def _sense(self, x0: float, y0: float) -> None:
         """Detect every unseen target within range of the segment just driven."""
-        for t in self._targets:
-            if t.target_id in self._seen:
-                continue
-            if _segment_distance(t.x_m, t.y_m, x0, y0, self.x_m, self.y_m) <= self._range_m:
-                self._seen.add(t.target_id)
-                self._new.append(Detection(target_id=t.target_id, x_m=t.x_m, y_m=t.y_m,
-                                           time_s=self._t))
-
-
-def _segment_distance(px, py, ax, ay, bx, by) -> float:
-    vx, vy = bx - ax, by - ay
-    seg2 = vx * vx + vy * vy
-    u = 0.0 if seg2 == 0 else max(0.0, min(1.0, ((px - ax) * vx + (py - ay) * vy) / seg2))
-    return math.hypot(px - (ax + u * vx), py - (ay + u * vy))
+        self._new.extend(Detection(target_id=t.target_id, x_m=t.x_m, y_m=t.y_m, time_s=self._t)
+                         for t in self._sensor.sense(x0, y0, self.x_m, self.y_m))

@@ -70,6 +70,15 @@ class NodeSpec(Frozen):
     y_m: float
 
 
+class TargetSpec(Frozen):
+    """A static target at a known position, local metres: the mission's ``[[targets]]`` of a
+    rehearsal (``robot-payload --rehearse`` detects them) or a simulated vehicle's."""
+
+    id: Identifier
+    x_m: float = Field(allow_inf_nan=False)
+    y_m: float = Field(allow_inf_nan=False)
+
+
 class MissionConfig(Frozen):
     """What every robot agent and node server of one mission agrees on."""
 
@@ -109,6 +118,9 @@ class MissionConfig(Frozen):
     delta_t: float = Field(default=50.0, gt=0)
     limits: Limits = Limits()
     """What node servers enforce (``[limits]``; see protocol/limits.py)."""
+    targets: list[TargetSpec] = []
+    """Known targets, for rehearsals only (``robot-payload --rehearse``): agents and nodes
+    never read them, a real mission has none."""
 
     @field_validator("t_back")
     @classmethod
@@ -141,6 +153,9 @@ class MissionConfig(Frozen):
             raise ValueError(f"node ids must be unique, got {ids}")
         if len(set(self.robots)) != len(self.robots):
             raise ValueError(f"robots: the roster's ids must be unique, got {self.robots}")
+        targets = [t.id for t in self.targets]
+        if len(set(targets)) != len(targets):
+            raise ValueError(f"targets: ids must be unique, got {targets}")
         if self.uses_sectors and not self.robots:
             raise ValueError(f"law {self.law!r} needs the fleet's roster: robots = [ids in order]")
         return self

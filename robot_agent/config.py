@@ -19,14 +19,8 @@ from typing import Literal
 from pydantic import Field
 
 from adapters.mavlink_config import MavlinkConfig
-from protocol.config import Frozen, Identifier
+from protocol.config import Frozen, Identifier, TargetSpec
 from runtime.settings import ProcessSettings
-
-
-class SimTargetSpec(Frozen):
-    id: Identifier
-    x_m: float
-    y_m: float
 
 
 class SimSettings(Frozen):
@@ -39,7 +33,7 @@ class SimSettings(Frozen):
     time_scale: float = Field(default=1.0, gt=0)
     """Simulated seconds per wall second (realtime clock)."""
     sensor_range_m: float = Field(default=10.0, ge=0)
-    targets: list[SimTargetSpec] = []
+    targets: list[TargetSpec] = []
 
 
 class SupervisionSettings(Frozen):

@@ -85,6 +85,7 @@ from shapely.geometry import Point, Polygon
 
 from adapters.mavlink_link import LinkError, open_link, parse_endpoint
 from adapters.mavlink_session import PROFILES, enum_value, message_id
+from adapters.range_sensor import KnownTarget, RangeSensor
 from protocol.geo import LocalFrame
 
 log = logging.getLogger("sim.mavlink_vehicle")
@@ -113,7 +114,6 @@ _BOOT_TEXTS = ("RCOut: PWM:1-16", "ArduPilot Ready", "EKF3 waiting for GPS confi
                "GPS 1: detected u-blox")
 """What follows the banner while ArduPilot boots."""
 _BOOT_CLOCK_STREAMS = ("SYSTEM_TIME", "GLOBAL_POSITION_INT")
-_PAYLOAD_REPEAT_S = 1.0
 
 
 def default_params(profile: str, args: argparse.Namespace) -> dict[str, float]:
@@ -145,13 +145,6 @@ class Upload:
     items: list = field(default_factory=list)
     last_request: float = 0.0
     last_item: float = 0.0
-
-
-@dataclass(frozen=True)
-class PayloadTarget:
-    target_id: str
-    x_m: float
-    y_m: float
 
 
 class Simulator:
@@ -804,55 +797,38 @@ class Simulator:
 
 class Payload:
     """The vehicle's target sensor and its payload process: publishes each target that comes
-    within ``--sensor-range-m`` of the track on ``keys.robot_detections``, once."""
+    within ``--sensor-range-m`` of the track on ``keys.robot_detections``, once (and repeats
+    it, as ``robot-payload`` does)."""
 
     def __init__(self, args: argparse.Namespace) -> None:
         import zenoh  # only a vehicle with a payload needs Zenoh
 
+        from adapters.payload_bridge import DetectionPublisher
         from protocol.keys import robot_detections
         from runtime.settings import zenoh_config
 
         if not (args.mission and args.robot_id):
             raise ValueError("--zenoh-connect needs --mission and --robot-id")
-        self.frame = LocalFrame(args.lat, args.lon)
         # the targets are in mission-local metres; the track is relative to the start point
         self.origin = _pair(args.mission_origin) if args.mission_origin else (0.0, 0.0)
-        self.targets = [_target(spec) for spec in args.target]
-        self.range_m = args.sensor_range_m
-        self.seen: dict[str, bytes] = {}
-        self.next_repeat = 0.0
+        self.sensor = RangeSensor([_target(spec) for spec in args.target], args.sensor_range_m)
         self.session = zenoh.open(zenoh_config("client", [], args.zenoh_connect, None))
-        self.publisher = self.session.declare_publisher(
-            robot_detections(args.mission, args.robot_id),
-            congestion_control=zenoh.CongestionControl.BLOCK)
+        self.publisher = DetectionPublisher(self.session,
+                                            robot_detections(args.mission, args.robot_id))
         self.sense(0.0, 0.0, 0.0, 0.0)
 
     def sense(self, x0: float, y0: float, x1: float, y1: float) -> None:
-        from protocol.messages import PayloadDetection, encode
+        from protocol.messages import PayloadDetection
 
         ox, oy = self.origin
-        for t in self.targets:
-            if t.target_id not in self.seen and _segment_distance(
-                    t.x_m - ox, t.y_m - oy, x0, y0, x1, y1) <= self.range_m:
-                log.info("payload: detected %s", t.target_id)
-                self.seen[t.target_id] = encode(PayloadDetection(
-                    target_id=t.target_id, x_m=t.x_m, y_m=t.y_m, time_unix_s=time.time()))
-                self.publisher.put(self.seen[t.target_id])
-        if time.monotonic() >= self.next_repeat:  # best effort: the agent may not listen yet
-            self.next_repeat = time.monotonic() + _PAYLOAD_REPEAT_S
-            for payload in self.seen.values():
-                self.publisher.put(payload)
+        for t in self.sensor.sense(x0 + ox, y0 + oy, x1 + ox, y1 + oy):
+            self.publisher.publish(PayloadDetection(target_id=t.target_id, x_m=t.x_m, y_m=t.y_m,
+                                                    time_unix_s=time.time()))
+        self.publisher.repeat_due()  # best effort: the agent may not listen yet
 
     def close(self) -> None:
-        self.publisher.undeclare()
+        self.publisher.close()
         self.session.close()
-
-
-def _segment_distance(px, py, ax, ay, bx, by) -> float:
-    vx, vy = bx - ax, by - ay
-    seg2 = vx * vx + vy * vy
-    u = 0.0 if seg2 == 0 else max(0.0, min(1.0, ((px - ax) * vx + (py - ay) * vy) / seg2))
-    return math.hypot(px - (ax + u * vx), py - (ay + u * vy))
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -860,9 +836,9 @@ def _pair(text: str) -> tuple[float, float]:
     return float(east), float(north or 0.0)
 
 
-def _target(spec: str) -> PayloadTarget:
+def _target(spec: str) -> KnownTarget:
     target_id, x, y = spec.split(":")
-    return PayloadTarget(target_id, float(x), float(y))
+    return KnownTarget(target_id=target_id, x_m=float(x), y_m=float(y))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

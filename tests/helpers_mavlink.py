@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import signal
@@ -162,3 +163,44 @@ def adapters():
     yield make
     for adapter in made:
         adapter.close()
+
+
+class UdpRouter:
+    """What mavlink-router does on a companion computer, over real UDP on 127.0.0.1: every
+    datagram from the vehicle goes to every client heard from, and every client's to the
+    vehicle. Clients connect with ``udpout:127.0.0.1:<port>``."""
+
+    def __init__(self, vehicle_port: int) -> None:
+        self._vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._vehicle.connect(("127.0.0.1", vehicle_port))
+        self._server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._server.bind(("127.0.0.1", 0))
+        self.port = self._server.getsockname()[1]
+        self._clients: set[tuple[str, int]] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._vehicle, self._server], [], [], 0.05)
+            for sock in ready:
+                try:
+                    data, peer = sock.recvfrom(65535)
+                except OSError:
+                    continue  # the vehicle not listening yet (ICMP port unreachable)
+                if sock is self._server:
+                    self._clients.add(peer)
+                    with contextlib.suppress(OSError):
+                        self._vehicle.send(data)
+                else:
+                    for client in self._clients:
+                        self._server.sendto(data, client)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self._vehicle.close()
+        self._server.close()
