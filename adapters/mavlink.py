@@ -34,6 +34,7 @@ from adapters.base import AdapterError, Detection, PositionFix, Startup, Vehicle
 from adapters.mavlink_config import MavlinkConfig
 from adapters.mavlink_fence import fence_area, fence_items, install_fence
 from adapters.mavlink_link import open_link, parse_endpoint
+from adapters.mavlink_nav import ExternalNav, check_params
 from adapters.mavlink_session import (
     PROFILES,
     CommandRefused,
@@ -198,6 +199,8 @@ class MavlinkAdapter:
             self._request_rates()
             startup.check("reading the vehicle's parameters")
             self._params = self._read_params(startup.accept_radius_m)
+            if cfg.position_source == "trn":  # before the EKF: it may wait for these estimates
+                self._trn = self._trn_source()
             self._wait_ekf(startup)
             if cfg.upload_fence:
                 startup.check("uploading the fence")
@@ -205,8 +208,6 @@ class MavlinkAdapter:
             self._reboots_handled = len(self._session.reboots)
             startup.check("taking control")
             self._take_control()
-            if cfg.position_source == "trn":
-                self._trn = TrnSource(self._zenoh, robot_trn(self.mission.mission, self.robot_id))
             if self._zenoh is not None and self.robot_id:
                 self._detections = DetectionSource(
                     self._zenoh, robot_detections(self.mission.mission, self.robot_id))
@@ -517,6 +518,19 @@ class MavlinkAdapter:
                 log.warning("%s is disarmed and allow_arming is off: waiting for an operator "
                             "to arm it", self._name)
 
+    def _trn_source(self) -> TrnSource:
+        """The TRN estimates; with ``trn_to_autopilot`` each also goes to the vehicle as
+        GPS_INPUT, after saying which parameters it needs for that and what it has."""
+        forward = None
+        if self.config.trn_to_autopilot:
+            session, cfg = self._require_session(), self.config
+            for warning in check_params(lambda name: session.get_param(
+                    name, timeout_s=cfg.command_timeout_s, retries=1), self._name):
+                log.warning("%s", warning)
+            forward = ExternalNav(session, self.frame, max_age_s=cfg.max_fix_age_s).forward
+        return TrnSource(self._zenoh, robot_trn(self.mission.mission, self.robot_id),
+                         on_estimate=forward)
+
     def _failsafe_text(self) -> str:
         """What the vehicle said since we connected about a failsafe or a fence breach: a
         GCS failsafe clears with our first heartbeat, but the mode it chose stays."""
@@ -663,9 +677,20 @@ class MavlinkAdapter:
             return ("not in GUIDED", self.profile.mode_name(hb[1].custom_mode))
         if not self._armed():
             return ("disarmed", "")
+        if self._trn is not None and (stale := self._stale_trn()):  # the cause, before the
+            return ("TRN estimates stopped", stale)  # EKF losing the position they gave it
         if not self._ekf_ok():
             return ("EKF has no absolute position", "")
         return None
+
+    def _stale_trn(self) -> str:
+        """Why the TRN estimates are not to be driven on ('' while fresh)."""
+        assert self._trn is not None
+        fix = self._trn.latest()
+        if fix is None:
+            return "none yet"
+        age_s = self.now_s() - fix.time_s
+        return f"newest {age_s:.1f} s old" if age_s > self.config.max_fix_age_s else ""
 
     def _log_transition(self, old: tuple[str, str] | None, new: tuple[str, str] | None) -> None:
         if new is None:

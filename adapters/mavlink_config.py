@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 SystemId = Annotated[int, Field(ge=1, le=255)]
 ComponentId = Annotated[int, Field(ge=0, le=255)]
@@ -58,6 +58,10 @@ class MavlinkConfig(BaseModel):
     profile: Literal["usv", "auv"] = "usv"
     depth_m: float = Field(default=0.0, ge=0, allow_inf_nan=False)
     position_source: Literal["gps", "trn"] = "gps"
+    trn_to_autopilot: bool = False
+    """With ``position_source = "trn"``: forward each estimate to the autopilot as GPS_INPUT,
+    its absolute position where it has no GPS (an AUV below the surface); the vehicle needs
+    GPS1_TYPE 14 and EK3_SRC1_POSXY 3 (``adapters.mavlink_nav``, checked at start)."""
 
     max_fix_age_s: Seconds = 5.0
     """A fix older than this is logged as stale. The agent judges trust by its own
@@ -115,3 +119,9 @@ class MavlinkConfig(BaseModel):
             if not name.isupper() or not (math.isfinite(hz) and hz >= 0):
                 raise ValueError(f"{name}={hz}: want an upper-case message name and Hz >= 0")
         return v
+
+    @model_validator(mode="after")
+    def _trn_to_autopilot(self) -> MavlinkConfig:
+        if self.trn_to_autopilot and self.position_source != "trn":
+            raise ValueError("trn_to_autopilot needs position_source = 'trn'")
+        return self

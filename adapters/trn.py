@@ -39,11 +39,17 @@ class TrnEstimate(BaseModel):
 
 
 class TrnSource:
-    """Keeps the newest TRN estimate for one robot, as a :class:`PositionFix` on ``clock``."""
+    """Keeps the newest TRN estimate for one robot, as a :class:`PositionFix` on ``clock``.
+
+    :param on_estimate: called with each estimate newer than the last (on Zenoh's thread),
+        e.g. to forward it to the autopilot (:mod:`adapters.mavlink_nav`).
+    """
 
     def __init__(self, session, key: str, *, clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time,
+                 on_estimate: Callable[[TrnEstimate], None] | None = None) -> None:
         self.key = key
+        self._on_estimate = on_estimate
         self._clock, self._wall = clock, wall
         self._lock = threading.Lock()
         self._latest: TrnEstimate | None = None
@@ -62,8 +68,11 @@ class TrnSource:
                             where, err["msg"])
             return
         with self._lock:
-            if self._latest is None or estimate.time_unix_s >= self._latest.time_unix_s:
+            newer = self._latest is None or estimate.time_unix_s >= self._latest.time_unix_s
+            if newer:
                 self._latest = estimate
+        if newer and self._on_estimate is not None:
+            self._on_estimate(estimate)
 
     def latest(self) -> PositionFix | None:
         """The newest estimate, timed on ``clock``; None before the first one."""

@@ -17,12 +17,17 @@ would to systemd, and samples their /proc while the mission runs. Prints per kin
     Zenoh's pools, counted here though not in the resident memory above);
   - with ``--by-file``: that memory at READY by mapping (each library, the heap, anonymous
     mappings), median over processes, read just after the READY figure (a node may have
-    loaded foxglove-sdk for its first map by then: ``_foxglove_py``).
+    loaded foxglove-sdk for its first map by then: ``_foxglove_py``), and again at each
+    process's most through the mission;
+  - with ``--mavlink``: the robots drive MAVLink vehicles (``sim.mavlink_vehicle``, one
+    process per robot, not counted) through the MAVLink adapter, on the realtime clock, as
+    an agent does with a real autopilot (pymavlink and PROJ loaded).
 
     .venv/bin/python bench/bench_field_memory.py                      # default mission
     .venv/bin/python bench/bench_field_memory.py --pss -- --paper-scale # check `free -g` first
     .venv/bin/python bench/bench_field_memory.py --base 46d4538 --repeat 3
     .venv/bin/python bench/bench_field_memory.py --base 46d4538 --repeat 5 -- --robots 1 --nodes 1
+    .venv/bin/python bench/bench_field_memory.py --mavlink --by-file --repeat 3 -- --robots 1 --nodes 1
 
 With ``--base REV`` the same missions run, alternately, from a temporary ``git worktree`` of
 REV (removed afterwards): this machine is shared and noisy, so only a comparison in one run
@@ -55,6 +60,10 @@ from typing import Any
 from bench_sim import ROOT, base_worktree, remove_worktree
 
 KINDS = ("robot-agent", "node-server")
+TARGET_MB = 90.0
+"""The field target: RssAnon + RssFile of each process, the most through the mission."""
+MAVLINK_ARGS = ("--vehicle", "mavlink", "--clock", "realtime", "--steps", "20")
+"""``--mavlink``: what goes before the mission arguments (later ones win)."""
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
@@ -82,6 +91,8 @@ class Proc:
     ready: Rss | None = None
     peak: Rss = Rss(0.0, 0.0)
     """The sample with the most RssAnon + RssFile through the mission."""
+    peak_maps: dict[str, float] | None = None
+    """RSS by mapping at (about) that sample, kB (``--by-file``)."""
 
 
 def status_rss(pid: int) -> Rss | None:
@@ -263,6 +274,8 @@ def measure(args: argparse.Namespace, tree: Path | None) -> Run:
                     start = started_s(pid)
                     p = procs.setdefault(pid, Proc(kind, start or 0.0))
                     if rss.mb > p.peak.mb:
+                        if args.by_file and rss.mb > p.peak.mb + PEAK_MAPS_STEP_MB:
+                            p.peak_maps = mapped_rss_kb(pid)
                         p.peak = rss
             time.sleep(args.interval_s)
     finally:
@@ -279,6 +292,10 @@ def measure(args: argparse.Namespace, tree: Path | None) -> Run:
         raise SystemExit(f"bench_field_memory: the mission failed ({runner.returncode}): "
                          f"{err.strip()[-400:]}")
     return Run(list(procs.values()), pss_peak, time.monotonic() - t0, by_file)
+
+
+PEAK_MAPS_STEP_MB = 0.5
+"""With ``--by-file``, the mappings are read again whenever the peak grows by this much."""
 
 
 def summarize(runs: list[Run], pss: bool) -> dict:
@@ -308,12 +325,13 @@ def summarize(runs: list[Run], pss: bool) -> dict:
             "ready_cpu_s_median": med(cpu), "ready_cpu_s_max": max(cpu),
         }
         out["kinds"][kind] = k
+        k["under_target"] = k["rss_mission_mb_max"] < TARGET_MB
         maps = [m for r in runs for m in r.by_file.get(kind, [])]
         if maps:
-            names = {n for m in maps for n in m}
-            k["ready_mb_by_mapping_median"] = dict(sorted(
-                ((n, med(m.get(n, 0.0) for m in maps) / 1024) for n in names),
-                key=lambda kv: -kv[1]))
+            k["ready_mb_by_mapping_median"] = _by_mapping(maps)
+        peak_maps = [p.peak_maps for p in ps if p.peak_maps]
+        if peak_maps:
+            k["peak_mb_by_mapping_median"] = _by_mapping(peak_maps)
     if pss:
         peaks = [r.pss_peak for r in runs]
         out["pss_peak_mb"] = med(_total(p) for p in peaks)
@@ -335,10 +353,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="missions per tree")
     ap.add_argument("--by-file", action="store_true",
                     help="also the resident memory at READY by mapping (library, heap, anon)")
+    ap.add_argument("--mavlink", action="store_true",
+                    help="robots drive MAVLink vehicle simulators through the MAVLink adapter")
     ap.add_argument("--interval-s", type=float, default=0.25)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("mission_args", nargs="*", help="after --: arguments of swarm-sim mission")
     args = ap.parse_args(argv)
+    if args.mavlink:
+        args.mission_args = [*MAVLINK_ARGS, *args.mission_args]
     base_path = base_worktree(args.base) if args.base else None
     trees: dict[str, Path] = {"head": ROOT, **({"base": base_path} if base_path else {})}
     runs: dict[str, list[Run]] = {name: [] for name in trees}
@@ -376,11 +398,14 @@ def print_table(out: dict) -> None:
                   f"{k['rss_mission_mb_median']:6.1f} / {k['rss_mission_mb_max']:6.1f} "
                   f"({k['anon_mission_mb_median']:.1f} + {k['file_mission_mb_median']:.1f})   "
                   f"READY after {k['ready_s_median']:.2f} / {k['ready_s_max']:.2f} "
-                  f"(CPU {k['ready_cpu_s_median']:.2f} / {k['ready_cpu_s_max']:.2f})")
-            if "ready_mb_by_mapping_median" in k:
-                top = list(k["ready_mb_by_mapping_median"].items())[:12]
-                print("    at READY by mapping, MB (median): "
-                      + ", ".join(f"{n} {mb:.1f}" for n, mb in top))
+                  f"(CPU {k['ready_cpu_s_median']:.2f} / {k['ready_cpu_s_max']:.2f})   "
+                  f"< {TARGET_MB:.0f} MB: {'yes' if k['under_target'] else 'NO'}")
+            for key, when in (("ready_mb_by_mapping_median", "at READY"),
+                              ("peak_mb_by_mapping_median", "at the most")):
+                if key in k:
+                    top = list(k[key].items())[:14]
+                    print(f"    {when} by mapping, MB (median): "
+                          + ", ".join(f"{n} {mb:.1f}" for n, mb in top))
         if "pss_peak_mb" in t:
             print(f"  summed PSS of the mission, peak: {t['pss_peak_mb'] / 1024:.2f} GB (median);"
                   " at the highest, MB (sum, of it shared memory; median / max per process):")
@@ -388,6 +413,13 @@ def print_table(out: dict) -> None:
                 print(f"    {who:12} x{k['processes']:<3} {k['pss_mb']:7.0f} "
                       f"({k['pss_shmem_mb']:.0f})   {k['pss_mb_median']:6.1f} / "
                       f"{k['pss_mb_max']:6.1f}")
+
+
+def _by_mapping(maps: list[dict[str, float]]) -> dict[str, float]:
+    """Median MB per mapping over processes, largest first."""
+    names = {n for m in maps for n in m}
+    return dict(sorted(((n, statistics.median(m.get(n, 0.0) for m in maps) / 1024)
+                        for n in names), key=lambda kv: -kv[1]))
 
 
 def _total(moment: dict[str, list[tuple[float, float]]]) -> float:

@@ -25,6 +25,12 @@ It behaves as docs/MAVLINK.md's "ArduPilot as measured" describe SITL (ArduPilot
 - GCS failsafe on the simulator's own clock: with FS_GCS_ENABLE set and no HEARTBEAT from
   system MAV_GCS_SYSID for FS_GCS_TIMEOUT simulated seconds (after a first one), Rover holds
   (ArduSub with 2 disarms); the heartbeat's system status is CRITICAL while a failsafe lasts.
+- Position: Rover's GPS always has a fix. ArduSub's receiver (GPS1_TYPE 1) has one only within
+  ``--gps-max-depth-m`` of the surface, and the EKF keeps an absolute position without it for
+  ``--dead-reckoning-s`` of simulated time (a DVL-aided sub: ``inf``). With GPS1_TYPE 14
+  (MAVLink) its only GPS is GPS_INPUT from a companion computer (the adapter forwarding TRN
+  estimates): no absolute position, so no GUIDED and no position targets, until one arrives,
+  and none once GPS_INPUT stops for ``GPS_TIMEOUT_S``. EK3_SRC1_POSXY must be 3 (GPS).
 - Parameters WP_RADIUS / WPNAV_RADIUS, WP_SPEED, CRUISE_SPEED / WPNAV_SPEED, FENCE_ENABLE,
   FENCE_ACTION, FENCE_MARGIN, FS_GCS_ENABLE, FS_GCS_TIMEOUT, MAV_SYSID, MAV_GCS_SYSID answer
   PARAM_REQUEST_READ (by name or index), PARAM_REQUEST_LIST and PARAM_SET with PARAM_VALUE;
@@ -36,7 +42,9 @@ Simulated time runs ``--speedup`` times faster than wall time (motion, EKF delay
 A payload process on each vehicle: with ``--zenoh-connect``, ``--mission``, ``--robot-id``
 and ``--target ID:X:Y`` (mission-local metres) it publishes every target that comes within
 ``--sensor-range-m`` of its track on ``keys.robot_detections`` (``protocol.messages.
-PayloadDetection``), as a real sensor's payload process would.
+PayloadDetection``), as a real sensor's payload process would. With ``--trn-hz`` it also runs a
+TRN estimator: its true position (plus ``--trn-noise-m`` of seeded noise, claiming
+``--trn-accuracy-m``) on ``keys.robot_trn`` at that rate (wall time); ``trn off`` stops it.
 
 Usage::
 
@@ -63,12 +71,14 @@ Control channel: one command per line on stdin, answered with ``OK <command>`` o
                          off until a GCS requests them (SRn_ rates that leave them out)
     param NAME VALUE     set a parameter as from another GCS
     drift E N            set the wind drift to (E, N) m/s
+    trn off|on           stop or resume the TRN estimator's estimates
     quit                 exit
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -114,12 +124,18 @@ _BOOT_TEXTS = ("RCOut: PWM:1-16", "ArduPilot Ready", "EKF3 waiting for GPS confi
                "GPS 1: detected u-blox")
 """What follows the banner while ArduPilot boots."""
 _BOOT_CLOCK_STREAMS = ("SYSTEM_TIME", "GLOBAL_POSITION_INT")
+GPS_TYPE_MAVLINK = 14
+"""GPS1_TYPE: the GPS is GPS_INPUT from a companion computer."""
+GPS_TIMEOUT_S = 4.0
+"""Simulated seconds without a fix after which ArduPilot's GPS driver reports none."""
 
 
 def default_params(profile: str, args: argparse.Namespace) -> dict[str, float]:
     """The parameters the simulator answers for, with ArduPilot's defaults (SITL's where they
     differ); ``--param NAME=VALUE`` overrides them like a SITL defaults file."""
     common = {"FENCE_ENABLE": 0.0, "FENCE_ACTION": 1.0, "FENCE_MARGIN": 2.0, "FENCE_TYPE": 6.0,
+              "GPS1_TYPE": 1.0, "EK3_SRC1_POSXY": 3.0, "EK3_SRC1_VELXY": 3.0,
+              "EK3_SRC1_VELZ": 3.0,
               "FS_GCS_TIMEOUT": 5.0, "MAV_SYSID": float(args.system_id), "MAV_GCS_SYSID": 255.0}
     if profile == "auv":
         params = common | {"WPNAV_RADIUS": 200.0, "WPNAV_SPEED": 100 * args.speed_m_s,
@@ -206,7 +222,8 @@ class Simulator:
         return time.monotonic() - self.start
 
     def ekf_ready(self) -> bool:
-        return not self.ekf_lost and not self.booting and self.sim_s() >= self.args.ekf_delay_s
+        return (not self.ekf_lost and not self.booting and self.sim_s() >= self.args.ekf_delay_s
+                and self.nav.has_position(self.sim_s()))
 
     def boot(self, first: bool = False, quiet: bool = False) -> None:
         """Power-on or reboot: what ArduPilot keeps (parameters, fence points) and what not."""
@@ -219,6 +236,7 @@ class Simulator:
         self.fence_enabled = self.params["FENCE_ENABLE"] == 1
         self.breached = self.gcs_failsafe = False
         self.last_gcs_s = None
+        self.nav = Navigation(self)  # the EKF starts again without a position
         self.upload = None
         self.intervals = {name: _DEFAULT_INTERVAL_S for name in _STREAMS}
         if quiet:  # a port whose SRn_ rates leave these out: nothing shows the time since boot
@@ -389,6 +407,9 @@ class Simulator:
         depth = max(0.0, -msg.alt) if self.profile.name == "auv" else 0.0
         self.target, self.reached = (float(x), float(y), depth), False
         self.target_e7 = (msg.lat_int, msg.lon_int)
+
+    def on_gps_input(self, msg) -> None:
+        self.nav.gps_input(msg, self.sim_s())
 
     # parameters
 
@@ -570,6 +591,9 @@ class Simulator:
         self.y_m += self.vy * dt
         if self.payload is not None:
             self.payload.sense(x0, y0, self.x_m, self.y_m)
+            if self.payload.trn is not None:
+                self.payload.trn.tick(self.x_m, self.y_m, self.depth_m)
+        self.nav.step(self.sim_s())
         self.check_fence()
         self.check_gcs_failsafe()
 
@@ -663,8 +687,9 @@ class Simulator:
     def gps_raw_int(self):
         lat, lon = self._lat_lon_e7()
         return self.mav.gps_raw_int_encode(
-            int(self.sim_s() * 1e6), 3 if self.ekf_ready() else 1, lat, lon, 0, 120, 200,
-            round(math.hypot(self.vx, self.vy) * 100), 0, 12, 0, round(self.args.h_acc_m * 1000))
+            int(self.sim_s() * 1e6), 3 if self.nav.fix(self.sim_s()) else 1, lat, lon, 0, 120, 200,
+            round(math.hypot(self.vx, self.vy) * 100), 0, 12, 0,
+            round(self.nav.h_acc_m(self.args.h_acc_m) * 1000))
 
     def ekf_status_report(self):
         flags = _EKF_GOOD if self.ekf_ready() else _EKF_CONVERGING
@@ -736,6 +761,10 @@ class Simulator:
             self.set_param(rest[0], float(rest[1]))
         elif verb == "drift":
             self.wind = (float(rest[0]), float(rest[1]))
+        elif verb == "trn":
+            if self.payload is None or self.payload.trn is None:
+                raise ValueError("no TRN estimator: start with --zenoh-connect and --trn-hz")
+            self.payload.trn.on = on
         else:
             raise ValueError(f"unknown command {verb!r}")
 
@@ -795,6 +824,81 @@ class Simulator:
         self.link.close()
 
 
+class Navigation:
+    """Where the EKF's absolute position comes from (the module docstring, "Position"): the
+    GPS receiver, or GPS_INPUT with GPS1_TYPE 14; dead reckoning for a while without either."""
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+        self.last_aided_s: float | None = None
+        """Simulated time of the latest position the EKF fused."""
+        self.input_s: float | None = None
+        self.input_accuracy_m = 0.0
+        self.inputs = 0
+
+    def _param(self, name: str) -> int:
+        return int(self.sim.params[name])
+
+    def fix(self, now_s: float) -> bool:
+        """Whether the GPS (receiver or GPS_INPUT) has a fix now."""
+        if self._param("GPS1_TYPE") == GPS_TYPE_MAVLINK:
+            return self.input_s is not None and now_s - self.input_s <= GPS_TIMEOUT_S
+        return self.sim.profile.name != "auv" or self.sim.depth_m <= self.sim.args.gps_max_depth_m
+
+    def aided(self, now_s: float) -> bool:
+        return self._param("EK3_SRC1_POSXY") == 3 and self.fix(now_s)
+
+    def step(self, now_s: float) -> None:
+        if self.aided(now_s):
+            self.last_aided_s = now_s
+
+    def has_position(self, now_s: float) -> bool:
+        return self.aided(now_s) or (self.last_aided_s is not None and
+                                     now_s - self.last_aided_s <= self.sim.args.dead_reckoning_s)
+
+    def gps_input(self, msg, now_s: float) -> None:
+        if self._param("GPS1_TYPE") != GPS_TYPE_MAVLINK or msg.fix_type < 3:
+            return  # ArduPilot's MAVLink GPS driver runs only with GPS1_TYPE 14
+        self.input_s, self.input_accuracy_m = now_s, float(msg.horiz_accuracy)
+        self.inputs += 1
+        if self.inputs == 1:
+            log.info("GPS_INPUT: first fix (%.1f m)", msg.horiz_accuracy)
+        self.step(now_s)
+
+    def h_acc_m(self, receiver_m: float) -> float:
+        if self._param("GPS1_TYPE") == GPS_TYPE_MAVLINK:
+            return self.input_accuracy_m
+        return receiver_m
+
+
+class TrnEstimator:
+    """The vehicle's TRN process: its true position (plus seeded noise) on ``keys.robot_trn``
+    every ``1 / --trn-hz`` wall seconds, as an estimator on the companion computer would."""
+
+    def __init__(self, args: argparse.Namespace, session, origin: tuple[float, float]) -> None:
+        from protocol.keys import robot_trn
+
+        self.period_s = 1.0 / args.trn_hz
+        self.accuracy_m, self.noise_m = args.trn_accuracy_m, args.trn_noise_m
+        self.origin = origin
+        self.rng = random.Random(args.seed + 1)
+        self.on = True
+        self.next_s = 0.0
+        self.key = robot_trn(args.mission, args.robot_id)
+        self.session = session
+
+    def tick(self, x_m: float, y_m: float, depth_m: float) -> None:
+        now = time.monotonic()
+        if not self.on or now < self.next_s:
+            return
+        self.next_s = now + self.period_s
+        ox, oy = self.origin
+        estimate = {"x_m": x_m + ox + self.rng.gauss(0, self.noise_m),
+                    "y_m": y_m + oy + self.rng.gauss(0, self.noise_m), "depth_m": depth_m,
+                    "accuracy_m": self.accuracy_m, "time_unix_s": time.time()}
+        self.session.put(self.key, json.dumps(estimate))
+
+
 class Payload:
     """The vehicle's target sensor and its payload process: publishes each target that comes
     within ``--sensor-range-m`` of the track on ``keys.robot_detections``, once (and repeats
@@ -815,6 +919,7 @@ class Payload:
         self.session = zenoh.open(zenoh_config("client", [], args.zenoh_connect, None))
         self.publisher = DetectionPublisher(self.session,
                                             robot_detections(args.mission, args.robot_id))
+        self.trn = TrnEstimator(args, self.session, self.origin) if args.trn_hz > 0 else None
         self.sense(0.0, 0.0, 0.0, 0.0)
 
     def sense(self, x0: float, y0: float, x1: float, y1: float) -> None:
@@ -870,6 +975,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--ekf-delay-s", type=float, default=0.0,
                    help="EKF converging for this long after boot (simulated s; SITL ~40)")
     p.add_argument("--h-acc-m", type=float, default=2.0, help="GPS_RAW_INT h_acc")
+    p.add_argument("--gps-max-depth-m", type=float, default=0.5,
+                   help="ArduSub: the GPS receiver has a fix only this close to the surface")
+    p.add_argument("--dead-reckoning-s", type=float, default=10.0,
+                   help="the EKF keeps its position this long without GPS (simulated s; a DVL: inf)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="a parameter's value at boot, like a SITL defaults file")
     p.add_argument("--mission-request", choices=["request", "request_int"], default="request",
@@ -895,6 +1004,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--target", action="append", default=[], metavar="ID:X:Y",
                    help="payload: a static target, mission-local metres")
     p.add_argument("--sensor-range-m", type=float, default=10.0)
+    p.add_argument("--trn-hz", type=float, default=0.0,
+                   help="TRN estimator: publish the true position on keys.robot_trn this often")
+    p.add_argument("--trn-accuracy-m", type=float, default=2.0, help="TRN: the accuracy claimed")
+    p.add_argument("--trn-noise-m", type=float, default=0.0, help="TRN: one-sigma error added")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-level", default="INFO")
     return p.parse_args(argv)

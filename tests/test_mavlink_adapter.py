@@ -88,7 +88,7 @@ def test_never_arms_unless_allowed(vehicles, adapters, caplog):
 
 
 def test_auv_dives_to_the_configured_depth(vehicles, adapters):
-    vehicle = vehicles("--profile", "auv")
+    vehicle = vehicles("--profile", "auv", "--dead-reckoning-s", "inf")  # DVL-aided below
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", profile="auv",
                                       depth_m=4.0))
     adapter.start()

@@ -4,15 +4,27 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import threading
 import time
 
 import pytest
 import zenoh
-from helpers_mavlink import adapter_config, adapters, vehicles, wait_until
+from helpers_mavlink import FAST_SIM, ORIGIN, adapter_config, adapters, vehicles, wait_until
+from mcap.reader import make_reader
 
-from adapters.base import AdapterError
+from adapters.base import AdapterError, Waypoint
+from adapters.mavlink import MavlinkAdapter
+from adapters.mavlink_nav import gps_week_time
 from adapters.trn import TrnSource
+from protocol.config import load_mission
 from protocol.keys import robot_trn
+from robot_agent.agent import Agent
+from robot_agent.config import AgentConfig
+from robot_agent.link import Link, RealTimeClock
+from runtime.settings import open_session, zenoh_config
+from sim.mission_procs import free_port
+from sim.mission_scenario import Scenario
 
 __all__ = ["adapters", "vehicles"]  # fixtures
 
@@ -75,3 +87,132 @@ def test_adapter_positions_from_trn(session, vehicles, adapters, caplog):
 def test_trn_needs_the_agents_zenoh_session(adapters):
     with pytest.raises(AdapterError, match="position_source 'trn' needs the agent's Zenoh session and"):
         adapters(adapter_config("udpout:127.0.0.1:9", position_source="trn"))
+
+
+AUV_ON_TRN = ("--profile", "auv", "--param", "GPS1_TYPE=14", "--param", "EK3_SRC1_VELXY=0",
+              "--param", "EK3_SRC1_VELZ=0")
+"""ArduSub whose only GPS is GPS_INPUT (MAVLink), as the adapter's TRN forwarding needs."""
+
+
+@pytest.fixture
+def router():
+    """A Zenoh router on 127.0.0.1 for the vehicle's TRN estimator and the adapter."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(zenoh_config("router", [endpoint], [])) as s:
+        yield endpoint, s
+
+
+def test_gps_week_time():
+    assert gps_week_time(315964800 - 18) == (0, 0)
+    assert gps_week_time(1718000000.2) == (2318, 108818200)  # 2024-06-10 06:13:20.2 UTC
+
+
+def test_an_auv_without_gps_takes_guided_targets_only_on_forwarded_trn(
+        router, vehicles, adapters, caplog):
+    caplog.set_level(logging.INFO)
+    endpoint, session = router
+    vehicle = vehicles(*AUV_ON_TRN, "--zenoh-connect", endpoint, "--mission", "lake",
+                       "--robot-id", "auv1", "--trn-hz", "10", "--trn-accuracy-m", "3")
+    config = adapter_config(f"udpout:127.0.0.1:{vehicle.port}", profile="auv", depth_m=3.0,
+                            position_source="trn", max_fix_age_s=1.0)
+    without = adapters(config.model_copy(update={"ekf_timeout_s": 2.0}), robot_id="auv1",
+                       zenoh_session=session)  # estimates on Zenoh, none to the autopilot
+    with pytest.raises(AdapterError, match="EKF has no absolute horizontal position after 2 s"):
+        without.start()
+    adapter = adapters(config.model_copy(update={"trn_to_autopilot": True}), robot_id="auv1",
+                       zenoh_session=session)
+    adapter.start()
+    assert ("vehicle 1 takes the TRN estimates as GPS_INPUT: it has GPS1_TYPE = 14, "
+            "EK3_SRC1_POSXY = 3, EK3_SRC1_VELXY = 0, EK3_SRC1_VELZ = 0") in caplog.text
+    adapter.goto(Waypoint(x_m=20.0, y_m=-10.0, depth_m=0.0, accept_radius_m=3.0))
+    fix = wait_until(lambda: (f := adapter.position()) and math.hypot(f.x_m - 20, f.y_m + 10)
+                     <= 3.0 and f.depth_m > 2.5 and f, 20.0, "arrival at depth on TRN")
+    assert (fix.source, fix.accuracy_m) == ("trn", 3.0)
+    gps = adapter._require_session().latest("GPS_RAW_INT")[1]
+    assert (gps.fix_type, gps.h_acc) == (3, 3000)  # the autopilot's GPS is the forwarded TRN
+    vehicle.control("trn off")
+    wait_until(lambda: not adapter._ekf_ok(), 5.0, "the autopilot's EKF losing its position")
+    status = wait_until(lambda: (s := adapter.status()).reason.startswith("TRN") and s, 5.0,
+                        "not commandable once the estimates stop")
+    assert status.reason.startswith("TRN estimates stopped: newest") and not status.commandable
+
+
+def test_missing_ekf_source_parameters_are_named_at_start(router, vehicles, adapters, caplog):
+    endpoint, session = router
+    vehicle = vehicles("--profile", "auv")  # at the surface: its own GPS still has a fix
+    adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", profile="auv",
+                                      position_source="trn", trn_to_autopilot=True),
+                       robot_id="auv1", zenoh_session=session)
+    adapter.start()
+    assert ("vehicle 1 needs GPS1_TYPE = 14, EK3_SRC1_POSXY = 3, EK3_SRC1_VELXY = 0, "
+            "EK3_SRC1_VELZ = 0 to navigate on the TRN estimates forwarded as GPS_INPUT, but has "
+            "GPS1_TYPE = 1, EK3_SRC1_POSXY = 3, EK3_SRC1_VELXY = 3, EK3_SRC1_VELZ = 3: set "
+            "GPS1_TYPE = 14 (MAVLink: GPS_INPUT is the vehicle's GPS), EK3_SRC1_VELXY = 0")\
+        in caplog.text
+
+
+def test_trn_to_autopilot_needs_the_trn_position_source():
+    with pytest.raises(ValueError, match="trn_to_autopilot needs position_source = 'trn'"):
+        adapter_config("udpout:127.0.0.1:9", trn_to_autopilot=True)
+
+
+def test_an_auv_on_trn_alone_completes_a_mission(make_fleet, vehicles, tmp_path):
+    """A real node server, the agent's FSM, an ArduSub-like vehicle without GPS whose TRN
+    estimator publishes on Zenoh: the adapter forwards every estimate to it as GPS_INPUT, the
+    only position it has, and the agent steps, deposits and exchanges on those estimates."""
+    scenario = Scenario(mission="t-mavlink-trn", width_cells=5, height_cells=5, cell_m=30.0,
+                        nodes=1, robots=1, t_back=3.0, targets=0)
+    steps = 6
+    fleet = make_fleet(scenario)
+    fleet.start_node("n01")
+    swarm = fleet.client()
+    swarm.wait_alive("node", ["n01"], timeout_s=30, procs=fleet.procs)
+    mission = load_mission(scenario.mission_document() | {"origin": ORIGIN})
+    start = scenario.start_xy_m()
+    lon, lat = mission.frame.to_wgs84(*start)
+    vehicle = vehicles(*AUV_ON_TRN, "--lat", str(lat), "--lon", str(lon), *FAST_SIM,
+                       "--speedup", "40", "--zenoh-connect", fleet.endpoints[0], "--mission",
+                       mission.mission, "--robot-id", "r01", "--mission-origin",
+                       f"{start[0]},{start[1]}", "--trn-hz", "10", "--trn-accuracy-m", "2.5")
+    config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file, connect=fleet.endpoints,
+                         state_dir=tmp_path / "r01", record=tmp_path / "r01.mcap",
+                         max_steps=steps, exchange_timeout_s=2.0)
+    stop = threading.Event()
+    recorder = config.open_recorder(mission.mission)
+    failure: list[Exception] = []
+    try:
+        with open_session(zenoh_config("client", [], config.connect), "test") as session:
+            adapter = MavlinkAdapter(adapter_config(
+                f"udpout:127.0.0.1:{vehicle.port}", profile="auv", depth_m=3.0,
+                position_source="trn", trn_to_autopilot=True), mission, robot_id="r01",
+                zenoh_session=session)
+            link = Link(session, mission.mission, "r01")
+            agent = Agent(config, mission, adapter, link, RealTimeClock(link, 0.02, stop),
+                          recorder)
+
+            def run() -> None:
+                try:
+                    agent.run(stop)
+                except Exception as exc:  # handed to the test thread below
+                    failure.append(exc)
+
+            runner = threading.Thread(target=run)
+            runner.start()
+            try:
+                wait_until(lambda: agent.step >= steps or failure, 90.0, f"{steps} steps")
+            finally:
+                stop.set()
+                runner.join(timeout=10)
+                adapter.close()
+                link.close()
+    finally:
+        recorder.close()
+    assert not failure, failure
+    assert agent.step == steps
+    assert "r01" in swarm.status("n01").version  # the node applied the robot's deltas
+    with open(config.record, "rb") as f:
+        records = [(c.topic, json.loads(m.data)) for _s, c, m in make_reader(f).iter_messages()]
+    assert [r["outcome"] for t, r in records if t.endswith("/exchange")][:1] == ["ok"]
+    fixes = [r for t, r in records if t.endswith("/fix")]
+    assert fixes and all(r["source"] == "trn" for r in fixes)
+    assert sum(r["trusted"] for r in fixes) >= steps
