@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import signal
 import time
+from typing import Literal
 
 from helpers_review import run_review
 from helpers_synthetic import EPOCH_NS, mission_doc
@@ -65,7 +66,7 @@ def test_review_of_two_sessions_of_one_robot_has_a_non_negative_lag(tmp_path):
     target's first detection is the first session's, before the node registered it."""
     doc = mission_doc(nodes=1)
 
-    def record(kind: str, pid: str, start_s: float, *entries) -> None:
+    def record(kind: Literal["robot", "node"], pid: str, start_s: float, *entries) -> None:
         rec = Recorder.for_process(tmp_path, doc["mission"], kind, pid,
                                    start_unix_s=EPOCH_NS / 1e9 + start_s, fsync=False)
         rec.record(topic(kind, pid, "mission"),
