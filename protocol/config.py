@@ -71,12 +71,13 @@ class NodeSpec(Frozen):
 
 
 class TargetSpec(Frozen):
-    """A rehearsal's target at a fixed position, local metres: what the simulated vehicles'
-    sensors find (``swarm-sim mission --mission``); a deployment's processes ignore it."""
+    """A static target at a known position, local metres: the mission's ``[[targets]]``, what a
+    rehearsal's simulated vehicles' sensors find (``swarm-sim mission --mission``) and
+    ``robot-payload --rehearse`` detects; a deployment's agents and nodes never read them."""
 
     id: Identifier
-    x_m: float
-    y_m: float
+    x_m: float = Field(allow_inf_nan=False)
+    y_m: float = Field(allow_inf_nan=False)
 
 
 class MissionConfig(Frozen):

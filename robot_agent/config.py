@@ -19,14 +19,8 @@ from typing import Literal
 from pydantic import Field
 
 from adapters.mavlink_config import MavlinkConfig
-from protocol.config import Frozen, Identifier
+from protocol.config import Frozen, Identifier, TargetSpec
 from runtime.settings import ProcessSettings
-
-
-class SimTargetSpec(Frozen):
-    id: Identifier
-    x_m: float
-    y_m: float
 
 
 class SimSettings(Frozen):
@@ -39,7 +33,7 @@ class SimSettings(Frozen):
     time_scale: float = Field(default=1.0, gt=0)
     """Simulated seconds per wall second (realtime clock)."""
     sensor_range_m: float = Field(default=10.0, ge=0)
-    targets: list[SimTargetSpec] = []
+    targets: list[TargetSpec] = []
 
 
 class SupervisionSettings(Frozen):
@@ -73,7 +67,8 @@ class AgentConfig(ProcessSettings):
     clock: Literal["realtime", "stepped"] = "realtime"
     """``stepped``: take one step per tick of the mission runner's clock (simulation only)."""
     max_steps: int | None = Field(default=None, ge=0)
-    """Stop moving after this many steps (waypoints reached) and hold; None: run until SIGTERM."""
+    """Stop moving after this many steps (waypoints reached) and hold; None: run until SIGTERM.
+    Steps count across restarts (the ledger keeps them, :mod:`robot_agent.ledger`)."""
     max_fix_age_s: float = Field(default=5.0, gt=0)
     """A fix older than this (adapter clock) is not trusted: no deposit, no exchange, the agent
     waits for a fresh one. The MAVLink adapter relies on this to hold during GPS/TRN loss."""
