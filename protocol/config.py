@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
+import shapely
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -25,7 +26,7 @@ from pydantic import (
     model_validator,
 )
 from shapely.errors import GEOSException
-from shapely.geometry import Polygon, shape
+from shapely.geometry import Point, Polygon, shape
 from shapely.geometry.base import BaseGeometry
 
 from pheromone.errors import InvalidGrid
@@ -68,6 +69,8 @@ class NodeSpec(Frozen):
     id: Identifier
     x_m: float
     y_m: float
+    fixed: bool = False
+    """In place and not to be moved (a cabled seafloor node): ``swarm-sim plan`` keeps it."""
 
 
 class MissionConfig(Frozen):
@@ -109,6 +112,9 @@ class MissionConfig(Frozen):
     delta_t: float = Field(default=50.0, gt=0)
     limits: Limits = Limits()
     """What node servers enforce (``[limits]``; see protocol/limits.py)."""
+    no_node_areas: list[list[tuple[float, float]]] = []
+    """Polygons (local metres) where no node may be moored, a shipping lane say: no node of
+    the file lies in one, and ``swarm-sim plan`` places none there."""
 
     @field_validator("t_back")
     @classmethod
@@ -218,9 +224,40 @@ class MissionConfig(Frozen):
     def t_back_params(self) -> TBackParams:
         return TBackParams(t_back0=self.t_back0, delta_t=self.delta_t)
 
+    @cached_property
+    def no_node_polygons(self) -> list[BaseGeometry]:
+        """:attr:`no_node_areas` as polygons; raises naming the one that is not a polygon."""
+        out = []
+        for a, ring in enumerate(self.no_node_areas):
+            try:
+                poly = Polygon(ring)
+            except (ValueError, GEOSException) as exc:
+                raise InvalidGrid(f"no_node_areas[{a}]", ring[:4], f"not a polygon: {exc}") from None
+            if not poly.is_valid or poly.area <= 0:
+                raise InvalidGrid(f"no_node_areas[{a}]", ring[:4], "not a simple polygon with an area")
+            out.append(poly)
+        return out
+
+    def no_node_mask(self) -> np.ndarray:
+        """``(m, n)`` bool: the grid cells whose centre lies in a no-node area."""
+        grid = self.grid
+        m, n = grid.shape
+        mask = np.zeros((m, n), dtype=bool)
+        if not self.no_node_polygons:
+            return mask
+        xs, ys = grid.centre_of(*np.meshgrid(np.arange(m), np.arange(n), indexing="ij"))
+        for poly in self.no_node_polygons:
+            mask |= shapely.contains_xy(poly, xs, ys)
+        return mask
+
     def check(self) -> MissionConfig:
         """Build the grid and place the nodes now, so that errors surface at load time."""
         _ = self.node_cells
+        for node in self.nodes:
+            for a, poly in enumerate(self.no_node_polygons):
+                if poly.covers(Point(node.x_m, node.y_m)):
+                    raise InvalidGrid(f"nodes[{node.id}]", (node.x_m, node.y_m),
+                                      f"inside no_node_areas[{a}]")
         if self.uses_sectors or self.sector_centre_m is not None:
             _ = self.sector_centre_cell
         return self

@@ -423,6 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
         mission = None
     if mission is not None and hasattr(mission, "add_parser"):
         mission.add_parser(sub)
+    from sim import plan_cli
+
+    plan_cli.add_parser(sub)
     return parser
 
 
