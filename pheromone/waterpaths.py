@@ -135,6 +135,17 @@ def water_paths(accessible: np.ndarray, nodes: np.ndarray) -> WaterPaths:
     rows, cols = np.flatnonzero(accessible.any(axis=1)), np.flatnonzero(accessible.any(axis=0))
     if accessible[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1].all():
         return WaterPaths((m, n), True, _NO_DIST, _NO_LABEL)
+    dist, label = water_field(accessible, nodes)
+    for a in (dist, label):
+        a.setflags(write=False)
+    return WaterPaths((m, n), False, dist, label)
+
+
+def water_field(accessible: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(dist, label)`` of the module docstring over the flat cells, built on any grid
+    (also where :func:`water_paths` needs none): the band Dijkstra of :func:`water_paths`,
+    whose checks the caller has made."""
+    m, n = accessible.shape
     free = accessible.ravel()
     dist = np.full(m * n, UNREACHABLE, dtype=np.int32)
     label = np.full(m * n, -1, dtype=np.int16)
@@ -160,9 +171,7 @@ def water_paths(accessible: np.ndarray, nodes: np.ndarray) -> WaterPaths:
             dist[nb], label[nb] = cand[better], cand_label[better]
             reached.append(nb)
         pool = np.concatenate(reached)
-    for a in (dist, label):
-        a.setflags(write=False)
-    return WaterPaths((m, n), False, dist, label)
+    return dist, label
 
 
 @kernel_no_alloc

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pheromone.waterpaths import water_distance
+from pheromone.waterpaths import ORTH, UNREACHABLE, water_field
 from sim.batch import RunResult, Setting, World, run_one, world_seed
 
 if TYPE_CHECKING:
@@ -50,6 +50,16 @@ from another SeedSequence than any world of the search."""
 
 
 # -- where a node may go, and the geometric start --------------------------------------------
+
+def water_distance(accessible: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """``(m, n)`` float: each cell's length of the shortest path over water to the nearest of
+    ``sources`` (``(S, 2)`` cells), in cells (``pheromone.waterpaths.water_field``); inf where
+    none is reachable."""
+    dist, _ = water_field(accessible, np.asarray(sources, dtype=np.int64).reshape(-1, 2))
+    out = dist.astype(np.float64) / ORTH
+    out[dist == UNREACHABLE] = np.inf
+    return out.reshape(accessible.shape)
+
 
 def candidate_cells(accessible: np.ndarray, start: tuple[int, int], forbidden: np.ndarray,
                     fixed: np.ndarray) -> np.ndarray:
