@@ -78,9 +78,54 @@ def _nearest_allowed(allowed_cells: np.ndarray, i: float, j: float) -> tuple[int
     return int(c[0]), int(c[1])
 
 
+MEDOID_CELLS = 4_000
+"""Past this many AOI cells the geometric start is computed on a coarser grid (blocks of f x f
+cells, f the least that brings the count under this): each medoid round builds a water field
+per candidate cell, and the start is refined by the search anyway."""
+
+
+def coarse_start(accessible: np.ndarray, allowed: np.ndarray, k: int,
+                 fixed: np.ndarray | None = None) -> np.ndarray:
+    """:func:`geometric_start` on a grid coarsened to at most :data:`MEDOID_CELLS` AOI cells
+    (a block is water where at least half its cells are; the fixed nodes' blocks always),
+    each medoid mapped back to the allowed cell nearest its block's centre; the fixed nodes
+    first and unchanged. The grid itself where it is small enough."""
+    fixed = np.zeros((0, 2), dtype=np.int64) if fixed is None else np.asarray(fixed, dtype=np.int64)
+    f = max(1, math.ceil(math.sqrt(accessible.sum() / MEDOID_CELLS)))
+    if f == 1:
+        return geometric_start(accessible, allowed, k, fixed)
+    m, n = accessible.shape
+    cm, cn = -(-m // f), -(-n // f)
+
+    def blocks(a: np.ndarray) -> np.ndarray:
+        padded = np.zeros((cm * f, cn * f), dtype=np.float64)
+        padded[:m, :n] = a
+        return padded.reshape(cm, f, cn, f).mean(axis=(1, 3))
+
+    acc = np.zeros((cm + 2, cn + 2), dtype=bool)  # a border of land, as Algorithm 1's
+    acc[1:-1, 1:-1] = blocks(accessible) >= 0.5
+    ok = np.zeros_like(acc)
+    ok[1:-1, 1:-1] = blocks(allowed) > 0
+    coarse_fixed = fixed // f + 1
+    for c in coarse_fixed:
+        acc[c[0], c[1]], ok[c[0], c[1]] = True, False
+    ok &= acc
+    medoids = geometric_start(acc, ok, k, coarse_fixed)
+    allowed_cells = np.argwhere(allowed)
+    out = [tuple(int(x) for x in c) for c in fixed]
+    for c in medoids[len(fixed):]:
+        centre = ((c[0] - 1) * f + (f - 1) / 2, (c[1] - 1) * f + (f - 1) / 2)
+        cell = _nearest_allowed(allowed_cells, *centre)
+        while cell in out:  # two blocks' centres nearest the same allowed cell: the next one
+            taken = np.array([(a, b) in out for a, b in allowed_cells.tolist()])
+            cell = _nearest_allowed(allowed_cells[~taken], *centre)
+        out.append(cell)
+    return np.array(out, dtype=np.int64)
+
+
 def geometric_start(accessible: np.ndarray, allowed: np.ndarray, k: int,
                     fixed: np.ndarray | None = None, *,
-                    candidates_per_cluster: int = 12, max_rounds: int = 30) -> np.ndarray:
+                    candidates_per_cluster: int = 6, max_rounds: int = 20) -> np.ndarray:
     """K medoids of the accessible cells by in-water path distance: ``(k, 2)`` cells, the
     fixed ones first and unchanged.
 
@@ -101,10 +146,12 @@ def geometric_start(accessible: np.ndarray, allowed: np.ndarray, k: int,
     medoids = [tuple(int(x) for x in c) for c in fixed]
     if not medoids and free:
         medoids.append(_nearest_allowed(allowed_cells, *cells.mean(axis=0)))
+    nearest = water_distance(accessible, np.array(medoids)) if medoids else None
     while len(medoids) < k:
-        far = water_distance(accessible, np.array(medoids))
-        far = np.where(allowed & np.isfinite(far), far, -1.0)
+        assert nearest is not None
+        far = np.where(allowed & np.isfinite(nearest), nearest, -1.0)
         medoids.append(tuple(int(x) for x in np.unravel_index(int(np.argmax(far)), far.shape)))
+        nearest = np.minimum(nearest, water_distance(accessible, np.array([medoids[-1]])))
     n_fixed = len(fixed)
     for _ in range(max_rounds):
         label = nearest_label(accessible, np.array(medoids))
@@ -132,14 +179,9 @@ def geometric_start(accessible: np.ndarray, allowed: np.ndarray, k: int,
 
 def nearest_label(accessible: np.ndarray, sources: np.ndarray) -> np.ndarray:
     """``(m, n)`` int: the index of the source nearest each cell by water (-1 where none is
-    reachable); ties go to the lower index."""
-    best = np.full(accessible.shape, np.inf)
-    label = np.full(accessible.shape, -1, dtype=np.int64)
-    for s, c in enumerate(sources):
-        d = water_distance(accessible, np.array([c]))
-        closer = d < best
-        best[closer], label[closer] = d[closer], s
-    return label
+    reachable); ties go to the lower index (``pheromone.waterpaths.water_field``'s label)."""
+    _, label = water_field(accessible, np.asarray(sources, dtype=np.int64).reshape(-1, 2))
+    return label.astype(np.int64).reshape(accessible.shape)
 
 
 # -- scoring placements by simulation --------------------------------------------------------

@@ -131,8 +131,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         Runner,
         Scorer,
         candidate_cells,
+        coarse_start,
         evaluate_plan,
-        geometric_start,
         search,
     )
     from sim.progress import progress
@@ -156,7 +156,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
                       reading=mission.reading)
     world = World(grid=grid, node_cells=mission.node_cells, start=start)
     t0 = time.monotonic()
-    geo = geometric_start(grid.accessible, allowed, args.nodes, fixed)
+    geo = coarse_start(grid.accessible, allowed, args.nodes, fixed)
     geo_s = time.monotonic() - t0
     quiet = args.json or args.no_progress
     search_scorer = Scorer(setting, world, args.seed, args.reps)
@@ -256,6 +256,7 @@ def _plot(mission: MissionConfig, start: tuple[int, int], allowed: np.ndarray, e
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
     from sim.plan import Scorer, run_placement
 
@@ -287,10 +288,13 @@ def _plot(mission: MissionConfig, start: tuple[int, int], allowed: np.ndarray, e
         r0 = e.results[0]
         res = run_placement(scorer, e.placement, 0, r0.seed, keep_maps=True)
         assert res.visits is not None  # keep_maps
-        visits = np.where(grid.accessible, res.visits, np.nan)
-        im = ax.imshow(visits.T, origin="lower", extent=extent, cmap="viridis")
-        ax.set_title(f"{name}: visits in one held-out world (coverage {res.coverage:.3f}; mean "
-                     f"{e.coverage.mean:.3f})", fontsize=9)
+        visits = np.where(grid.accessible, np.maximum(res.visits, 0.5), np.nan)
+        cmap = plt.get_cmap("viridis").copy()
+        cmap.set_under("tab:red")  # cells no robot visited
+        im = ax.imshow(visits.T, origin="lower", extent=extent, cmap=cmap,
+                       norm=LogNorm(vmin=1, vmax=max(float(np.nanmax(visits)), 2.0)))
+        ax.set_title(f"{name}: visits in a held-out world, red never (coverage "
+                     f"{res.coverage:.3f}; mean {e.coverage.mean:.3f})", fontsize=9)
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.suptitle(f"{mission.mission}: {setting.label}, {setting.steps} steps")
     fig.savefig(path, dpi=90)

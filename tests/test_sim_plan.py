@@ -156,3 +156,22 @@ def test_a_node_in_a_no_node_area_is_refused_by_name(lane_mission, tmp_path):
     bad.write_text(lane_mission.read_text().replace("x_m = 370, y_m = 370", "x_m = 100, y_m = 200"))
     with pytest.raises(Exception, match=r"nodes\[b1\].*no_node_areas\[0\]"):
         load_mission(load_document(bad))
+
+
+def test_on_a_large_grid_the_geometric_start_is_computed_coarse_and_lands_on_allowed_cells():
+    from sim.plan import MEDOID_CELLS, coarse_start
+
+    side = 120
+    acc = rectangle_grid(side, side).accessible.copy()
+    assert acc.sum() > MEDOID_CELLS
+    acc[50:70, 50:70] = False  # an island in the middle
+    allowed = acc.copy()
+    allowed[:, 1:10] = False  # no node along the west edge
+    fixed = np.array([[100, 100]])
+    medoids = coarse_start(acc, allowed, 4, fixed)
+    assert medoids[0].tolist() == [100, 100]
+    assert len({tuple(c) for c in medoids.tolist()}) == 4
+    assert all(allowed[tuple(c)] for c in medoids[1:])
+    # the three free nodes share the square with the fixed one: one near each other quadrant
+    quadrants = {(int(c[0] > side // 2), int(c[1] > side // 2)) for c in medoids.tolist()}
+    assert quadrants == {(0, 0), (0, 1), (1, 0), (1, 1)}
