@@ -11,7 +11,8 @@ nodes so that the swarm covers the most:
    minimises the mean way from a cell to its nearest node, which is what every robot travels
    at each t_back.
 3. **Improvement by simulation** (:func:`search`): a coordinate (pattern) search over the
-   nodes' cells scored by the batch simulator's mean coverage over ``reps`` worlds with common
+   nodes' cells scored by the batch simulator's mean coverage (or, where every placement
+   covers the whole AOI, mean idleness: :data:`OBJECTIVES`) over ``reps`` worlds with common
    random numbers (every candidate placement runs the same seeds, so the differences between
    two placements carry far less noise than their coverages). Each round moves one node at a
    time to the best of its 8 neighbours at the current step length, if that beats the
@@ -22,7 +23,7 @@ nodes so that the swarm covers the most:
    constraint by construction.
 4. **Held-out evaluation** (:func:`evaluate_plan`): the file's nodes, the geometric start and
    the planned nodes, each on seeds the search did not use, with the mean and standard error
-   of coverage and MSE and of the paired difference to the file's nodes.
+   of coverage, MSE and idleness and of the paired differences to the file's nodes.
 
 The pure parts take arrays and return arrays; the worlds run through :mod:`sim.batch`.
 """
@@ -186,6 +187,22 @@ def nearest_label(accessible: np.ndarray, sources: np.ndarray) -> np.ndarray:
 
 # -- scoring placements by simulation --------------------------------------------------------
 
+def coverage(result: RunResult) -> float:
+    """The share of AOI cells visited by the last step (higher is better)."""
+    return result.coverage
+
+
+def freshness(result: RunResult) -> float:
+    """Minus the mean idleness at the last step, in steps (higher is better): what separates
+    placements once every one covers the whole AOI."""
+    return -result.idle_mean
+
+
+OBJECTIVES: dict[str, Callable[[RunResult], float]] = {"coverage": coverage,
+                                                       "idleness": freshness}
+"""What the search maximises, by name (``--objective``)."""
+
+
 @dataclass(frozen=True)
 class Scorer:
     """Runs the worlds of placements: one setting on the mission's grid from its start, the
@@ -196,6 +213,8 @@ class Scorer:
     """The mission's world; its node cells are replaced by each placement's."""
     seed: int
     reps: int
+    objective: str = "coverage"
+    """A key of :data:`OBJECTIVES`."""
 
     def tasks(self, placement: np.ndarray) -> list[tuple[np.ndarray, int, int]]:
         key = self.setting.key()
@@ -269,11 +288,12 @@ class Runner:
             return list(self._pool.map(_pool_run, tasks, chunksize=1))
         return [run_placement(self.scorer, *t) for t in tasks]
 
-    def coverage(self, placements: Sequence[np.ndarray]) -> np.ndarray:
-        """``(len(placements), reps)`` coverage of each placement on each common seed."""
+    def scores(self, placements: Sequence[np.ndarray]) -> np.ndarray:
+        """``(len(placements), reps)``: the objective of each placement on each common seed."""
         tasks = [t for p in placements for t in self.scorer.tasks(p)]
-        res = self.run(tasks)
-        return np.array([r.coverage for r in res]).reshape(len(placements), self.scorer.reps)
+        score = OBJECTIVES[self.scorer.objective]
+        return np.array([score(r) for r in self.run(tasks)]).reshape(len(placements),
+                                                                     self.scorer.reps)
 
 
 # -- the search ------------------------------------------------------------------------------
@@ -282,7 +302,7 @@ class Runner:
 class SearchResult:
     placement: np.ndarray
     score: float
-    """Mean coverage of the placement on the search's seeds."""
+    """The placement's mean objective on the search's seeds."""
     start_score: float
     evaluations: int
     """Placements scored (each ``reps`` worlds)."""
@@ -306,7 +326,7 @@ def search(runner: Runner, start: np.ndarray, allowed: np.ndarray, n_fixed: int,
         share = allowed.sum() / max(k, 1)
         first_step = max(1, int(round(math.sqrt(share) / 4)))
     current = np.array(start, dtype=np.int64)
-    score = float(runner.coverage([current]).mean())
+    score = float(runner.scores([current]).mean())
     result = SearchResult(current.copy(), score, score, 1)
     step = first_step
     while step >= 1 and result.evaluations < max_evaluations:
@@ -326,7 +346,7 @@ def search(runner: Runner, start: np.ndarray, allowed: np.ndarray, n_fixed: int,
                 options.append(cand)
             if not options:
                 continue
-            scores = runner.coverage(options).mean(axis=1)
+            scores = runner.scores(options).mean(axis=1)
             result.evaluations += len(options)
             best = int(np.argmax(scores))
             if scores[best] > score + 1e-12:
@@ -369,8 +389,10 @@ class Evaluation:
     placement: np.ndarray
     coverage: Stat
     mse: Stat
+    idle_mean: Stat
     vs_baseline: Stat | None
-    """Coverage minus the baseline's, seed by seed (None for the baseline itself)."""
+    """The objective minus the baseline's, seed by seed (None for the baseline itself)."""
+    coverage_vs_baseline: Stat | None
     results: list[RunResult] = field(repr=False)
 
     @property
@@ -390,15 +412,20 @@ def evaluate_plan(runner: Runner, placements: dict[str, np.ndarray], baseline: s
     res = runner.run(tasks)
     reps = runner.scorer.reps
     by_name = {name: res[i * reps:(i + 1) * reps] for i, name in enumerate(names)}
-    base = np.array([r.coverage for r in by_name[baseline]])
+    score = OBJECTIVES[runner.scorer.objective]
+    base = np.array([score(r) for r in by_name[baseline]])
+    base_cov = np.array([r.coverage for r in by_name[baseline]])
     out = {}
     for name in names:
-        cov = np.array([r.coverage for r in by_name[name]])
+        got = by_name[name]
+        cov = np.array([r.coverage for r in got])
+        obj = np.array([score(r) for r in got])
         out[name] = Evaluation(
             name=name, placement=placements[name], coverage=Stat.of(cov),
-            mse=Stat.of([r.mse for r in by_name[name]]),
-            vs_baseline=None if name == baseline else Stat.of(cov - base),
-            results=by_name[name])
+            mse=Stat.of([r.mse for r in got]), idle_mean=Stat.of([r.idle_mean for r in got]),
+            vs_baseline=None if name == baseline else Stat.of(obj - base),
+            coverage_vs_baseline=None if name == baseline else Stat.of(cov - base_cov),
+            results=got)
     return out
 
 

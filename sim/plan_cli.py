@@ -42,6 +42,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="held-out worlds per placement in the report")
     p.add_argument("--max-evaluations", type=_positive_int, default=160,
                    help="placements the search may score")
+    p.add_argument("--objective", choices=["coverage", "idleness"], default="coverage",
+                   help="what the search maximises: coverage, or (where every placement covers "
+                   "the whole area) the least mean idleness at the last step")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", help="start X,Y in local metres (default: the file's "
                    "sector_centre_m, else its first node)")
@@ -159,7 +162,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     geo = coarse_start(grid.accessible, allowed, args.nodes, fixed)
     geo_s = time.monotonic() - t0
     quiet = args.json or args.no_progress
-    search_scorer = Scorer(setting, world, args.seed, args.reps)
+    search_scorer = Scorer(setting, world, args.seed, args.reps, args.objective)
     with Runner(search_scorer, args.workers, args.cluster) as runner, \
             progress(args.max_evaluations, "plan", quiet=quiet, unit="placement") as bar:
         last = [1]
@@ -167,12 +170,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
         def tick(event: dict[str, Any]) -> None:
             bar.update(event["evaluations"] - last[0])
             last[0] = event["evaluations"]
-            bar.set_postfix(step=event["step"], coverage=f"{event['score']:.4f}")
+            bar.set_postfix(step=event["step"], score=f"{event['score']:.4f}")
 
         found = search(runner, geo, allowed, len(fixed), max_evaluations=args.max_evaluations,
                        on_round=tick)
         search_s = time.monotonic() - t0 - geo_s
-        held = Scorer(setting, world, args.seed + HELD_OUT_SEED_OFFSET, args.eval_reps)
+        held = Scorer(setting, world, args.seed + HELD_OUT_SEED_OFFSET, args.eval_reps,
+                      args.objective)
         runner.scorer = held  # the tasks carry their seeds: the same pool or cluster serves
         placements = {"file": mission.node_cells, "geometric": geo, "planned": found.placement}
         evals = evaluate_plan(runner, placements, baseline="file")
@@ -185,7 +189,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     mission_path.write_text(header + mission_text(source, doc, nodes))
     report: dict[str, Any] = {
         "mission": str(source), "out": str(mission_path), "nodes": args.nodes,
-        "setting": setting.label, "steps": args.steps, "search_reps": args.reps,
+        "setting": setting.label, "steps": args.steps, "objective": args.objective,
+        "search_reps": args.reps,
         "eval_reps": args.eval_reps, "seed": args.seed,
         "held_out_seed": args.seed + HELD_OUT_SEED_OFFSET,
         "evaluations": found.evaluations, "search_score": found.score,
@@ -196,8 +201,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         "placements": {name: {
             "cells": [[int(c[0]), int(c[1])] for c in e.placement],
             "coverage": e.coverage.as_dict(), "mse": e.mse.as_dict(),
+            "idle_mean": e.idle_mean.as_dict(),
             "vs_file": None if e.vs_baseline is None else {**e.vs_baseline.as_dict(),
                                                           "margin_se": e.margin_se},
+            "coverage_vs_file": None if e.coverage_vs_baseline is None
+            else e.coverage_vs_baseline.as_dict(),
         } for name, e in evals.items()},
     }
     png = out / "plan.png"
@@ -220,26 +228,31 @@ def _summary(report: dict[str, Any]) -> str:
              f"held out ({report['eval_reps']} worlds each, seed {report['held_out_seed']}):"]
     for name, p in report["placements"].items():
         line = (f"  {name:9} coverage {p['coverage']['mean']:.4f} ({p['coverage']['sem']:.4f})  "
-                f"mse {p['mse']['mean']:.3f} ({p['mse']['sem']:.3f})")
+                f"mse {p['mse']['mean']:.3f} ({p['mse']['sem']:.3f})  "
+                f"idle {p['idle_mean']['mean']:.0f} ({p['idle_mean']['sem']:.0f})")
         if p["vs_file"] is not None:
             d = p["vs_file"]
-            line += f"  vs file {d['mean']:+.4f} ({d['sem']:.4f}, {d['margin_se']:+.1f} SE)"
+            line += (f"  {report['objective']} vs file {d['mean']:+.4f} ({d['sem']:.4f}, "
+                     f"{d['margin_se']:+.1f} SE)")
         lines.append(line)
     lines.append(f"wrote {report['out']}, {report['png']}")
     return "\n".join(lines)
 
 
 def _report_md(report: dict[str, Any]) -> str:
-    rows = ["| nodes | coverage (SE) | MSE (SE) | coverage vs the file's (SE of the difference) |",
-            "|---|---|---|---|"]
+    objective = "coverage" if report["objective"] == "coverage" else "minus mean idleness"
+    rows = [f"| nodes | coverage (SE) | MSE (SE) | mean idleness (SE) | {objective} vs the file's "
+            "(SE of the difference) |", "|---|---|---|---|---|"]
     for name, p in report["placements"].items():
         d = p["vs_file"]
         vs = "-" if d is None else f"{d['mean']:+.4f} ({d['sem']:.4f}; {d['margin_se']:+.1f} SE)"
         rows.append(f"| {name} | {p['coverage']['mean']:.4f} ({p['coverage']['sem']:.4f}) | "
-                    f"{p['mse']['mean']:.3f} ({p['mse']['sem']:.3f}) | {vs} |")
+                    f"{p['mse']['mean']:.3f} ({p['mse']['sem']:.3f}) | "
+                    f"{p['idle_mean']['mean']:.1f} ({p['idle_mean']['sem']:.1f}) | {vs} |")
     return "\n".join([
         f"# Node plan for {report['mission']}", "",
-        f"{report['nodes']} nodes; {report['setting']}, {report['steps']} steps. The search scored "
+        f"{report['nodes']} nodes; {report['setting']}, {report['steps']} steps. The search "
+        f"maximised {objective} and scored "
         f"{report['evaluations']} placements on {report['search_reps']} worlds each (seed "
         f"{report['seed']}, common random numbers); the table is on {report['eval_reps']} other "
         f"worlds (seed {report['held_out_seed']}), the same worlds for each row, so the last "
