@@ -96,8 +96,8 @@ fi
 if [ "$PIP" = 1 ]; then
     pip_args=(--disable-pip-version-check --quiet)
     [ -n "$WHEELHOUSE" ] && pip_args+=(--no-index --find-links "$WHEELHOUSE")
-    "$root/venv/bin/python" -m pip install "${pip_args[@]}" --upgrade "$SRC"
-    say "installed pheronet from $SRC into $root/venv"
+    "$root/venv/bin/python" -m pip install "${pip_args[@]}" --upgrade "$SRC[field]"
+    say "installed pheronet[field] from $SRC into $root/venv"
 fi
 for exe in robot-agent node-server swarm-fleet; do
     [ -x "$root/venv/bin/$exe" ] || say "warning: $root/venv/bin/$exe is missing (pip install the project)"
