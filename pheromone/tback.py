@@ -108,8 +108,8 @@ def evolve_swarm_window(t_backs, gains, t_back: float, k: float, gain_prev: floa
                         gain_now: float, delta_t: float) -> tuple[float, float]:
     """:func:`evolve_swarm` over a window the caller already cut (oldest first, the robot's
     own report last): the robot agent's call with the window its node returned at the
-    exchange, the batch simulator's history seen from a node (README, "Swarm t_back in the
-    field"). Returns ``(t_back, k)``."""
+    exchange, the batch simulator's history seen from a node (docs/SPEC.md, "The
+    exchange"). Returns ``(t_back, k)``."""
     ts = np.asarray(t_backs, dtype=np.float64)
     gs = np.asarray(gains, dtype=np.float64)
     if ts.shape != gs.shape or ts.ndim != 1:

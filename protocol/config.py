@@ -103,7 +103,7 @@ class MissionConfig(Frozen):
     t_back: float | AdaptiveKind = "dynamic"
     """Re-visit time in steps (one step = one waypoint reached); ``inf`` never visits;
     ``dynamic`` eq. 31-33 per robot; ``swarm`` eq. 33 on the swarm's history that the nodes
-    keep (``pheromone.tback.evolve_swarm``; README, "Swarm t_back in the field"); ``stale``
+    keep (``pheromone.tback.evolve_swarm``; docs/SPEC.md, "The exchange"); ``stale``
     the search until the robot's map is stale (``pheromone.tback.stale_t_back``)."""
     t_back0: float = Field(default=50.0, gt=0)
     delta_t: float = Field(default=50.0, gt=0)
