@@ -1,5 +1,5 @@
-"""Memory and start-up of the field processes in a running ``swarm-sim mission`` (issue 10,
-"a lean process on the vehicle computer"; a benchmark, not a test).
+"""Memory and start-up of the field processes in a running ``swarm-sim mission`` (a lean
+process on the vehicle computer; a benchmark, not a test).
 
 Runs one mission (default: ``swarm-sim mission``'s defaults) with ``NOTIFY_SOCKET`` pointing
 at a socket of its own, so that every robot-agent and node-server reports READY=1 to it as it

@@ -1,4 +1,4 @@
-"""Links as at sea, measured (issue 11): one ``--network netns`` mission and, for the same
+"""Links as at sea, measured: one ``--network netns`` mission and, for the same
 scenario and seed, the loopback mission and the batch simulator. Prints the share of node
 visits that end in an acknowledged exchange, the time from arrival at the node (the robot's
 trusted fix there) to the acknowledgement (p50, p99), a table of the visits by how they

@@ -1,4 +1,4 @@
-"""Benchmark: one real node-server under a flood of refused queries (issue 9, "Floods").
+"""Benchmark: one real node-server under a flood of refused queries (docs/PERFORMANCE.md).
 
 A legitimate robot (r01) exchanges at the node in a loop (a one-cell delta each time) while
 8 Zenoh sessions send 2,000 exchange queries of 100 KB between them (``--rounds`` times, one

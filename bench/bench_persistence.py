@@ -1,5 +1,5 @@
 """Persistent monitoring by law: idleness over a long run and the time to detect a target
-that appears at a random cell and time (issue 14). Not a test; prints a table.
+that appears at a random cell and time. Not a test; prints a table.
 
     .venv/bin/python bench/bench_persistence.py [--steps 20000] [--robots 20] [--t-back 250]
         [--reps 3] [--targets 2000] [--laws local,global,global-finite,frontier,sector,random]

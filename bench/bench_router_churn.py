@@ -1,4 +1,4 @@
-"""A node's router seen by robots that join and leave thousands of times (issue 11): a real
+"""A node's router seen by robots that join and leave thousands of times: a real
 ``node-server`` on loopback, and a robot's Zenoh client that opens a session to it,
 declares its liveliness token, asks the node's status (a route exists), and closes; JOINS
 times, as robots r1..rROBOTS in turn (a fleet's fixed ids; ``--robots 0``: a new id each

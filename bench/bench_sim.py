@@ -1,4 +1,4 @@
-"""Benchmark of the batch simulator (issue 12: performance targets; a benchmark, not a test).
+"""Benchmark of the batch simulator (docs/PERFORMANCE.md; a benchmark, not a test).
 
 Prints, as a table and with --json as JSON, medians of --repeat runs:
   1. robot-steps per CPU second per law (one world, one core, 50 robots on 200 x 200, 2000

@@ -303,7 +303,7 @@ class NodeServer:
         self._trimmed_at_bytes = 0
         self._trimmed_s = 0.0
         self._trim_again_s: float | None = None
-        # live health for the shore station (issue 13); ``telemetry``: the same node's, before
+        # live health for the shore station; ``telemetry``: the same node's, before
         # it reopened its session
         self.telemetry = attach_telemetry(self, telemetry)
 

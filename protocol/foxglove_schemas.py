@@ -10,7 +10,7 @@ integer value. :func:`json_schema` applies exactly these conventions to the SDK'
 so the field names and types are the SDK's, never a copy that could drift.
 
 The SDK (a 54 MB native library, about 12 MB resident with protobuf) is imported at the first
-schema asked for, not with this module (issue 10, a lean process): a field process loads it
+schema asked for, not with this module (a lean process): a field process loads it
 when it records its first ``foxglove.*`` message (a map as ``foxglove.Grid``, a fix as
 ``foxglove.LocationFix``), not at start, and one that records none never does.
 """

@@ -131,7 +131,7 @@ class Agent:
                              aoi_slack_m=sup.aoi_slack_m)
         self.alerts: list[str] = []
         """Every alert raised, in order (also in the journal and the recording)."""
-        self.telemetry = attach_telemetry(self)  # live state for the shore station (issue 13)
+        self.telemetry = attach_telemetry(self)  # live state for the shore station
 
     def _topic(self, kind: str) -> str:
         return topic("robot", self.robot_id, kind)

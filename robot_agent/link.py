@@ -44,7 +44,7 @@ is not a route: a client still holds its last router (until the lease, 1 s in a 
 mission) and sees the node's token through it, over a link already gone; a status reply is.
 A probe into a dead link ends when the lease closes it. Doubling, because a loaded node
 answers late: at load average 100 on two cores a fixed 0.3 s went unanswered through whole
-3 s route waits at live nodes (measured, README "Links as at sea")."""
+3 s route waits at live nodes (measured: docs/MISSIONS.md)."""
 
 
 FINALIZED_EARLY_S = 0.1

@@ -1,5 +1,5 @@
-"""What the field processes (robot agent, node server) keep out of memory (issue 10, "a lean
-process on the vehicle computer"). Called first thing by both packages, before any library
+"""What the field processes (robot agent, node server) keep out of memory (a lean process on the
+vehicle computer). Called first thing by both packages, before any library
 is imported, so that it holds however the process starts (``python -m``, the console
 scripts, the systemd units)."""
 

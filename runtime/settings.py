@@ -148,8 +148,9 @@ def link_threads(links: int) -> str:
     vanished without a FIN (a robot out of radio range, a node cut off) blocks the RX worker
     thread that closes it until the linger ends, the FIN never being acknowledged. Zenoh's
     default is two RX threads: two such closes at once and the whole session stalls for up
-    to 10 s, no declarations, no queries, on every link of a node's router (measured, README
-    "Links as at sea"; eclipse-zenoh/zenoh#1101 and #2718). A thread costs about 13 kB resident."""
+    to 10 s, no declarations, no queries, on every link of a node's router (measured:
+    docs/MISSIONS.md, "Links that die and nodes that freeze"; eclipse-zenoh/zenoh#1101 and
+    #2718). A thread costs about 13 kB resident."""
     return f"(rx: (worker_threads: {max(2, links + 2)}))"
 
 

@@ -160,7 +160,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 RUN_METRICS = ("coverage", "mse", "mse_network", "idle_mean", "idle_max")
 """What ``swarm-sim run`` sums up over its repetitions (RunResult fields). ``idle_mean`` and
-``idle_max`` are issue 14's persistent-monitoring metrics: at the last step, how long each cell
+``idle_max`` are the persistent-monitoring metrics: at the last step, how long each cell
 has waited since its last visit, a never-visited cell since step 0 (pheromone.metrics)."""
 
 
@@ -382,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--laws", type=lambda s: s.split(","), default=None,
                    help="the non-random laws of every law axis (paper: local,global)")
     g.add_argument("--readings", type=lambda s: [x for x in s.split(",") if x], default=None,
-                   help="a reading axis in every group (Setting.reading, issue 14), e.g. normative,matlab")
+                   help="a reading axis in every group (Setting.reading), e.g. normative,matlab")
     g.add_argument("--axis", type=_axis, action="append", default=None, metavar="FIELD=V1,V2",
                    help="make a Setting field an axis of every group (repeatable), e.g. delta_t=25,50")
     g.add_argument("--no-dynamic", action="store_true", help="skip dynamic t_back")

@@ -181,7 +181,7 @@ class MissionRunner:
                     fleet.procs.supervise(n)
             swarm = fleet.client()
             swarm.wait_alive("node", sc.node_ids, READY_TIMEOUT_S, fleet.procs)
-            if self.station_port is not None:  # stopped with the fleet (issue 13)
+            if self.station_port is not None:  # stopped with the fleet
                 start_station(fleet, self.station_port)
             control = fleet.control()
             extra = {"max_steps": sc.steps} if sc.clock == "realtime" else {}

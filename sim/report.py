@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 
 #: The axes of the paper's Section 6.1 study; a study over these (and readings) gets the claims.
 PAPER_AXES = frozenset({"law", "robots", "t_back"})
-#: The axis whose values each get their own column of claims (issue 14's named readings).
+#: The axis whose values each get their own column of claims (the named readings, pheromone.readings).
 READING_AXIS = "reading"
 
 _LAW_STYLE = {"global": ("tab:blue", "f_global"), "local": ("tab:orange", "f_local"),

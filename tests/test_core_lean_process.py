@@ -1,4 +1,4 @@
-"""The field processes run the core uncompiled (issue 10, "a lean process"): the robot agent
+"""The field processes run the core uncompiled (a lean process): the robot agent
 and the node server never import numba (nor what only some missions need), and a whole
 simulated mission runs under the kernel's memory-deny-write-execute, which is what systemd's
 ``MemoryDenyWriteExecute=yes`` enforces. That the plain functions take the compiled kernel's

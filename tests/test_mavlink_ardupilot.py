@@ -1,4 +1,4 @@
-"""Each way ArduPilot really behaves (docs/MAVLINK.md, "ArduPilot as measured"; issue 10) against the
+"""Each way ArduPilot really behaves (docs/MAVLINK.md, "ArduPilot as measured") against the
 MAVLink vehicle simulator as a process over UDP, and what the adapter does about it."""
 
 from __future__ import annotations

@@ -367,7 +367,7 @@ def test_same_seed_gives_the_numbers_of_596c3f7(fields, expected):
 
 def test_a_fleet_s_sector_table_is_built_once_per_world_and_fleet_size():
     """Every world of every t_back of a (grid, robots) pair shares one table: no world pays
-    the sort of the AOI's cells (issue 12)."""
+    the sort of the AOI's cells."""
     at = list(inspect.signature(_run_world).parameters).index("sector")
     a = Setting(law="sector", robots=7, t_back=50, width=30, height=20, nodes=4)
     b = Setting(law="sector", robots=7, t_back="dynamic", width=30, height=20, nodes=4)

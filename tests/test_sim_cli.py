@@ -47,7 +47,7 @@ def test_run_json_is_seeded(capsys):
 
 
 def test_run_reports_idleness_mean_and_standard_error_over_reps(capsys):
-    """Issue 14 part 3: mean and max idleness at the end of the run, per run and summed up
+    """Mean and max idleness at the end of the run, per run and summed up
     over the reps (mean, standard error) like coverage and MSE, in JSON and in text."""
     argv = ["run", "--law", "global", "--robots", "3", "--t-back", "40", "--reps", "3",
             "--workers", "1", *SMALL]

@@ -43,7 +43,7 @@ def test_paper_study_is_todays_default_sweep():
 
 def test_shipped_studies_are_found_by_name_or_as_files():
     assert load_study("laws").name == "laws"
-    assert load_study("tback").runs == 1300  # issue 14: t_back schemes, stale among them
+    assert load_study("tback").runs == 1300  # t_back schemes, stale among them
     assert load_study("tback-400").runs == 660
     assert load_study(SHIPPED_STUDY_DIRS[0] / "paper.toml").settings == load_study(PAPER_STUDY).settings
     with pytest.raises(StudyError, match="'nonesuch': neither a file nor a shipped study"):

@@ -1,6 +1,6 @@
 """The report follows the study's axes: a table per metric with mean and standard error, and
-the paper's claims with one column per reading when readings are an axis (issue 14 adds
-``Setting.reading``; here a Setting with that field stands in for it)."""
+the paper's claims with one column per reading when readings are an axis
+(``Setting.reading``; here a Setting with that field stands in for it)."""
 
 from __future__ import annotations
 
