@@ -12,7 +12,8 @@ One step of one robot, docs/SPEC.md "Simulation semantics" 5-7:
    after t_back steps of search (the nearest node becomes the target), (2) VISIT -> REPORT
    on reaching it; then the step's move: SEARCH builds ``P_local`` (eq. 36) and the law's
    far view (Algorithm 3, or another view of :mod:`pheromone.laws`) and moves to the cell
-   the law picks (eq. 21-24, Algorithm 4); VISIT moves one 8-connected step toward the node;
+   the law picks (eq. 21-24, Algorithm 4); VISIT moves one 8-connected step toward the node
+   by water (:mod:`pheromone.waterpaths`);
    REPORT stays.
 2. The caller exchanges with the node (its own business: the simulator's log, the agent's
    Zenoh link), then :func:`reported` closes marker (3) of Table 1, with the exchange
@@ -44,8 +45,8 @@ from pheromone.laws import (
     sector_view,
     steer_view,
 )
-from pheromone.motion import nearest_node, step_toward
 from pheromone.tback import evolve_one, p_back_from_counts
+from pheromone.waterpaths import nearest_by_water, on_course, visit_step, way_steps
 
 SEARCH, VISIT, REPORT = 0, 1, 2
 STATE_NAMES = ("search", "visit", "report")
@@ -71,21 +72,37 @@ def new_robots(n_robots, t_back, visits_nodes):
 
 
 @kernel
-def transition(ints, floats, r, i, j, nodes, cycle):
+def transition(ints, floats, r, i, j, nodes, cycle, accessible, open_water, dist, label):
     """Table 1, markers (1) and (2), at the start of a step at cell (i, j); returns the state.
+
+    The target is the node nearest by water (``pheromone.waterpaths``, ``open_water, dist,
+    label`` its water field): the Euclidean nearest wherever the way to it is clear. A robot
+    that no node can be reached from keeps searching; a visiting robot put off its course
+    (never one that follows :func:`plan_step`) takes the node nearest by water from there.
 
     ``cycle`` reads t_back as the whole re-visit cycle (Section 4.2: "visits a communication
     node at T and ... again at T + t_back"): the robot leaves as soon as its search time
-    plus the way to the nearest node (8-connected steps) reaches t_back. Otherwise t_back is
-    the search time (Section 5.1, Table 1 (1): "search for a period of t_back")."""
+    plus the way to the nearest node (the VISIT steps, ``pheromone.waterpaths.way_steps``)
+    reaches t_back. Otherwise t_back is the search time (Section 5.1, Table 1 (1): "search
+    for a period of t_back")."""
     if ints[r, STATE] == SEARCH:
         due = ints[r, COUNT]
+        near = -1
         if cycle and np.isfinite(floats[r, T_BACK]):
-            near = nearest_node(i, j, nodes)
-            due += max(abs(nodes[near, 0] - i), abs(nodes[near, 1] - j))
+            near = nearest_by_water(i, j, nodes, accessible, open_water, dist, label)
+            if near >= 0:
+                due += way_steps(i, j, near, nodes, accessible, open_water, dist, label)
         if due >= floats[r, T_BACK]:
-            ints[r, STATE] = VISIT
-            ints[r, TARGET] = nearest_node(i, j, nodes)
+            if near < 0:
+                near = nearest_by_water(i, j, nodes, accessible, open_water, dist, label)
+            if near >= 0:
+                ints[r, STATE] = VISIT
+                ints[r, TARGET] = near
+    elif ints[r, STATE] == VISIT and not on_course(i, j, ints[r, TARGET], nodes, accessible,
+                                                   open_water, dist, label):
+        near = nearest_by_water(i, j, nodes, accessible, open_water, dist, label)
+        if near >= 0:
+            ints[r, TARGET] = near
     if (ints[r, STATE] == VISIT and i == nodes[ints[r, TARGET], 0]
             and j == nodes[ints[r, TARGET], 1]):
         ints[r, STATE] = REPORT
@@ -123,9 +140,9 @@ def refresh_trees(accessible, id_cell, n_ids, values, r, tree, rows, cols, dense
 
 
 @kernel
-def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cell_id, id_cell,
-              n_ids, values, tree, rows, cols, totals, stale, dense, acc, sector, own, p_local,
-              p_global):
+def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, open_water, dist,
+              label, cell_id, id_cell, n_ids, values, tree, rows, cols, totals, stale, dense, acc,
+              sector, own, p_local, p_global):
     """One step's transitions and move for robot ``r`` at (i, j) with uniform ``u``.
 
     Returns ``(state, ni, nj, k, far)``: the state after the transitions, the cell to move
@@ -138,14 +155,14 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
     far view), rebuilt here first where ``stale[r]``; ``dense`` is their scratch; ``acc`` the
     prefix counts of AOI cells (``pheromone.laws.accessible_prefix``); ``sector`` the fleet's
     sector table (``pheromone.laws.sector_table``, any 2-d int array for other views) and
-    ``own`` the robot's sector, its index in the fleet's roster.
+    ``own`` the robot's sector, its index in the fleet's roster; ``open_water``, ``dist``,
+    ``label`` the nodes' water field (``pheromone.waterpaths.WaterPaths.kernel_args``).
     """
-    state = transition(ints, floats, r, i, j, nodes, cycle)
+    state = transition(ints, floats, r, i, j, nodes, cycle, accessible, open_water, dist, label)
     if state == REPORT:
         return state, i, j, -1, False
     if state == VISIT:
-        t = ints[r, TARGET]
-        ni, nj = step_toward(i, j, nodes[t, 0], nodes[t, 1], accessible)
+        ni, nj = visit_step(i, j, ints[r, TARGET], nodes, accessible, open_water, dist, label)
         return state, ni, nj, -1, False
     has_zero = local_block(accessible, cell_id, values, r, i, j, p_local)
     far = view in (VIEW_STEER, VIEW_SECTOR) or (view != 0 and not has_zero)
@@ -155,8 +172,8 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, cel
             found = frontier_view(accessible, cell_id, values, r, i, j, p_local, p_global)
         elif view == VIEW_STEER:
             left = floats[r, T_BACK] - ints[r, COUNT] - 1
-            found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero,
-                               p_local, p_global)
+            found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, open_water,
+                               dist, label, has_zero, p_local, p_global)
         elif view == VIEW_SECTOR:
             found = sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero,
                                 p_local, p_global)

@@ -18,7 +18,7 @@ import numpy as np
 from pheromone._jit import kernel, kernel_no_alloc
 from pheromone.fenwick import Fenwick2D, fen_band_pair, fen_quad
 from pheromone.grid import CENTRE
-from pheromone.motion import nearest_node
+from pheromone.waterpaths import nearest_by_water, way_steps
 
 
 @kernel_no_alloc
@@ -460,14 +460,17 @@ def f_steer(p_local, p_global, u):
 
 
 @kernel
-def way_back(a, b, nodes):
-    """Steps (8-connected) from cell (a, b) to its nearest node, the VISIT state's way."""
-    t = nearest_node(a, b, nodes)
-    return max(abs(nodes[t, 0] - a), abs(nodes[t, 1] - b))
+def way_back(a, b, nodes, accessible, open_water, dist, label):
+    """Steps (8-connected) from cell (a, b) to the node nearest by water, the VISIT state's
+    way (``pheromone.waterpaths``); +inf where no node is reachable."""
+    t = nearest_by_water(a, b, nodes, accessible, open_water, dist, label)
+    way = way_steps(a, b, t, nodes, accessible, open_water, dist, label) if t >= 0 else -1
+    return np.inf if way < 0 else float(way)
 
 
 @kernel
-def steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero, p_local, out):
+def steer_view(accessible, cell_id, values, r, i, j, left, nodes, open_water, dist, label,
+               has_zero, p_local, out):
     """``steer``'s far view into ``out``: ``frontier``'s, with free cells chosen so that the
     search ends near a node. False if it has none (the caller then reads
     :func:`global_means_finite`).
@@ -488,7 +491,8 @@ def steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero, p_lo
         if k != CENTRE and p_local[k] == 0.0:
             out[k] = 0.0
             if np.isfinite(left):
-                way = way_back(i + k // 3 - 1, j + k % 3 - 1, nodes)
+                way = way_back(i + k // 3 - 1, j + k % 3 - 1, nodes, accessible, open_water,
+                               dist, label)
                 if way > left:
                     out[k] = STEER_LATE + way
     return True
@@ -496,8 +500,8 @@ def steer_view(accessible, cell_id, values, r, i, j, left, nodes, has_zero, p_lo
 
 def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarray,
                      radius: int) -> np.ndarray | None:
-    """:func:`steer_view` written out on a dense map (the reference for tests): None where
-    it has no view."""
+    """:func:`steer_view` written out on a dense map of open water (the reference for tests):
+    None where it has no view."""
     loc = neighbourhood(p, i, j).ravel()
     if not (loc == 0).any():
         return frontier_bruteforce(p, i, j, radius)
@@ -507,7 +511,7 @@ def steer_bruteforce(p: np.ndarray, i: int, j: int, left: float, nodes: np.ndarr
         a, b = i + k // 3 - 1, j + k % 3 - 1
         if k != CENTRE and loc[k] == 0:
             d2 = ((nodes - [a, b]) ** 2).sum(axis=1)
-            near = nodes[int(np.argmin(d2))]  # the first of equals, as nearest_node
+            near = nodes[int(np.argmin(d2))]  # the first of equals, as nearest_by_water
             way = max(abs(int(near[0]) - a), abs(int(near[1]) - b))
             if way > left:
                 out[k] = STEER_LATE + way

@@ -25,7 +25,7 @@ from pydantic import (
     model_validator,
 )
 from shapely.errors import GEOSException
-from shapely.geometry import Polygon, shape
+from shapely.geometry import Point, Polygon, shape
 from shapely.geometry.base import BaseGeometry
 
 from pheromone.errors import InvalidGrid
@@ -33,6 +33,7 @@ from pheromone.grid import Grid, grid_from_polygon
 from pheromone.laws import LAWS, VIEW_SECTOR
 from pheromone.readings import reading
 from pheromone.tback import AdaptiveKind, TBackParams
+from pheromone.waterpaths import WaterPaths, water_paths
 from protocol.geo import LocalFrame
 from protocol.limits import Limits
 
@@ -181,11 +182,42 @@ class MissionConfig(Frozen):
 
     @cached_property
     def node_cells(self) -> np.ndarray:
-        """``(K, 2)`` grid cells of the nodes; raises if a node lies outside the AOI."""
-        return np.array(
-            [self.grid.require_accessible(f"nodes[{n.id}]", n.x_m, n.y_m) for n in self.nodes],
-            dtype=np.int64,
-        )
+        """``(K, 2)`` grid cells of the nodes; raises if a node lies outside the AOI or in
+        one of its holes."""
+        return np.array([self._place(f"nodes[{n.id}]", n.x_m, n.y_m) for n in self.nodes],
+                        dtype=np.int64)
+
+    @cached_property
+    def water(self) -> WaterPaths:
+        """The nodes' water field (``pheromone.waterpaths``): VISIT's paths around land."""
+        return water_paths(self.grid.accessible, self.node_cells)
+
+    def start_cell(self, name: str, x_m: float, y_m: float) -> tuple[int, int]:
+        """The cell of a robot's start position; raises :class:`InvalidGrid` naming ``name``
+        if it is not on water of the AOI or no node can be reached from it by water."""
+        i, j = self._place(name, x_m, y_m)
+        if not self.water.reachable(i, j, self.grid.accessible):
+            raise InvalidGrid(name, (x_m, y_m), "no node can be reached from it by water")
+        return i, j
+
+    def _place(self, name: str, x_m: float, y_m: float) -> tuple[int, int]:
+        """The AOI cell of a named position, or :class:`InvalidGrid` saying where it is."""
+        poly = self.aoi_polygon
+        if poly.geom_type == "Polygon" and Polygon(poly.exterior).contains(Point(x_m, y_m)):
+            for h, ring in enumerate(poly.interiors):
+                if Polygon(ring).covers(Point(x_m, y_m)):
+                    raise InvalidGrid(name, (x_m, y_m), f"inside hole {h} of the area of "
+                                      "interest (an island): no robot reaches it by water")
+        return self.grid.require_accessible(name, x_m, y_m)
+
+    def _check_water(self) -> None:
+        """Every node is joined to the first by water (a robot reaches any of them)."""
+        bodies = self.water.node_bodies(self.node_cells)
+        for node, body in zip(self.nodes, bodies, strict=True):
+            if body != 0:
+                raise InvalidGrid(f"nodes[{node.id}]", (node.x_m, node.y_m),
+                                  f"no water path joins it to nodes[{self.nodes[0].id}]: "
+                                  "land cuts it off")
 
     @property
     def uses_sectors(self) -> bool:
@@ -219,8 +251,9 @@ class MissionConfig(Frozen):
         return TBackParams(t_back0=self.t_back0, delta_t=self.delta_t)
 
     def check(self) -> MissionConfig:
-        """Build the grid and place the nodes now, so that errors surface at load time."""
-        _ = self.node_cells
+        """Build the grid, place the nodes and join them by water now, so that errors surface
+        at load time."""
+        self._check_water()
         if self.uses_sectors or self.sector_centre_m is not None:
             _ = self.sector_centre_cell
         return self

@@ -75,6 +75,11 @@ def main(argv: list[str] | None = None) -> int:
         conf = zenoh_config("client", [], config.connect, config.zenoh_config)
         if config.adapter == "sim" and config.sim is None:
             raise ConfigError("sim: the sim adapter needs a [sim] table (start_x_m, start_y_m)")
+        if config.adapter == "sim" and config.sim is not None:
+            try:
+                mission.start_cell("sim.start", config.sim.start_x_m, config.sim.start_y_m)
+            except PheromoneError as exc:
+                raise ConfigError(str(exc)) from None
         if config.adapter == "mavlink" and (config.mavlink is None or config.clock != "realtime"):
             raise ConfigError("mavlink: adapter 'mavlink' needs a [mavlink] table and the "
                               "realtime clock")

@@ -112,7 +112,7 @@ class Agent:
                            np.random.default_rng(config.seed), reading=mission.reading,
                            roster=mission.roster_place(self.robot_id),
                            sector_centre=mission.sector_centre_cell
-                           if mission.uses_sectors else None)
+                           if mission.uses_sectors else None, water=mission.water)
         self.ledger = Ledger(self.robot_id, config.state_dir / "ledger.json", mission.deposit_k)
         self.accept_radius_m = config.accept_radius_m or min(self.grid.cell_m / 4,
                                                              mission.gate_radius_m / 2)
@@ -166,13 +166,14 @@ class Agent:
 
     def _start_cell(self, fix: PositionFix) -> tuple[int, int]:
         try:
-            i, j = (int(v) for v in self.grid.cell_of(fix.x_m, fix.y_m))
+            self.grid.cell_of(fix.x_m, fix.y_m)
         except InvalidGrid:
             raise AgentError(f"start position ({fix.x_m:.1f}, {fix.y_m:.1f}) m is outside the "
                              "grid of the AOI: move the vehicle into the area") from None
-        if not self.grid.accessible[i, j]:
-            raise AgentError(f"start position ({fix.x_m:.1f}, {fix.y_m:.1f}) m is outside the AOI")
-        return i, j
+        try:
+            return self.mission.start_cell("start position", fix.x_m, fix.y_m)
+        except InvalidGrid as exc:
+            raise AgentError(f"{exc}: move the vehicle onto water of the AOI") from None
 
     def _run(self, stop: threading.Event) -> None:
         self.link.announce()

@@ -22,6 +22,7 @@ from pheromone.grid import Grid
 from pheromone.laws import LAWS, NO_SECTORS, VIEW_SECTOR, accessible_prefix, sector_table
 from pheromone.readings import reading as named_reading
 from pheromone.tback import TBackParams, evolve_swarm_window, stale_t_back
+from pheromone.waterpaths import WaterPaths, water_paths
 from protocol.messages import SwarmWindow
 
 SEARCH, VISIT, REPORT = fsm.STATE_NAMES
@@ -64,15 +65,19 @@ class Brain:
         (``MissionConfig.roster_place``): law ``sector`` gives it sector r of N.
     :param sector_centre: the cell the sectors' bearings are measured from (the robots'
         common start, ``MissionConfig.sector_centre_cell``); required by ``sector``.
+    :param water: the nodes' water field (``MissionConfig.water``), built here if not given:
+        VISIT follows its paths, so no waypoint lies across land.
     """
 
     def __init__(self, grid: Grid, node_cells: np.ndarray, law: str, t_back: float | str,
                  params: TBackParams, deposit_k: float, rng: np.random.Generator,
                  reading: str = "normative", roster: tuple[int, int] = (0, 1),
-                 sector_centre: tuple[int, int] | None = None) -> None:
+                 sector_centre: tuple[int, int] | None = None,
+                 water: WaterPaths | None = None) -> None:
         self.grid = grid
         self.m, self.n = grid.shape
         self.nodes = np.asarray(node_cells, dtype=np.int64)
+        self.water = water or water_paths(grid.accessible, self.nodes)
         self.reading = named_reading(reading)
         if self.reading.printed:
             raise ValueError(f"reading {reading!r}: Algorithm 2 as printed runs in the batch "
@@ -141,10 +146,10 @@ class Brain:
         self._left = (i, j)
         state, ni, nj, k, far = fsm.plan_step(
             self._ints, self._floats, 0, i, j, u, self.law.code, self.law.view,
-            self.reading.cycle, self.grid.accessible, self.nodes, self._ids, self._cells,
-            self._cells.size, self.map.reshape(1, -1), self.fen.tree, self.fen.rows,
-            self.fen.cols, self.fen.total, self._stale, self._dense, self._acc, self._sectors,
-            self.sector, self._p_local, self._p_global)
+            self.reading.cycle, self.grid.accessible, self.nodes, *self.water.kernel_args(),
+            self._ids, self._cells, self._cells.size, self.map.reshape(1, -1), self.fen.tree,
+            self.fen.rows, self.fen.cols, self.fen.total, self._stale, self._dense, self._acc,
+            self._sectors, self.sector, self._p_local, self._p_global)
         name = fsm.STATE_NAMES[state]
         target = int(self._ints[0, fsm.TARGET])
         if state != fsm.SEARCH:

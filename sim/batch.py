@@ -36,6 +36,7 @@ from pheromone.laws import (
 from pheromone.metrics import density_mse_from_sums, idleness_from_sums
 from pheromone.readings import reading
 from pheromone.tback import ADAPTIVE, STALE_SHARE, AdaptiveKind
+from pheromone.waterpaths import WaterPaths, water_paths
 from sim.kernel import run_world
 
 
@@ -149,12 +150,20 @@ class World:
     def accessible_prefix(self) -> np.ndarray:
         return accessible_prefix(self.grid.accessible)
 
+    @cached_property
+    def water(self) -> WaterPaths:
+        """The nodes' water field (``pheromone.waterpaths``), built once per world; none on
+        a rectangle."""
+        return water_paths(self.grid.accessible, self.node_cells)
+
     def __post_init__(self) -> None:
         if not self.grid.accessible[self.start]:
             raise InvalidGrid("start", self.start, "outside the area of interest")
         for c in self.node_cells:
             if not self.grid.accessible[tuple(c)]:
                 raise InvalidGrid("nodes", tuple(int(x) for x in c), "outside the area of interest")
+        if not self.water.reachable(*self.start, self.grid.accessible):
+            raise InvalidGrid("start", self.start, "no node is reachable from it by water")
 
 
 @functools.lru_cache(maxsize=16)
@@ -271,7 +280,8 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
            else np.zeros((1, 1), dtype=np.int64))
     sectors = world_sectors(world, setting.robots) if law.view == VIEW_SECTOR else NO_SECTORS
     return (
-        world.grid.accessible, world.node_cells, world.start[0], world.start[1],
+        world.grid.accessible, world.node_cells, *world.water.kernel_args(),
+        world.start[0], world.start[1],
         law.code, law.view, law.visits_nodes, setting.robots, setting.steps,
         np.inf if dynamic or swarm or stale else float(setting.t_back), dynamic,
         float(setting.t_back0), float(setting.delta_t), np.random.default_rng(seed),

@@ -127,7 +127,7 @@ def _mission_world(path: str, start: str | None):
             x, y = (float(v) for v in start.split(","))
         except ValueError:
             raise ConfigError(f"start={start!r}: expected X,Y in metres") from None
-        start_cell = mission.grid.require_accessible("start", x, y)
+        start_cell = mission.start_cell("start", x, y)
     return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell)
 
 

@@ -46,21 +46,22 @@ from pheromone.laws import (
     steer_view,
     sums_from_prefixes,
 )
-from pheromone.motion import step_toward
 from pheromone.tback import evolve_swarm, stale_t_back, swarm_gain
+from pheromone.waterpaths import visit_step
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
 
 
-def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
-               n_robots, steps, t_back_fixed, dynamic, t_back0, delta_t, rng, tree, rows, cols,
-               acc, sector, cycle, deposit_left, printed, report_fail_p, maps, net_tree, net_rows,
-               net_cols, cell_id, visits, seen, network, swarm, far_scan, visit_log, stale,
-               stale_share):
+def _run_world(accessible, nodes, open_water, dist, label, start_i, start_j, law, view,
+               visits_nodes, n_robots, steps, t_back_fixed, dynamic, t_back0, delta_t, rng, tree,
+               rows, cols, acc, sector, cycle, deposit_left, printed, report_fail_p, maps,
+               net_tree, net_rows, net_cols, cell_id, visits, seen, network, swarm, far_scan,
+               visit_log, stale, stale_share):
     """Step one world; returns ``(reports, t_back, counts, network_sums, covered)``.
 
     :param accessible: ``(m, n)`` bool, the AOI cells (Algorithm 1).
-    :param nodes: ``(K, 2)`` node cells.
+    :param nodes: ``(K, 2)`` node cells; ``open_water``, ``dist``, ``label`` their water
+        field (``pheromone.waterpaths.WaterPaths.kernel_args``).
     :param law: a law code of :mod:`pheromone.laws`; ``view`` the far view it reads.
     :param t_back_fixed: re-visit time in steps (inf: never) unless ``dynamic``.
     :param tree, rows, cols: zeroed Fenwick trees ``(N, m+1, n+1)``, ``(N, m+1)``, ``(N, n+1)``
@@ -174,7 +175,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
             # (or counted as a cycle) or the target node is reached.
             if ((state == SEARCH and (cycle or ints[r, COUNT] >= floats[r, T_BACK]))
                     or state == VISIT):
-                state = transition(ints, floats, r, i, j, nodes, cycle)
+                state = transition(ints, floats, r, i, j, nodes, cycle, accessible, open_water,
+                                   dist, label)
             ni, nj = i, j
             if state == SEARCH:
                 # P_local (eq. 36; pheromone.fsm.local_block, written out: it runs every step)
@@ -196,7 +198,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                     elif view == VIEW_STEER:
                         left = floats[r, T_BACK] - ints[r, COUNT] - 1
                         found = steer_view(accessible, cell_id, maps, r, i, j, left, nodes,
-                                           has_zero, p_local, p_global)
+                                           open_water, dist, label, has_zero, p_local,
+                                           p_global)
                     elif view == VIEW_SECTOR:
                         found = sector_view(accessible, cell_id, maps, r, i, j, sector, r,
                                             has_zero, p_local, p_global)
@@ -217,8 +220,8 @@ def _run_world(accessible, nodes, start_i, start_j, law, view, visits_nodes,
                 ints[r, COUNT] += 1
                 ni, nj = i + k // 3 - 1, j + k % 3 - 1
             elif state == VISIT:
-                tg = ints[r, TARGET]
-                ni, nj = step_toward(i, j, nodes[tg, 0], nodes[tg, 1], accessible)
+                ni, nj = visit_step(i, j, ints[r, TARGET], nodes, accessible, open_water, dist,
+                                    label)
             else:
                 # Upload what the robot added since its last sync, download what others
                 # uploaded meanwhile (Algorithm 2 with delta semantics, or as printed); then

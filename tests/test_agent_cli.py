@@ -65,7 +65,7 @@ def test_start_position_off_the_grid_is_one_line_and_exit_2(make_fleet, tmp_path
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert "start position (-500.0, 40.0) m is outside the grid of the AOI" in lines[0]
+    assert lines[0] == "robot-agent: sim.start=(-500.0, 40.0): outside the area of interest"
 
 
 def test_robot_missing_from_the_sector_roster_is_one_line_and_exit_2(tmp_path):
@@ -83,3 +83,30 @@ def test_robot_missing_from_the_sector_roster_is_one_line_and_exit_2(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "robot 'r07' is not in the roster" in lines[0] and "'r01', 'r02'" in lines[0]
+
+
+ISLAND_MISSION = {"mission": "t-cli-island", "cell_m": 10.0,
+                  "aoi": [[0, 0], [200, 0], [200, 200], [0, 200]],
+                  "aoi_holes": [[[60, 20], [140, 20], [140, 180], [60, 180]]],
+                  "nodes": [{"id": "n01", "x_m": 170.0, "y_m": 100.0}]}
+
+
+@pytest.mark.parametrize(("change", "start", "expected"), [
+    ({"nodes": [{"id": "n01", "x_m": 100.0, "y_m": 100.0}]}, (30.0, 100.0),
+     "nodes[n01]=(100.0, 100.0): inside hole 0 of the area of interest"),
+    ({}, (100.0, 100.0), "sim.start=(100.0, 100.0): inside hole 0 of the area of interest"),
+])
+def test_a_node_or_a_start_on_the_island_is_one_line_and_exit_2(tmp_path, change, start,
+                                                                 expected):
+    """Checked before any link: no node needs to run."""
+    mission = tmp_path / "mission.json"
+    mission.write_text(json.dumps({**ISLAND_MISSION, **change}))
+    toml = tmp_path / "agent.toml"
+    toml.write_text(f'robot_id = "r01"\nmission_file = "{mission}"\n'
+                    f'connect = ["tcp/127.0.0.1:9"]\nstate_dir = "{tmp_path / "r01"}"\n'
+                    f'[sim]\nstart_x_m = {start[0]}\nstart_y_m = {start[1]}\n')
+    r = _run("robot_agent", "--config", str(toml))
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert lines[0].startswith(f"robot-agent: {expected}"), lines[0]

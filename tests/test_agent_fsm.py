@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers_water import island_world
 
 from pheromone.laws import LAWS
 from pheromone.maps import Delta, NetworkMap
@@ -18,17 +19,18 @@ from protocol.records import MissionRecord, topic
 from robot_agent.agent import Agent
 from robot_agent.config import AgentConfig
 from robot_agent.fsm import REPORT, SEARCH, VISIT, Brain
-from sim.batch import Setting, run_one
+from sim.batch import Setting, World, run_one
 from sim.mission_summary import robot_records
 
 
-def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0):
+def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0,
+                world: World | None = None):
     """Brains stepped in robot order from one generator (the simulator draws one variate per
     robot per step in that order), exchanging with one node network as the agent and node
     server do: upload the deposits since the last acknowledged report, download what others
     uploaded since (cells and values), ``others`` = where those arrived. An exchange fails
     when the report step's variate is below ``report_fail_p``, as in the simulator."""
-    world = setting.world()
+    world = world or setting.world()
     grid = world.grid
     rng = np.random.default_rng(seed)
     params = TBackParams(setting.t_back0, setting.delta_t, setting.stale_share)
@@ -97,6 +99,23 @@ def test_a_swarm_of_brains_visits_exactly_the_cells_of_the_batch_simulator(law, 
     if t_back != math.inf:  # the world is small enough that robots do report (and fail)
         assert expected.reports > 0 and states == {SEARCH, VISIT, REPORT}
         assert (failed > 0) == (report_fail_p > 0)
+
+
+@pytest.mark.parametrize(("law", "t_back"), [("global", 12.0), ("local", "dynamic"),
+                                             ("sector", "stale"), ("steer", 12.0)])
+@pytest.mark.parametrize("reading", ["normative", "t_back-cycle"])
+def test_brains_around_an_island_visit_exactly_the_cells_of_the_batch_simulator(law, t_back,
+                                                                                reading):
+    """No node's normative way from the start is water: the Brain's VISIT follows the
+    kernel's path by water, cell for cell, and never steps onto land."""
+    world = island_world()
+    setting = Setting(law=law, robots=4, t_back=t_back, width=16, height=12, nodes=1,
+                      steps=150, t_back0=8, delta_t=8, reading=reading)
+    expected = run_one(setting, world, 0, seed=99, keep_maps=True, report_fail_p=0.3)
+    visits, brains, _, _, states = field_swarm(setting, 99, 0.3, world)
+    np.testing.assert_array_equal(visits, expected.visits)
+    assert sum(b.reports for b in brains) == expected.reports > 0
+    assert not visits[~world.grid.accessible].any() and VISIT in states
 
 
 def test_a_failed_report_keeps_the_trace_and_searches_again():

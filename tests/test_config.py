@@ -346,3 +346,40 @@ def test_local_frame_axes_and_scale_near_the_lake():
 def test_local_frame_rejects_an_origin_off_the_globe(lat, lon):
     with pytest.raises(ValueError, match="origin="):
         LocalFrame(lat, lon)
+
+
+# --- paths by water: nodes and starts a robot reaches ----------------------------------------
+
+ISLAND = [[[50.0, 50.0], [100.0, 50.0], [100.0, 100.0], [50.0, 100.0]]]
+TWO_ROOMS = [(0.0, 0.0), (100.0, 0.0), (100.0, 48.0), (110.0, 48.0), (110.0, 0.0),
+             (210.0, 0.0), (210.0, 100.0), (110.0, 100.0), (110.0, 52.0), (100.0, 52.0),
+             (100.0, 100.0), (0.0, 100.0)]
+"""Two squares joined by a strip 4 m wide: no centre of a 10 m cell lies in it."""
+
+
+def test_a_node_on_an_island_is_refused_naming_it_and_the_hole():
+    msg = config_error(mission(cell_m=10.0, margin_m=10.0, aoi_holes=ISLAND,
+                               nodes=[{"id": "a", "x_m": 20.0, "y_m": 20.0},
+                                      {"id": "isle", "x_m": 75.0, "y_m": 80.0}]))
+    assert msg.startswith("nodes[isle]=(75.0, 80.0): inside hole 0 of the area of interest"), msg
+
+
+def test_a_node_that_no_water_path_joins_to_the_others_is_refused_naming_it():
+    two = [{"id": "west", "x_m": 50.0, "y_m": 50.0}, {"id": "east", "x_m": 160.0, "y_m": 50.0}]
+    msg = config_error(mission(aoi=TWO_ROOMS, cell_m=10.0, margin_m=10.0, nodes=two))
+    assert msg == ("nodes[east]=(160.0, 50.0): no water path joins it to nodes[west]: land "
+                   "cuts it off"), msg
+    joined = [[x, 40.0 if y == 48.0 else 60.0 if y == 52.0 else y] for x, y in TWO_ROOMS]
+    assert load_mission(mission(aoi=joined, cell_m=10.0, margin_m=10.0, nodes=two))
+
+
+def test_a_start_is_refused_on_land_and_where_no_node_is_reached_by_water():
+    cfg = load_mission(mission(aoi=TWO_ROOMS, cell_m=10.0, margin_m=10.0, aoi_holes=[
+        [[20.0, 20.0], [40.0, 20.0], [40.0, 40.0], [20.0, 40.0]]],
+        nodes=[{"id": "west", "x_m": 50.0, "y_m": 50.0}]))
+    assert cfg.start_cell("start", 80.0, 80.0) == tuple(int(v) for v in cfg.grid.cell_of(80, 80))
+    for (x, y), why in [((30.0, 30.0), "inside hole 0"), ((500.0, 50.0), "outside the area"),
+                        ((160.0, 50.0), "no node can be reached from it by water")]:
+        with pytest.raises(InvalidGrid) as err:
+            cfg.start_cell("start", x, y)
+        assert err.value.field == "start" and why in err.value.reason

@@ -559,6 +559,10 @@ def test_frontier_heads_for_the_nearest_unvisited_cell_one_ring_at_a_time():
     assert frontier_bruteforce(np.where(p == 0, 1.0, p), 5, 6, FRONTIER_RADIUS) is None
 
 
+OPEN_WATER = (True, np.zeros(1, dtype=np.int32), np.full(1, -1, dtype=np.int16))
+"""Water paths on open water (``pheromone.waterpaths``): the ways of steer's plain reference."""
+
+
 @PROPERTY
 @given(maps_and_robots(), st.sampled_from([0.0, 0.05, 0.5]),
        st.sampled_from([INF, 0.0, 3.0, 30.0]))
@@ -570,7 +574,7 @@ def test_steer_view_matches_its_plain_reference(case, zero_share, left):
         out = np.full(9, -1.0)
         found = steer_view(np.isfinite(p), np.arange(m * n, dtype=np.int32),
                            np.where(np.isfinite(p), p, 0.0).reshape(1, -1), 0, a, c, left,
-                           nodes, bool((loc == 0).any()), loc, out)
+                           nodes, *OPEN_WATER, bool((loc == 0).any()), loc, out)
         want = steer_bruteforce(p, a, c, left, nodes, FRONTIER_RADIUS)
         assert found == (want is not None)
         if found:

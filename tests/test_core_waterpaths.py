@@ -3,16 +3,13 @@ node with heapq, the water distance of each node, the descent of each node's own
 
 from __future__ import annotations
 
-import heapq
-
 import numpy as np
 import pytest
+from helpers_water import node_fields, reference_nearest, reference_step, reference_way
 
 from pheromone.errors import InvalidGrid
 from pheromone.grid import rectangle_grid
 from pheromone.waterpaths import (
-    DIAG,
-    ORTH,
     UNREACHABLE,
     clear_way,
     nearest_by_water,
@@ -21,33 +18,6 @@ from pheromone.waterpaths import (
     water_paths,
     way_steps,
 )
-
-NEIGHBOURS = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1) if a or b]
-
-
-def node_field(accessible: np.ndarray, node: tuple[int, int]) -> np.ndarray:
-    """One node's shortest 8-connected path lengths over water (ORTH / DIAG steps)."""
-    m, n = accessible.shape
-    dist = np.full((m, n), UNREACHABLE, dtype=np.int64)
-    dist[node] = 0
-    heap = [(0, node)]
-    while heap:
-        d, (i, j) = heapq.heappop(heap)
-        if d > dist[i, j]:
-            continue
-        for a, b in NEIGHBOURS:
-            c = (i + a, j + b)
-            nd = d + (DIAG if a and b else ORTH)
-            if accessible[c] and nd < dist[c]:
-                dist[c] = nd
-                heapq.heappush(heap, (nd, c))
-    return dist
-
-
-def normative_way(i, j, ti, tj):
-    while (i, j) != (ti, tj):
-        i, j = i + int(np.sign(ti - i)), j + int(np.sign(tj - j))
-        yield i, j
 
 
 def water_world(seed: int, m: int = 24, n: int = 20, count: int = 3):
@@ -64,36 +34,12 @@ def water_world(seed: int, m: int = 24, n: int = 20, count: int = 3):
     return acc, nodes
 
 
-def reference_nearest(acc, nodes, fields, i, j):
-    """The rule's definition: the least water distance (squared, field units), lower index."""
-    best = None
-    for k, (ti, tj) in enumerate(nodes):
-        if all(acc[c] for c in normative_way(i, j, ti, tj)):
-            sq = ((ti - i) ** 2 + (tj - j) ** 2) * ORTH * ORTH
-        elif fields[k][i, j] < UNREACHABLE:
-            sq = int(fields[k][i, j]) ** 2
-        else:
-            continue
-        if best is None or sq < best[0]:
-            best = (sq, k)
-    return -1 if best is None else best[1]
-
-
-def reference_step(acc, nodes, fields, i, j, t):
-    ti, tj = nodes[t]
-    if all(acc[c] for c in normative_way(i, j, ti, tj)):
-        return i + int(np.sign(ti - i)), j + int(np.sign(tj - j))
-    options = [(fields[t][i + a, j + b] + (DIAG if a and b else ORTH), (i + a, j + b))
-               for a, b in NEIGHBOURS if acc[i + a, j + b]]  # row-major order: first of equals
-    return min(options, key=lambda o: o[0])[1]
-
-
 @pytest.mark.parametrize("seed", range(6))
 def test_one_field_and_its_labels_give_every_nodes_nearest_and_step(seed):
     acc, nodes = water_world(seed)
     water = water_paths(acc, nodes)
     assert not water.open_water
-    fields = [node_field(acc, tuple(c)) for c in nodes]
+    fields = node_fields(acc, nodes)
     stack = np.stack(fields)
     least = stack.min(axis=0)
     np.testing.assert_array_equal(water.dist.reshape(acc.shape), np.minimum(least, UNREACHABLE))
@@ -114,7 +60,8 @@ def test_one_field_and_its_labels_give_every_nodes_nearest_and_step(seed):
             assert acc[nxt] and max(abs(nxt[0] - a), abs(nxt[1] - b)) == 1
             a, b = nxt
             steps += 1
-        assert way_steps(i, j, near, nodes, acc, *args) == steps
+        assert way_steps(i, j, near, nodes, acc, *args) == steps == reference_way(
+            acc, nodes, fields, i, j, near)
 
 
 def test_open_water_is_the_normative_rule():

@@ -9,6 +9,14 @@ import math
 
 import numpy as np
 import pytest
+from helpers_water import (
+    ISLAND_BETWEEN,
+    island_world,
+    node_fields,
+    reference_nearest,
+    reference_step,
+    reference_way,
+)
 
 from pheromone.laws import (
     FRONTIER_RADIUS,
@@ -27,6 +35,7 @@ from pheromone.laws import (
 from pheromone.maps import Delta, NetworkMap, delta_since_sync
 from pheromone.readings import READINGS, reading
 from pheromone.tback import RENDEZVOUS, evolve_one, p_back
+from protocol.config import load_mission
 from sim import batch, kernel
 from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
 from sim.kernel import _run_world
@@ -58,21 +67,22 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
     if not law.visits_nodes:
         t_back = [math.inf] * n_r
     k_dir, p_prev, reports = [1.0] * n_r, [0.0] * n_r, [0] * n_r
-    target: list[tuple[int, int]] = [(0, 0)] * n_r
+    target = [0] * n_r
     seq = [0] * n_r
     visits = np.zeros(grid.shape, dtype=np.int64)
     nodes = [(int(c[0]), int(c[1])) for c in world.node_cells]
+    fields = node_fields(grid.accessible, nodes)  # paths by water: one field per node
     sectors = sector_table(grid.accessible, world.start, n_r)  # robot r owns sector r
     for step in range(setting.steps):
         for r in range(n_r):
             u = rng.random()
             i, j = pos[r]
-            if state[r] == "search":
-                near = min(nodes, key=lambda c: (c[0] - pos[r][0]) ** 2 + (c[1] - pos[r][1]) ** 2)
-                way = max(abs(near[0] - i), abs(near[1] - j)) if rd.cycle else 0
+            if state[r] == "search":  # the node nearest by water
+                near = reference_nearest(grid.accessible, nodes, fields, i, j)
+                way = reference_way(grid.accessible, nodes, fields, i, j, near) if rd.cycle else 0
                 if count[r] + way >= t_back[r]:  # Table 1 (1); "cycle": search + way back
                     state[r], target[r] = "visit", near
-            if state[r] == "visit" and (i, j) == target[r]:
+            if state[r] == "visit" and (i, j) == nodes[target[r]]:
                 state[r] = "report"
             if state[r] == "search":
                 p_local = neighbourhood(maps[r], i, j)
@@ -95,8 +105,7 @@ def reference_run(setting: Setting, world: World, seed: int, report_fail_p: floa
                 pos[r] = (i + k // 3 - 1, j + k % 3 - 1)
                 count[r] += 1
             elif state[r] == "visit":
-                ti, tj = target[r]
-                pos[r] = (i + int(np.sign(ti - i)), j + int(np.sign(tj - j)))
+                pos[r] = reference_step(grid.accessible, nodes, fields, i, j, target[r])
             elif u < report_fail_p:  # the exchange failed: search again, keep the trace
                 state[r], count[r] = "search", 0
             else:
@@ -188,6 +197,36 @@ def test_kernel_matches_reference_semantics_under_every_reading_and_law(name, la
     seed = world_seed(7, setting.key(), 0)
     fail_p = 0.3 if name == "normative" else 0.0
     assert_matches_reference(setting, world, seed, fail_p)
+
+
+@pytest.mark.parametrize("name", ["normative", "t_back-cycle"])
+@pytest.mark.parametrize("law", ["local", "global", "frontier", "sector"])
+@pytest.mark.parametrize("t_back", [15, "dynamic", "swarm", "stale"])
+def test_kernel_matches_reference_semantics_around_an_island(name, law, t_back):
+    setting = Setting(law=law, robots=4, t_back=t_back, width=16, height=12, nodes=1, steps=160,
+                      t_back0=10, delta_t=10, reading=name)
+    world = island_world()
+    assert not world.water.open_water
+    seed = world_seed(7, setting.key(), 0)
+    res = assert_matches_reference(setting, world, seed, 0.3 if name == "normative" else 0.0)
+    assert res.reports > 0
+    assert res.visits is not None and not res.visits[~world.grid.accessible].any()
+
+
+@pytest.mark.parametrize("t_back", [50, 100, 250, "dynamic", "swarm", "stale"])
+def test_robots_with_an_island_between_them_and_the_only_node_report_at_every_t_back(t_back):
+    """A 1 km square, an island between the start (west) and the only node (east); 5 robots,
+    2000 steps. Heading straight for the node, they stopped at the island's shore: no report
+    at t_back 50, 100, dynamic, swarm or stale (coverage 0.03-0.06)."""
+    mission = load_mission(ISLAND_BETWEEN)
+    world = World(grid=mission.grid, node_cells=mission.node_cells,
+                  start=mission.start_cell("start", 150.0, 500.0))
+    setting = Setting(law="global", robots=5, t_back=t_back, width=100, height=100, nodes=1,
+                      steps=2000)
+    [res] = simulate(setting, reps=1, seed=2019, world=world, keep_maps=True)
+    assert res.reports >= 5
+    assert res.visits is not None and not res.visits[~world.grid.accessible].any()
+    assert kernel_args(setting, world, 1)[2:5] == world.water.kernel_args()  # built once
 
 
 def _far_scan(args: tuple) -> bool:
