@@ -274,6 +274,17 @@ def topic(process: Literal["robot", "node", "station"], process_id: str, kind: s
 # (protocol.foxglove_schemas), never copied.
 
 
+class FoxgloveRecord(Record):
+    """A Foxglove well-known message: recorded under its schema name, with the JSON Schema
+    derived from foxglove-sdk's."""
+
+    mcap_schema_name: ClassVar[str]
+
+    @classmethod
+    def mcap_json_schema(cls) -> dict[str, Any]:
+        return foxglove_schemas.json_schema(cls.mcap_schema_name)
+
+
 class FoxgloveTime(Record):
     sec: int
     nsec: int
@@ -284,7 +295,7 @@ class FoxgloveTime(Record):
         return cls(sec=sec, nsec=nsec)
 
 
-class FoxgloveGrid(Record):
+class FoxgloveGrid(FoxgloveRecord):
     """``foxglove.Grid``: a pheromone map, ``FLOAT32`` cells, +inf written as NaN (transparent
     in Foxglove, and so the colour range fits the finite values)."""
 
@@ -301,12 +312,8 @@ class FoxgloveGrid(Record):
     data: str
     """Base64 of the cells, row-major along y (row j holds cells i = 0..m-1)."""
 
-    @classmethod
-    def mcap_json_schema(cls) -> dict[str, Any]:
-        return foxglove_schemas.json_schema(cls.mcap_schema_name)
 
-
-class FoxgloveLocationFix(Record):
+class FoxgloveLocationFix(FoxgloveRecord):
     """``foxglove.LocationFix``: a position in WGS84 for Foxglove's Map panel."""
 
     mcap_schema_name: ClassVar[str] = "foxglove.LocationFix"
@@ -321,21 +328,13 @@ class FoxgloveLocationFix(Record):
     metadata: list[dict[str, str]] = []
     """Key-value pairs the Map panel shows in the point's tooltip (what the point is)."""
 
-    @classmethod
-    def mcap_json_schema(cls) -> dict[str, Any]:
-        return foxglove_schemas.json_schema(cls.mcap_schema_name)
 
-
-class FoxgloveGeoJSON(Record):
+class FoxgloveGeoJSON(FoxgloveRecord):
     """``foxglove.GeoJSON``: shapes for Foxglove's Map panel (a GeoJSON text in WGS84)."""
 
     mcap_schema_name: ClassVar[str] = "foxglove.GeoJSON"
 
     geojson: str
-
-    @classmethod
-    def mcap_json_schema(cls) -> dict[str, Any]:
-        return foxglove_schemas.json_schema(cls.mcap_schema_name)
 
 
 def map_grid(values: np.ndarray, grid: Grid, log_time_ns: int, frame_id: str = "map") -> FoxgloveGrid:
@@ -452,7 +451,7 @@ def _sibling(topic: str, kind: str) -> str:
     return f"{head}/{kind}"
 
 
-class FoxgloveLog(Record):
+class FoxgloveLog(FoxgloveRecord):
     """``foxglove.Log``: one line of the station's health log (Foxglove's Log panel)."""
 
     mcap_schema_name: ClassVar[str] = "foxglove.Log"
@@ -468,22 +467,14 @@ class FoxgloveLog(Record):
     file: str = ""
     line: int = 0
 
-    @classmethod
-    def mcap_json_schema(cls) -> dict[str, Any]:
-        return foxglove_schemas.json_schema(cls.mcap_schema_name)
 
-
-class FoxgloveSceneUpdate(Record):
+class FoxgloveSceneUpdate(FoxgloveRecord):
     """``foxglove.SceneUpdate``: entities (``foxglove.SceneEntity`` as dicts) for the 3D panel."""
 
     mcap_schema_name: ClassVar[str] = "foxglove.SceneUpdate"
 
     deletions: list[dict[str, Any]] = []
     entities: list[dict[str, Any]]
-
-    @classmethod
-    def mcap_json_schema(cls) -> dict[str, Any]:
-        return foxglove_schemas.json_schema(cls.mcap_schema_name)
 
 
 # -- Live telemetry (keys.robot_telemetry / keys.node_telemetry, best effort) ---------------

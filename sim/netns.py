@@ -446,7 +446,7 @@ class NetnsFleet(Fleet):
         """Every node's access point, the one it is launched at first: a Zenoh client opens
         on its first endpoint only (zenoh 1.10); once open it reconnects to whichever node
         has its link up."""
-        x, y = self.scenario.start_xy_m()
+        x, y = self.scenario.start_xy_m(robot_id)
         order = sorted(self.scenario.node_ids, key=lambda n: math.hypot(
             self.node_xy[n][0] - x, self.node_xy[n][1] - y))
         return [self._client_endpoint(self.topo.access_point(n)) for n in order]
@@ -521,8 +521,8 @@ class NetnsFleet(Fleet):
         reach of one: a Zenoh client opens only once a router accepts it); from its first
         fix on, the driver sets its links by its position."""
         assert self.driver is not None, "open() first"
-        self.driver.set_links(robot_id, {self.driver.nearest(robot_id,
-                                                             self.scenario.start_xy_m())})
+        self.driver.set_links(robot_id, {self.driver.nearest(
+            robot_id, self.scenario.start_xy_m(robot_id))})
         return super().start_robot(robot_id, sim_control=[self._unix("control")],
                                    zenoh_config=str(self.zenoh_base(robot_id)), **settings)
 

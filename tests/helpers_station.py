@@ -8,13 +8,15 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from station.probe import SUBPROTOCOL, FoxgloveClient, Received
 
-__all__ = ["SUBPROTOCOL", "FoxgloveClient", "Received", "StationProcess", "schema_of"]
+__all__ = ["SUBPROTOCOL", "FoxgloveClient", "Received", "StationProcess", "connect_station",
+           "schema_of"]
 
 
 @dataclass
@@ -63,6 +65,20 @@ class StationProcess:
             if stream is not None:
                 stream.close()
         return self.proc.returncode
+
+
+def connect_station(url: str, fleet, timeout_s: float = 60.0) -> FoxgloveClient:
+    """A client of the station a mission runner started (its port opens once it has
+    imported); fails at once if one of the fleet's processes died."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return FoxgloveClient(url)
+        except OSError:
+            fleet.procs.check_running()
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)  # polling the port: the readiness signal itself
 
 
 def schema_of(channel: dict[str, Any]) -> dict:

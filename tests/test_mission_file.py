@@ -12,14 +12,13 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import time
 import tomllib
 from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 from helpers_oracle import RobotExchanges, assert_exactly_once
-from helpers_station import FoxgloveClient
+from helpers_station import FoxgloveClient, connect_station
 from mcap.reader import make_reader
 from shapely.geometry import LineString, Point, Polygon, shape
 
@@ -40,19 +39,6 @@ STEPS = 120
 two in a registry, few enough for a short test."""
 
 
-def _connect(url: str, fleet, timeout_s: float = 60.0) -> FoxgloveClient:
-    """A client of the station the runner started (its port opens once it has imported)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return FoxgloveClient(url)
-        except OSError:
-            fleet.procs.check_running()
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)  # polling the port: the readiness signal itself
-
-
 @pytest.fixture(scope="module")
 def bay(tmp_path_factory):
     """The bay mission run once: 4 robots (``--robots 4``: the file names none), 40 targets
@@ -64,7 +50,7 @@ def bay(tmp_path_factory):
 
     def on_step(step, fleet):
         if step == 0:  # the station shows the chart and the nodes before the robots move
-            client = parts["client"] = _connect(f"ws://127.0.0.1:{port}", fleet)
+            client = parts["client"] = connect_station(f"ws://127.0.0.1:{port}", fleet)
             client.wait_for(lambda: client.got("/station/chart") and all(
                 client.got(f"/node/{n}/location") for n in scenario.node_ids), 30, "chart")
         if step == scenario.steps:  # the channels, before the station stops and withdraws them

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from helpers_station import FoxgloveClient, StationProcess, schema_of
+from helpers_station import FoxgloveClient, StationProcess, connect_station, schema_of
 
 from review.reader import open_log
 from sim.mission import MissionRunner
@@ -38,19 +38,6 @@ def _station_topics(node) -> set[str]:
     if isinstance(node, str) and node.startswith("/station/"):
         return {node.split(".")[0].split("{")[0]}
     return set()
-
-
-def _connect(url: str, fleet, timeout_s: float = 30.0) -> FoxgloveClient:
-    """A client of the station the runner started (its port opens once it has imported)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return FoxgloveClient(url)
-        except OSError:
-            fleet.procs.check_running()
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
 
 
 def _node_is(client: FoxgloveClient, node_id: str, status: str, after: float):
@@ -151,7 +138,7 @@ def test_node_down_within_2_s_and_back_and_the_station_outlives_every_node(
     def on_step(step, fleet):
         if step == 0:  # swarm-sim mission --station started it with the nodes
             parts["station"] = fleet.procs.children["station"]
-            parts["client"] = client = _connect(f"ws://127.0.0.1:{port}", fleet)
+            parts["client"] = client = connect_station(f"ws://127.0.0.1:{port}", fleet)
             client.wait_for(_node_is(client, victim, "ok", 0), 15, f"{victim} up")
         client = parts["client"]
         if step == 30:
@@ -205,7 +192,7 @@ def test_station_watches_a_secured_mission_as_an_operator(tmp_path: Path) -> Non
 
     def on_step(step, fleet):
         if step == 0:
-            parts["client"] = client = _connect(f"ws://127.0.0.1:{port}", fleet)
+            parts["client"] = client = connect_station(f"ws://127.0.0.1:{port}", fleet)
             client.wait_for(_node_is(client, "n01", "ok", 0), 30, "n01 up")
         time.sleep(PACE_S)
 
