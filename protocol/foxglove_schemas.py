@@ -9,15 +9,20 @@ a timestamp or duration is ``{"sec", "nsec"}``, bytes are base64 strings, an enu
 integer value. :func:`json_schema` applies exactly these conventions to the SDK's descriptors,
 so the field names and types are the SDK's, never a copy that could drift.
 
-The SDK (a 54 MB native library, about 12 MB resident with protobuf) is imported at the first
-schema asked for, not with this module (issue 10, a lean process): a field process loads it
-when it records its first ``foxglove.*`` message (a map as ``foxglove.Grid``, a fix as
-``foxglove.LocationFix``), not at start, and one that records none never does.
+The SDK (a 54 MB native library, about 12 MB resident with protobuf) never loads into a
+field process for this: unless the process has imported it already (the station, for its
+server), each schema is derived once, by a short-lived child process
+(``python -m protocol.foxglove_schemas NAME``), when the first ``foxglove.*`` message of that
+kind is recorded (a map as ``foxglove.Grid``, a fix as ``foxglove.LocationFix``).
 """
 
 from __future__ import annotations
 
 import functools
+import json
+import os
+import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -45,10 +50,33 @@ class SchemaNotShipped(LookupError):
     """foxglove-sdk ships no message of that name."""
 
 
+_CHILD_TIMEOUT_S = 120.0
+_ROOT = Path(__file__).resolve().parents[1]
+
+
 @functools.cache
 def json_schema(name: str) -> dict[str, Any]:
     """The JSON Schema of the well-known message ``name`` (``"foxglove.Grid"`` or ``"Grid"``),
-    derived from the descriptor foxglove-sdk ships for it."""
+    derived from the descriptor foxglove-sdk ships for it (in a child process unless the SDK
+    is loaded here already: see the module docstring)."""
+    if "foxglove" in sys.modules:
+        return derive(name)
+    import subprocess  # only now: a field process starts without it (runtime.lean)
+
+    env = os.environ | {"PYTHONPATH": os.pathsep.join(
+        p for p in (str(_ROOT), os.environ.get("PYTHONPATH", "")) if p)}
+    child = subprocess.run([sys.executable, "-m", "protocol.foxglove_schemas", name],
+                           capture_output=True, text=True, env=env, timeout=_CHILD_TIMEOUT_S,
+                           check=False)
+    if child.returncode != 0:
+        lines = child.stderr.strip().splitlines()
+        raise SchemaNotShipped(lines[-1] if lines else f"deriving {name} failed "
+                               f"(exit {child.returncode})")
+    return json.loads(child.stdout)
+
+
+def derive(name: str) -> dict[str, Any]:
+    """:func:`json_schema` in this process (imports foxglove-sdk)."""
     import foxglove.messages
     from google.protobuf import descriptor_pb2
 
@@ -120,3 +148,21 @@ def _sdk_version() -> str:
     from importlib.metadata import version
 
     return version("foxglove-sdk")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m protocol.foxglove_schemas NAME``: the schema as JSON on stdout."""
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m protocol.foxglove_schemas NAME", file=sys.stderr)
+        return 2
+    try:
+        print(json.dumps(derive(args[0])))
+    except SchemaNotShipped as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -153,3 +153,31 @@ def test_field_sessions_map_no_zenoh_shared_memory(which):
         assert probe["pools"] == []
     else:  # the probe sees pools when shared memory is on
         assert probe["pools"] and all(p.endswith(".zenoh") for p in probe["pools"])
+
+
+def test_a_field_process_records_foxglove_messages_without_the_sdk(tmp_path):
+    """A robot's fixes in a georeferenced mission are recorded with foxglove.LocationFix
+    beside them; the schema is derived by a child process, so neither foxglove-sdk nor
+    protobuf (about 12 MB resident) is mapped by the recording process."""
+    code = textwrap.dedent(f"""
+        import json, sys
+        from helpers_review import one_of_each
+        from protocol.records import topic
+        from runtime.recording import Recorder
+        with Recorder({str(tmp_path / "r1.mcap")!r}) as rec:
+            for kind, msg in one_of_each():
+                rec.record(topic("robot", "r1", kind), msg)
+        print(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}})))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True, cwd=ROOT / "tests").stdout
+    loaded = set(json.loads(out))
+    assert "runtime" in loaded and not loaded & {"foxglove", "google"}
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "r1.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
+    assert schemas["foxglove.LocationFix"]["title"] == "foxglove.LocationFix"
+    assert schemas["foxglove.Grid"]["properties"]["cell_size"]["title"] == "foxglove.Vector2"
