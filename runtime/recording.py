@@ -620,7 +620,7 @@ class Recorder:
         self._mission = message
         if not self._foxglove:
             return
-        try:  # imported here: protocol.config pulls in shapely and pyproj
+        try:  # imported here: protocol.config pulls in shapely
             from protocol.config import ConfigError, load_mission
 
             self._frame = load_mission(message.mission_config).frame
