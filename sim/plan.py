@@ -312,21 +312,31 @@ class SearchResult:
 _MOVES = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
+ACCEPT_SE = 2.0
+"""A move is taken only if it beats the placement by this many standard errors of the
+per-world differences on the search's seeds: the best of 8 noisy moves beats the placement
+by chance more often than not, and a search that takes such moves drifts (measured: sector on
+the bay by idleness, a placement 3.3 SE worse than the file's on held-out seeds)."""
+
+
 def search(runner: Runner, start: np.ndarray, allowed: np.ndarray, n_fixed: int, *,
            first_step: int | None = None, max_evaluations: int = 400,
+           accept_se: float = ACCEPT_SE,
            on_round: Callable[[dict[str, Any]], None] | None = None) -> SearchResult:
     """The coordinate search of the module docstring, from ``start`` (fixed nodes first).
 
     ``first_step``: the first step length in cells (default a quarter of the side of a node's
-    share of the AOI, at least 1). Stops when a round at step 1 moves no node or after
-    ``max_evaluations`` placements."""
+    share of the AOI, at least 1). A move is taken if its mean difference to the placement,
+    world by world, exceeds ``accept_se`` standard errors (:data:`ACCEPT_SE`). Stops when a
+    round at step 1 moves no node or after ``max_evaluations`` placements."""
     allowed_cells = np.argwhere(allowed)
     k = len(start)
     if first_step is None:
         share = allowed.sum() / max(k, 1)
         first_step = max(1, int(round(math.sqrt(share) / 4)))
     current = np.array(start, dtype=np.int64)
-    score = float(runner.scores([current]).mean())
+    worlds = runner.scores([current])[0]
+    score = float(worlds.mean())
     result = SearchResult(current.copy(), score, score, 1)
     step = first_step
     while step >= 1 and result.evaluations < max_evaluations:
@@ -346,11 +356,14 @@ def search(runner: Runner, start: np.ndarray, allowed: np.ndarray, n_fixed: int,
                 options.append(cand)
             if not options:
                 continue
-            scores = runner.scores(options).mean(axis=1)
+            per_world = runner.scores(options)
             result.evaluations += len(options)
-            best = int(np.argmax(scores))
-            if scores[best] > score + 1e-12:
-                current, score, moved_any = options[best], float(scores[best]), True
+            best = int(np.argmax(per_world.mean(axis=1)))
+            gain = Stat.of(per_world[best] - worlds)
+            if gain.mean > 1e-12 and (len(worlds) < 2 or gain.sem == 0
+                                      or gain.mean > accept_se * gain.sem):
+                current, worlds, moved_any = options[best], per_world[best], True
+                score = float(worlds.mean())
             event = {"step": step, "node": node, "score": score,
                      "evaluations": result.evaluations}
             result.history.append(event)
