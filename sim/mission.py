@@ -45,6 +45,7 @@ from pheromone.tback import ADAPTIVE
 from protocol import keys
 from protocol.config import ConfigError, describe_validation_error, load_mission
 from protocol.messages import StatusReply, StepDone, Tick, WireError, decode, encode
+from runtime.lifecycle import Lifecycle
 from sim.mission_fleet import Fleet, make_fleet
 from sim.mission_procs import MissionError, SwarmClient
 from sim.mission_scenario import Scenario
@@ -62,13 +63,18 @@ class Progress:
     """The latest step each robot reported (``keys.robot_step``).
 
     One subscriber per robot, on its concrete key: under the fleet ACL a robot learns only of
-    subscriptions within its own keys, and its publisher sends nothing to a wildcard one."""
+    subscriptions within its own keys, and its publisher sends nothing to a wildcard one
+    (declared by :meth:`subscribe`, undeclared by :meth:`close`)."""
 
-    def __init__(self, session: zenoh.Session, mission: str, robots: list[str]) -> None:
+    def __init__(self, mission: str, robots: list[str]) -> None:
+        self.mission = mission
         self.steps = dict.fromkeys(robots, -1)
         self._cond = threading.Condition()
-        self._subs = [session.declare_subscriber(keys.robot_step(mission, r), self._on)
-                      for r in robots]
+        self._subs: list[Any] = []
+
+    def subscribe(self, session: zenoh.Session) -> None:
+        self._subs = [session.declare_subscriber(keys.robot_step(self.mission, r), self._on)
+                      for r in self.steps]
 
     def _on(self, sample: zenoh.Sample) -> None:
         try:
@@ -108,8 +114,10 @@ class Progress:
             return sorted(r for r, s in self.steps.items() if s < step)
 
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
+        subs, self._subs = self._subs, []
+        for sub in subs:
+            with suppress(zenoh.ZError):
+                sub.undeclare()
 
 
 class MissionStopped(BaseException):
@@ -173,27 +181,14 @@ class MissionRunner:
     def run(self) -> dict:
         sc, fleet = self.scenario, self.fleet
         t0 = time.monotonic()
+        root = MissionRoot(self)
         try:
-            fleet.open()
-            for n in sc.node_ids:
-                fleet.start_node(n)
-                if self.restart_nodes:
-                    fleet.procs.supervise(n)
-            swarm = fleet.client()
-            swarm.wait_alive("node", sc.node_ids, READY_TIMEOUT_S, fleet.procs)
-            if self.station_port is not None:  # stopped with the fleet (issue 13)
-                start_station(fleet, self.station_port)
-            control = fleet.control()
-            extra = {"max_steps": sc.steps} if sc.clock == "realtime" else {}
-            for r in sc.robot_ids:
-                fleet.start_robot(r, **extra)
-            progress = Progress(control.session, sc.mission, sc.robot_ids)
-            control.wait_alive("robot", sc.robot_ids, READY_TIMEOUT_S, fleet.procs)
-            print(f"swarm-sim mission: {sc.nodes} nodes and {sc.robots} robots running "
-                  f"({sc.network} network); out {fleet.root}", file=sys.stderr, flush=True)
+            root.configure()
+            root.activate()
+            swarm, progress = root.swarm, root.progress
             self._t_run = time.monotonic()
             if sc.clock == "stepped":
-                self._stepped(control, progress)
+                self._stepped(root.clock, progress)
             else:
                 self._realtime(progress)
             run_s = time.monotonic() - self._t_run
@@ -204,7 +199,8 @@ class MissionRunner:
             nodes = self.final_status = {n: _status(swarm, n) for n in sc.node_ids}
         finally:
             restarts = dict(fleet.procs.restarts)
-            codes = fleet.close()
+            root.shutdown()
+        codes = root.exit_codes
         start = (sc.width_cells // 2 + 1, sc.height_cells // 2 + 1)
         summary = summarize(fleet.recordings(), self.grid, start)
         summary.update({
@@ -256,9 +252,8 @@ class MissionRunner:
                 return False
             time.sleep(0.2)  # polling the nodes' status: the signal itself, not a readiness sleep
 
-    def _stepped(self, control: SwarmClient, progress: Progress) -> None:
-        pub = control.session.declare_publisher(keys.clock(self.scenario.mission),
-                                                congestion_control=zenoh.CongestionControl.BLOCK)
+    def _stepped(self, pub: zenoh.Publisher | None, progress: Progress) -> None:
+        assert pub is not None
         # Tick 0 places the robots at the start; ticks 1..steps are the steps the bar counts.
         bar = progress_bar(self.scenario.steps, "mission", quiet=self.quiet, unit="step")
         try:
@@ -277,7 +272,6 @@ class MissionRunner:
                 bar.update(step - bar.n)
         finally:
             bar.close()
-            pub.undeclare()
 
     def _realtime(self, progress: Progress) -> None:
         sc = self.scenario
@@ -298,6 +292,57 @@ class MissionRunner:
             bar.set_postfix_str(f"sim {(time.monotonic() - self._t_run) * sc.time_scale:.0f} s",
                                 refresh=False)
             bar.update(sc.steps - bar.n)
+
+
+class MissionRoot(Lifecycle):
+    """The runner's composition root: the fleet's process group (nodes, the station, then the
+    robots), the runner's Zenoh clients, the robots' step subscribers and the stepped clock's
+    publisher, opened in that order and closed in reverse: the clock and the subscribers
+    before the clients' sessions, the robots stopped before the nodes (``Fleet.close``). The
+    mission itself runs on the runner's main thread (signals end it there), between
+    :meth:`activate` and :meth:`shutdown`."""
+
+    name = "swarm-sim mission"
+
+    def __init__(self, runner: MissionRunner) -> None:
+        super().__init__(threading.Event())
+        self.runner = runner
+        self.exit_codes: dict[str, int] = {}
+        sc = runner.scenario
+        self.progress = Progress(sc.mission, sc.robot_ids)
+        self.clock: zenoh.Publisher | None = None
+
+    def on_configure(self) -> None:
+        r, sc, fleet = self.runner, self.runner.scenario, self.runner.fleet
+        fleet.open()
+        self.parts.callback(self._close_fleet)
+        for n in sc.node_ids:
+            fleet.start_node(n)
+            if r.restart_nodes:
+                fleet.procs.supervise(n)
+        self.swarm = fleet.client()
+        self.swarm.wait_alive("node", sc.node_ids, READY_TIMEOUT_S, fleet.procs)
+        if r.station_port is not None:  # stopped with the fleet
+            start_station(fleet, r.station_port)
+
+    def on_activate(self) -> None:
+        sc, fleet = self.runner.scenario, self.runner.fleet
+        self.control = fleet.control()
+        extra = {"max_steps": sc.steps} if sc.clock == "realtime" else {}
+        for r in sc.robot_ids:
+            fleet.start_robot(r, **extra)
+        self.progress.subscribe(self.control.session)
+        self.parts.callback(self.progress.close)
+        self.control.wait_alive("robot", sc.robot_ids, READY_TIMEOUT_S, fleet.procs)
+        if sc.clock == "stepped":
+            self.clock = self.control.session.declare_publisher(
+                keys.clock(sc.mission), congestion_control=zenoh.CongestionControl.BLOCK)
+            self.parts.callback(self.clock.undeclare)
+        print(f"swarm-sim mission: {sc.nodes} nodes and {sc.robots} robots running "
+              f"({sc.network} network); out {fleet.root}", file=sys.stderr, flush=True)
+
+    def _close_fleet(self) -> None:
+        self.exit_codes = self.runner.fleet.close()
 
 
 def _status(swarm: SwarmClient, node_id: str, attempts: int = 3) -> StatusReply:
