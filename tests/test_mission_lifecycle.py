@@ -6,6 +6,7 @@ reported lost while the mission goes on; a node that dies is restarted with
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -108,6 +109,19 @@ def test_missions_started_at_once_do_not_collide(tmp_path):
             r.wait()
 
 
+def seal_one_unsent(ledger: Path) -> dict:
+    """Make the dead robot's ledger hold one more sealed delta, unacknowledged, as the agent
+    writes it when it dies between sealing a delta and its node's reply (the kill at a step's
+    boundary finds every exchange answered). Returns that delta."""
+    doc = json.loads(ledger.read_text())
+    delta = {"robot_id": "r02", "seq": doc["next_seq"], "first_step": doc["next_step"],
+             "last_step": doc["next_step"], "cells": [20, 21], "values": [1.0, 1.0]}
+    doc.update(next_seq=doc["next_seq"] + 1, next_step=doc["next_step"] + 1,
+               pending=[*doc["pending"], delta])
+    ledger.write_text(json.dumps(doc))
+    return delta
+
+
 LOSS = Scenario(mission="t-loss", width_cells=16, height_cells=16, nodes=4, robots=3, steps=80,
                 law="local", t_back=8.0, targets=0, record_decisions=False,
                 exchange_timeout_s=1.0)
@@ -115,9 +129,13 @@ KILL_ROBOT_AT, KILL_NODE_AT = 30, 45
 
 
 def test_the_swarm_goes_on_without_a_lost_robot_and_a_node_is_restarted(tmp_path):
+    sealed_unsent: dict = {}
+
     def on_step(step, fleet):
         if step == KILL_ROBOT_AT:
             fleet.procs.signal("r02", signal.SIGKILL)  # the runner has to notice by itself
+            fleet.procs.children["r02"].popen.wait()
+            sealed_unsent.update(seal_one_unsent(fleet.root / "robots" / "r02" / "ledger.json"))
         if step == KILL_NODE_AT:
             fleet.procs.signal("n02", signal.SIGKILL)
 
@@ -128,7 +146,13 @@ def test_the_swarm_goes_on_without_a_lost_robot_and_a_node_is_restarted(tmp_path
     lost = s["lost"][0]
     assert lost["exit_code"] == -signal.SIGKILL
     assert KILL_ROBOT_AT - 2 <= lost["last_step"] <= KILL_ROBOT_AT, lost
-    assert lost["undelivered_cells"] >= 0 and isinstance(lost["undelivered_deltas"], list)
+    # What the lost robot's ledger still held is reported undelivered; with what the nodes hold
+    # of it, that is every delta it sealed: nothing it made is lost unaccounted.
+    assert lost["undelivered_deltas"] == [sealed_unsent["seq"]], lost
+    assert lost["undelivered_cells"] == len(sealed_unsent["cells"]), lost
+    held = {seq for lo, hi in runner.final_status["n01"].version.get("r02", [])
+            for seq in range(lo, hi + 1)}
+    assert held | {sealed_unsent["seq"]} == set(range(1, sealed_unsent["seq"] + 1)), held
     assert s["robots_remaining"] == 2 and s["node_restarts"] == {
         "n01": 0, "n02": 1, "n03": 0, "n04": 0}
     assert s["exit_codes"]["r02"] == -signal.SIGKILL

@@ -4,8 +4,9 @@
   queue to that peer fills up): robots at the other nodes keep exchanging (replication is
   published with congestion control DROP, apart from the exchange); their latency p50/p99 is
   printed, not asserted; once the link flows again anti-entropy repairs the stalled node;
-- a long partition that leaves more than one sync chunk to repair: the repair asks the one
-  peer that has the deltas once per chunk (plus the periodic rounds), not geometrically.
+- a long partition that leaves more than one sync chunk to repair, at two of three nodes:
+  the repair asks for each chunk once per lagging node (plus the periodic rounds), not
+  geometrically.
 """
 
 from __future__ import annotations
@@ -151,35 +152,47 @@ def test_a_stalled_peer_link_does_not_stall_the_other_nodes(make_fleet):
 
 
 def test_a_long_partition_is_repaired_chunk_by_chunk(make_fleet):
+    """Three nodes, so that a re-broadcast could amplify: n01 holds 30 deltas that n02 and
+    n03 (linked to each other, each cut from n01) lack. The repair asks for each chunk once
+    per lagging node at most, plus the periodic rounds: never geometrically."""
     sc = Scenario(mission="t-chunks", width_cells=20, height_cells=20, nodes=4, robots=1)
     fleet = make_fleet(sc)
     doc = with_limits(fleet, sync_max_cells=100)
     nodes = {n["id"]: n for n in doc["nodes"]}
     cells = interior_cells(doc)
-    proxy = TcpProxy(free_port(), fleet.ports["n01"])
+    proxies = [TcpProxy(free_port(), fleet.ports["n01"]) for _ in range(2)]
+    period_s = 1.0
     try:
-        fleet.start_node("n01", connect=[], anti_entropy_s=0.5)
-        fleet.start_node("n02", connect=[endpoint(proxy.listen_port)], anti_entropy_s=0.5)
-        a = fleet.client([endpoint(fleet.ports["n01"])])
-        b = fleet.client([endpoint(fleet.ports["n02"])])
-        a.wait_alive("node", ["n01", "n02"], timeout_s=20, procs=fleet.procs)
-        proxy.cut()
-        a.wait_gone("node", ["n02"], timeout_s=15)
+        fleet.start_node("n01", connect=[], anti_entropy_s=period_s)
+        fleet.start_node("n02", connect=[endpoint(proxies[0].listen_port)],
+                         anti_entropy_s=period_s)
+        fleet.start_node("n03", connect=[endpoint(proxies[1].listen_port),
+                                         endpoint(fleet.ports["n02"])], anti_entropy_s=period_s)
+        clients = {n: fleet.client([endpoint(fleet.ports[n])]) for n in ("n01", "n02", "n03")}
+        a = clients["n01"]
+        a.wait_alive("node", ["n01", "n02", "n03"], timeout_s=20, procs=fleet.procs)
+        for proxy in proxies:
+            proxy.cut()
+        a.wait_gone("node", ["n02", "n03"], timeout_s=15)
         robot = Robot(a, sc.mission, "r01", nodes["n01"], cells)
         n_deltas, per_delta = 30, 40
         for _ in range(n_deltas):
             assert robot.exchange(per_delta).outcome == "ok"
         chunks = math.ceil(n_deltas / (100 // per_delta))  # whole deltas per chunk
-        before = a.status("n01").sync_answered
+        before = {n: c.status(n).sync_answered for n, c in clients.items()}
         t0 = time.monotonic()
-        proxy.heal()
-        wait_same_version([(a, "n01"), (b, "n02")], timeout_s=60)
+        for proxy in proxies:
+            proxy.heal()
+        wait_same_version([(c, n) for n, c in clients.items()], timeout_s=60)
         window_s = time.monotonic() - t0
-        answered = a.status("n01").sync_answered - before
-        periodic = math.ceil(window_s / 0.5) + 2
+        answered = {n: c.status(n).sync_answered - before[n] for n, c in clients.items()}
+        rounds = math.ceil(window_s / period_s) + 2  # each node's periodic rounds, at most
+        periodic = 3 * 2 * rounds  # three nodes, each asking its two peers
         print(f"\npartition repair: {n_deltas} deltas of {per_delta} cells = {chunks} chunks of "
-              f"at most 100 cells, {answered} sync queries answered by n01 in {window_s:.1f} s "
-              f"(periodic rounds in that time: at most {periodic})")
-        assert chunks <= answered <= chunks + periodic, (answered, chunks, periodic)
+              f"at most 100 cells, sync queries answered {answered} in {window_s:.1f} s "
+              f"(periodic asks in that time: at most {periodic})")
+        assert answered["n01"] >= chunks, answered  # every chunk comes from n01 once at least
+        assert sum(answered.values()) <= 2 * chunks + periodic, (answered, chunks, periodic)
     finally:
-        proxy.close()
+        for proxy in proxies:
+            proxy.close()

@@ -228,8 +228,9 @@ def test_a_stuck_sink_never_blocks_record_and_counts_drops(tmp_path: Path) -> No
     assert stuck.written >= 1
 
 
-_FULL_DISK_CHILD = """
-import resource, signal, sys, time
+EXCHANGES = 3000
+_FULL_DISK_CHILD = f"EXCHANGES = {EXCHANGES}" + """
+import resource, signal, sys
 from pathlib import Path
 sys.path[:0] = [sys.argv[2]]
 from helpers_review import one_of_each
@@ -239,14 +240,10 @@ resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))
 records = one_of_each()
 rec = Recorder(Path(sys.argv[1]), flush_bytes=4096, retry_s=60.0)
 rec.record("/robot/r1/mission", records[0][1])
-t0 = time.monotonic()
-slowest = 0.0
-for n in range(3000):  # about 2 MB of records into 64 kB of disk
-    t = time.monotonic()
+for n in range(EXCHANGES):  # about 2 MB of records into 64 kB of disk
     rec.record("/robot/r1/exchange", dict(records)["exchange"])
-    slowest = max(slowest, time.monotonic() - t)
 rec.flush()
-print("healthy", rec.healthy, "dropped", rec.dropped, "slowest_ms", round(slowest * 1e3, 3),
+print("healthy", rec.healthy, "dropped", rec.dropped,
       "error", rec.health()[0].error.replace(" ", "_"), flush=True)
 rec.close()
 print("closed", flush=True)
@@ -266,12 +263,16 @@ def test_full_disk_is_a_health_flag_not_an_exception(tmp_path: Path) -> None:
     words = proc.stdout.split()
     assert words[:2] == ["healthy", "False"], proc.stdout
     assert int(words[3]) > 0 and words[-1] == "closed"
-    assert "File_too_large" in words[7] or "suspended" in words[7], proc.stdout
+    assert "File_too_large" in words[5] or "suspended" in words[5], proc.stdout
     assert "failing" in proc.stderr  # one warning, not a traceback
     assert "Traceback" not in proc.stderr
     log = open_log(tmp_path / "r.mcap")
     assert log.mission.process_id == "r1"
-    assert sum(1 for m in log.messages() if m.schema == "ExchangeRecord") > 0
+    kept = sum(1 for m in log.messages() if m.schema == "ExchangeRecord")
+    assert kept > 0
+    # Every record is on disk or counted as dropped: a full disk loses none unaccounted (a
+    # record of the chunk whose write failed may be both: counted, and on disk).
+    assert kept + int(words[3]) >= EXCHANGES, (kept, proc.stdout)
 
 
 def test_foxglove_schemas_come_from_the_sdk_and_validate(tmp_path: Path) -> None:
