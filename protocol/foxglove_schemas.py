@@ -77,7 +77,6 @@ def json_schema(name: str) -> dict[str, Any]:
 
 def derive(name: str) -> dict[str, Any]:
     """:func:`json_schema` in this process (imports foxglove-sdk)."""
-    import foxglove.messages
     from google.protobuf import descriptor_pb2
 
     short = name.removeprefix("foxglove.")
