@@ -74,6 +74,7 @@ class Stages:
     def __init__(self, stop: threading.Event) -> None:
         self._stop = stop
         self._threads: dict[str, threading.Thread] = {}
+        self._watched: set[str] = set()
         self._lock = threading.Lock()
         self._died: StageDied | None = None
         self._changed = threading.Event()
@@ -87,6 +88,16 @@ class Stages:
             thread.start()  # under the lock: check() never sees a stage not yet started
             self._threads[name] = thread
         return thread
+
+    def watch(self, name: str, thread: threading.Thread) -> None:
+        """Supervise, as a stage, a running thread that a part of the process started and ends
+        when it is closed (a recorder's writer, a vehicle link's reader): its end while the
+        process is not stopping is a stage's death. :meth:`join` leaves it to its owner."""
+        with self._lock:
+            if name in self._threads:
+                raise LifecycleError(f"stage {name!r} started twice")
+            self._threads[name] = thread
+            self._watched.add(name)
 
     def _run(self, name: str, target: Callable[[], object]) -> None:
         reason = "returned"
@@ -132,7 +143,7 @@ class Stages:
     def join(self, timeout_s: float = 5.0) -> list[str]:
         """Wait for every stage to end (``stop`` must be set); returns the names still running."""
         with self._lock:
-            threads = list(self._threads.items())
+            threads = [(n, t) for n, t in self._threads.items() if n not in self._watched]
         stuck = []
         for name, thread in threads:
             if thread is not threading.current_thread():

@@ -191,6 +191,11 @@ class SinkWorker:
             if self._thread.is_alive():
                 log.warning("sink %s did not finish within %.0f s", self.sink.name, timeout_s)
 
+    @property
+    def thread(self) -> threading.Thread:
+        """The writer thread (a process supervises it as one of its stages)."""
+        return self._thread
+
     def health(self) -> SinkHealth:
         with self._cond:
             queued = len(self._queue)
@@ -576,6 +581,12 @@ class Recorder:
             workers = self._workers
         for w in workers:
             w.stop()
+
+    @property
+    def workers(self) -> list[SinkWorker]:
+        """Each sink behind its queue and writer thread, the MCAP file first."""
+        with self._lock:
+            return list(self._workers)
 
     def health(self) -> list[SinkHealth]:
         """Each sink's health, the MCAP file first."""

@@ -110,3 +110,23 @@ def test_a_failing_configure_closes_what_it_opened():
     with pytest.raises(ValueError):
         Bad(threading.Event(), lambda: None, closed).run()
     assert closed == ["session"]
+
+
+def test_a_watched_thread_is_a_stage_its_owner_ends():
+    stop, gate = threading.Event(), threading.Event()
+    owned = threading.Thread(target=gate.wait, daemon=True)
+    owned.start()
+    stages = Stages(stop)
+    stages.watch("sink-mcap", owned)
+    assert stages.alive()
+    gate.set()
+    owned.join()
+    assert not stages.alive()
+    with pytest.raises(Exception, match="sink-mcap"):
+        stages.check()
+    stop.set()
+    running = threading.Thread(target=threading.Event().wait, daemon=True)
+    running.start()
+    later = Stages(stop)
+    later.watch("reader", running)
+    assert later.join(timeout_s=0.01) == []  # left to its owner, not waited for
