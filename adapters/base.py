@@ -12,6 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+from protocol.records import HoldKind
+
 
 class AdapterError(RuntimeError):
     """The vehicle cannot be reached or refused what was asked; the message says which."""
@@ -25,11 +27,17 @@ def _no_progress(_status: str) -> None:
     """Nobody listens."""
 
 
+def _unwatched(_name: str, _thread: threading.Thread) -> None:
+    """Nobody supervises."""
+
+
 @dataclass(frozen=True, kw_only=True)
 class Startup:
     """What the agent gives ``start()``: its stop event (honoured while waiting), a progress
     callback for every wait step (the agent tells systemd, so a slow cold start is not taken
-    for a hang) and its waypoint acceptance radius, which the vehicle's own must not exceed.
+    for a hang), its waypoint acceptance radius, which the vehicle's own must not exceed, and
+    ``watch``, which takes every thread the adapter starts for its work (a link's reader) so
+    that the process supervises it as a stage (``runtime.lifecycle.Stages.watch``).
 
     :param accept_radius_m: None: nothing to check (adapter tests, tools).
     """
@@ -37,6 +45,7 @@ class Startup:
     stop: threading.Event = field(default_factory=threading.Event)
     progress: Callable[[str], None] = _no_progress
     accept_radius_m: float | None = None
+    watch: Callable[[str, threading.Thread], None] = _unwatched
 
     def check(self, doing: str) -> None:
         """Report ``doing``; raise :class:`StartCancelled` once stopped."""
@@ -89,12 +98,14 @@ class Detection:
 class VehicleStatus:
     """Whether the agent may command the vehicle now, and why not.
 
-    ``commandable`` is False while the heartbeat is lost or an operator has taken the vehicle
-    out of the mode the agent commands in; ``reason`` says which, for the log.
+    ``commandable`` is False while the heartbeat is lost, an operator or a failsafe has taken
+    the vehicle out of the mode the agent commands in, or the agent held it; ``hold`` says
+    which kind, ``reason`` in words, for the log.
     """
 
     commandable: bool
     reason: str = ""
+    hold: HoldKind | None = None
 
 
 @runtime_checkable
@@ -102,8 +113,16 @@ class VehicleAdapter(Protocol):
     """What the robot agent needs from a vehicle, real or simulated."""
 
     def start(self, startup: Startup | None = None) -> None:
-        """Connect and prepare (fence, mode, rates); raise :class:`AdapterError` on failure,
-        :class:`StartCancelled` once ``startup.stop`` is set."""
+        """Connect, prepare (fence, rates) and read the vehicle's state, taking no control
+        (its mode and arming stay as found, so that a start the agent refuses leaves the
+        vehicle as it was); raise :class:`AdapterError` on failure, :class:`StartCancelled`
+        once ``startup.stop`` is set."""
+
+    def take_control(self) -> VehicleStatus:
+        """After ``start()`` and the agent's own checks: take control where that is safe
+        (the mode the agent commands in, arming where allowed) and say what is still missing
+        (``commandable`` False, ``hold`` its kind: an operator to arm, a failsafe's handover).
+        Raise :class:`AdapterError` if the vehicle refuses, leaving it as it was found."""
 
     def close(self) -> None:
         """Release the link; safe to call twice."""
@@ -124,8 +143,9 @@ class VehicleAdapter(Protocol):
         """Targets detected since the last call (empty if the vehicle has no target sensor)."""
 
     def hold(self, reason: str) -> None:
-        """Stop driving the vehicle (supervision gave up); it stays not commandable until an
-        operator hands it back. Raise :class:`AdapterError` if the vehicle refuses."""
+        """Stop driving the vehicle (supervision gave up); it stays not commandable (hold
+        kind ``SUPERVISION``) until an operator hands it back. Raise :class:`AdapterError`
+        if the vehicle refuses."""
 
     def cruise_speed_m_s(self) -> float:
         """The speed the vehicle transits at, m/s of the adapter's clock (for deadlines)."""

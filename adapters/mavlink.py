@@ -4,10 +4,18 @@ and ArduSub (AUV), positioned by the autopilot (GPS) or by an external TRN estim
 ``start()`` connects, waits for the vehicle's HEARTBEAT and the end of its boot, requests
 message rates, reads the parameters that decide how it will behave (WP_RADIUS against the
 agent's accept radius, GCS failsafe, fence action, cruise speed), waits for the EKF's absolute
-position, uploads the AOI as an inclusion fence (verified by read-back) and enables it
-persistently (FENCE_ENABLE), takes control (GUIDED) only from a handover mode without a
-failsafe, and arms only if the config allows. Every wait honours the agent's stop event and
-reports progress (:class:`adapters.base.Startup`).
+position, uploads the AOI as an inclusion fence (verified by read-back), enables it
+persistently (FENCE_ENABLE) and reads its FENCE_STATUS: it changes neither the mode nor the
+arming. ``take_control()``, once the agent has checked the start, decides from the vehicle's
+whole state (mode, armed, system status, failsafe texts, FENCE_STATUS) and only then takes
+control: GUIDED only from a handover mode without a failsafe or a fence breach that chose the
+mode, arming first (only if the config allows), so that a refusal leaves the vehicle in the
+mode it was found in. Every wait honours the agent's stop event and reports progress
+(:class:`adapters.base.Startup`).
+
+Its clock (:meth:`MavlinkAdapter.now_s`) is the vehicle's: wall time times
+``vehicle_speedup`` (SITL's ``--speedup``), so that fix ages and the agent's supervision judge
+the vehicle in its own seconds.
 
 Afterwards ``status()`` says whether the vehicle can be commanded (heartbeat, fence verified,
 GUIDED, armed, EKF) and handles reboots (fence, FENCE_ENABLE and rates again), ``position()``
@@ -46,6 +54,7 @@ from adapters.payload import DetectionSource
 from adapters.trn import TrnSource
 from protocol.config import MissionConfig
 from protocol.keys import robot_detections, robot_trn
+from protocol.records import HoldKind
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +71,11 @@ _LOITER_SLACK_M = 0.5
 _FAILSAFE_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 """ArduPilot's HEARTBEAT system status while a failsafe (GCS, fence breach, battery) lasts."""
 _HOLD_MODE = {"usv": "HOLD", "auv": "POSHOLD"}
+_FENCE_STATUS_WAIT_S = 2.0
+"""At start, how long to wait for the first FENCE_STATUS of an enabled fence (wall seconds)."""
+
+Blocked = tuple[HoldKind, str, str]
+"""Why the vehicle is not commandable: its kind, what, and a detail (may be "")."""
 
 
 @dataclass(frozen=True)
@@ -154,7 +168,14 @@ class MavlinkAdapter:
         self._fix: PositionFix | None = None
         self._fix_received = 0.0
         self._stale = False
-        self._hold: tuple[str, str] | None = None  # (why, detail) while not commandable
+        self._hold: Blocked | None = None  # while not commandable
+        self._held = ""  # why the agent held the vehicle, until it is in GUIDED again
+        self._in_guided = False  # the latest status() saw GUIDED
+        self._out_of_guided: Blocked | None = None  # why not in GUIDED, judged when it left
+        self._breaches_at_control = 0  # FENCE_STATUS breach_count when last in GUIDED
+        self._guided_since = 0.0  # monotonic time GUIDED was last seen (failsafe texts after)
+        self._logged: Blocked | None = None  # the latest not-commandable state in the log
+        self._left_unlogged = False  # it left GUIDED, and the log has not said so yet
         self._target: _Target | None = None
         self._refused = ""  # why the vehicle did not take the waypoint in hand
         self._t0 = time.monotonic()
@@ -178,7 +199,8 @@ class MavlinkAdapter:
     # VehicleAdapter
 
     def now_s(self) -> float:
-        return time.monotonic()
+        """The vehicle's seconds: monotonic wall time times ``vehicle_speedup``."""
+        return time.monotonic() * self.config.vehicle_speedup
 
     def start(self, startup: Startup | None = None) -> None:
         startup = startup or Startup()
@@ -191,6 +213,7 @@ class MavlinkAdapter:
                                 target_component=cfg.target_component,
                                 heartbeat_hz=cfg.gcs_heartbeat_hz)
         self._session.start()
+        startup.watch(self._session.thread.name, self._session.thread)
         started = False
         try:
             self._wait_heartbeat(startup)
@@ -202,11 +225,12 @@ class MavlinkAdapter:
             if cfg.upload_fence:
                 startup.check("uploading the fence")
                 self._install_fence()
+                startup.check("reading the fence status")
+                self._read_fence_status()
             self._reboots_handled = len(self._session.reboots)
-            startup.check("taking control")
-            self._take_control()
             if cfg.position_source == "trn":
-                self._trn = TrnSource(self._zenoh, robot_trn(self.mission.mission, self.robot_id))
+                self._trn = TrnSource(self._zenoh, robot_trn(self.mission.mission, self.robot_id),
+                                      clock=self.now_s)
             if self._zenoh is not None and self.robot_id:
                 self._detections = DetectionSource(
                     self._zenoh, robot_detections(self.mission.mission, self.robot_id))
@@ -214,9 +238,47 @@ class MavlinkAdapter:
         finally:
             if not started:
                 self.close()
-        log.info("%s ready on %s: %s, mode %s, %s, position from %s", self._name, link,
+        log.info("%s connected on %s: %s, mode %s, %s, position from %s", self._name, link,
                  self.profile.name, self.profile.mode_name(self._mode()),
                  "armed" if self._armed() else "disarmed", cfg.position_source)
+
+    def take_control(self) -> VehicleStatus:
+        """Decide from the vehicle's state, then take control (arm, then GUIDED) where that is
+        safe; otherwise leave it as it is and say what the agent waits for."""
+        blocked = self._decide_control()
+        if blocked is not None:
+            self._out_of_guided = blocked
+            self._hold = self._logged = self._why_blocked()  # said here, not by status()
+            kind, why, detail = blocked
+            log.warning("%s is in %s: not taking control (%s%s); waiting for %s", self._name,
+                        self.profile.mode_name(self._mode()), why,
+                        f": {detail}" if detail else "", kind.waits_for)
+            return self.status()
+        armed_here = False
+        if not self._armed() and self.config.allow_arming:
+            self._command_seen(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming",
+                               seen=self._armed_flag, shows="armed")
+            armed_here = True
+            log.info("%s armed (allow_arming is set)", self._name)
+        found = self._mode()
+        if found != self.profile.guided:
+            try:
+                self._set_mode(self.profile.guided)
+            except AdapterError:
+                if armed_here:  # leave it as it was found
+                    self._command_seen(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, what="disarming",
+                                       seen=lambda hb: not self._armed_flag(hb),
+                                       shows="disarmed")
+                raise
+            log.info("%s: took control from %s (a handover mode)", self._name,
+                     self.profile.mode_name(found))
+        else:
+            log.info("%s is already in GUIDED: in control", self._name)
+        state = self.status()
+        if state.hold is HoldKind.DISARMED:
+            log.warning("%s is disarmed and allow_arming is off: waiting for an operator to "
+                        "arm it", self._name)
+        return state
 
     def close(self) -> None:
         if self._detections is not None:
@@ -232,13 +294,15 @@ class MavlinkAdapter:
     def status(self) -> VehicleStatus:
         self._service_reboots()
         hold = self._why_blocked()
-        if hold != self._hold:
-            self._log_transition(self._hold, hold)
+        if hold != self._logged and self._settled(hold):
+            self._log_transition(self._logged, hold)
+            self._logged = hold
         resumed, self._hold = hold is None and self._hold is not None, hold
         if hold is not None:
             self._refused = ""  # judged afresh once the vehicle is back
-            why, detail = hold
-            return VehicleStatus(commandable=False, reason=f"{why}: {detail}" if detail else why)
+            kind, why, detail = hold
+            return VehicleStatus(commandable=False, reason=f"{why}: {detail}" if detail else why,
+                                 hold=kind)
         target = self._target
         if target is not None and not self._refused:
             if resumed:  # GUIDED entry drops ArduPilot's target: give it the waypoint again
@@ -252,7 +316,7 @@ class MavlinkAdapter:
                 self._refused = str(exc)
                 log.error("%s: holding until an operator intervenes", exc)
         if self._refused:
-            return VehicleStatus(commandable=False, reason=self._refused)
+            return VehicleStatus(commandable=False, reason=self._refused, hold=HoldKind.VEHICLE)
         return VehicleStatus(commandable=True)
 
     def position(self) -> PositionFix | None:
@@ -299,6 +363,7 @@ class MavlinkAdapter:
         selects GUIDED again."""
         mode = self.profile.mode_number(_HOLD_MODE[self.profile.name])
         log.warning("%s: holding it (%s): %s", self._name, self.profile.mode_name(mode), reason)
+        self._held = reason or "held by the agent"
         self._set_mode(mode)
 
     def cruise_speed_m_s(self) -> float:
@@ -477,51 +542,69 @@ class MavlinkAdapter:
                             "failsafe would fire; raise gcs_heartbeat_hz", self._name,
                             params.fs_gcs_timeout_s, every_s, cfg.gcs_heartbeat_hz,
                             cfg.vehicle_speedup)
-        if cfg.upload_fence and params.fence_action == 0:
-            log.warning("%s: FENCE_ACTION = 0: a fence breach is only reported, the vehicle "
-                        "carries on; the agent's supervision holds it instead", self._name)
+        if cfg.upload_fence and (params.fence_action == 0 or not self.profile.fence_acts):
+            why = ("FENCE_ACTION = 0" if self.profile.fence_acts else
+                   f"{self.profile.firmware} takes no action on a fence breach")
+            log.warning("%s: %s: a fence breach is only reported, the vehicle carries on; the "
+                        "agent's supervision holds it instead", self._name, why)
 
-    def _take_control(self) -> None:
-        """GUIDED only from a handover mode without an active failsafe, and say why not."""
-        cfg = self.config
+    def _decide_control(self) -> Blocked | None:
+        """Whether the agent may take control now, from the vehicle's whole state; None: yes."""
         hb = self._heartbeat()
-        assert hb is not None
-        mode, state = hb[1].custom_mode, hb[1].system_status
-        name = self.profile.mode_name(mode)
-        if mode == self.profile.guided:
-            log.info("%s is already in GUIDED", self._name)
-        elif not cfg.set_guided:
-            log.warning("%s is in %s and set_guided is off: waiting for an operator to select "
-                        "GUIDED", self._name, name)
-            return
-        elif state in _FAILSAFE_STATES or self._failsafe_text():
-            why = (f"system status {enum_name('MAV_STATE', state)}" if state in _FAILSAFE_STATES
-                   else f"it said: {self._failsafe_text()}")
-            log.warning("%s is in %s after a failsafe (%s): not taking control; waiting for an "
-                        "operator to select GUIDED", self._name, name, why)
-            return
-        elif name not in self._handover:
-            log.warning("%s is in %s, not a handover mode (%s): not taking control from it; "
-                        "waiting for an operator to select GUIDED", self._name, name,
-                        ", ".join(self._handover))
-            return
-        else:
-            self._set_mode(self.profile.guided)
-            log.info("%s: took control from %s (a handover mode)", self._name, name)
-        if not self._armed():
-            if cfg.allow_arming:
-                self._command_seen(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arming",
-                                   seen=self._armed_flag, shows="armed")
-                log.info("%s armed (allow_arming is set)", self._name)
-            else:
-                log.warning("%s is disarmed and allow_arming is off: waiting for an operator "
-                            "to arm it", self._name)
+        assert hb is not None, "start() saw a HEARTBEAT"
+        mode = self.profile.mode_name(hb[1].custom_mode)
+        if hb[1].custom_mode == self.profile.guided:
+            return None
+        if not self.config.set_guided:
+            return (HoldKind.OPERATOR, "set_guided is off", "")
+        failsafe = self._failsafe_signal(0.0, breach_chose_mode=mode != "MANUAL")
+        if failsafe:
+            return (HoldKind.FAILSAFE, "a failsafe", failsafe)
+        if mode not in self._handover:
+            return (HoldKind.OPERATOR, "not a handover mode", ", ".join(self._handover))
+        return None
 
-    def _failsafe_text(self) -> str:
-        """What the vehicle said since we connected about a failsafe or a fence breach: a
-        GCS failsafe clears with our first heartbeat, but the mode it chose stays."""
-        texts = self._require_session().recent_text(0.0).split("; ")
-        return "; ".join(t for t in texts if "failsafe" in t.lower() or "breach" in t.lower())
+    def _failsafe_signal(self, since: float, *, breach_chose_mode: bool) -> str:
+        """What says a failsafe of the vehicle chose its mode ("" if nothing): its system status,
+        its FENCE_STATUS (Rover's fence breach sends neither a CRITICAL status nor a breach
+        text), what it said since ``since`` (a GCS failsafe clears with our first heartbeat,
+        but the mode it chose stays).
+
+        :param breach_chose_mode: a breach counted since boot (not only one that lasts) may
+            have chosen the mode the vehicle is in.
+        """
+        hb = self._heartbeat()
+        if hb is not None and hb[1].system_status in _FAILSAFE_STATES:
+            return f"system status {enum_name('MAV_STATE', hb[1].system_status)}"
+        fence = self._fence_status()
+        if fence is not None and (fence.breach_status or (
+                breach_chose_mode and fence.breach_count > self._breaches_at_control)):
+            return (f"fence breach (FENCE_STATUS breach_status {fence.breach_status}, "
+                    f"breach_count {fence.breach_count}, "
+                    f"{enum_name('FENCE_BREACH', fence.breach_type)})")
+        texts = self._require_session().recent_text(since).split("; ")
+        said = "; ".join(t for t in texts if "failsafe" in t.lower() or "breach" in t.lower())
+        return f"it said: {said}" if said else ""
+
+    def _fence_status(self):
+        """The latest FENCE_STATUS (sent while the fence is enabled), or None."""
+        latest = self._require_session().latest("FENCE_STATUS")
+        return latest[1] if latest is not None else None
+
+    def _read_fence_status(self) -> None:
+        """Wait briefly for the enabled fence's first FENCE_STATUS: without it a breach that
+        chose the vehicle's mode cannot be told at start."""
+        deadline = time.monotonic() + _FENCE_STATUS_WAIT_S
+        while self._fence_status() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        fence = self._fence_status()
+        if fence is None:
+            log.warning("%s sends no FENCE_STATUS with its fence enabled: a fence breach "
+                        "shows only in its system status and texts", self._name)
+        else:
+            log.info("%s fence status: breach_status %d, breach_count %d (%s)", self._name,
+                     fence.breach_status, fence.breach_count,
+                     enum_name("FENCE_BREACH", fence.breach_type))
 
     def _install_fence(self) -> None:
         area = fence_area(self.mission.aoi_polygon, self.config.fence_margin_m)
@@ -554,6 +637,7 @@ class MavlinkAdapter:
             if not self._fence_verified:
                 self._install_fence()
                 log.info("%s: fence verified again after the reboot", self._name)
+                self._breaches_at_control = 0  # the count starts again with the boot
         except AdapterError as exc:
             self._next_recover = time.monotonic() + _RECOVER_RETRY_S
             log.warning("%s after a reboot: %s; trying again in %.0f s", self._name, exc,
@@ -567,7 +651,8 @@ class MavlinkAdapter:
                 self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz,
                               what=f"MAV_CMD_SET_MESSAGE_INTERVAL {name} {hz:g} Hz")
             except CommandRefused as exc:
-                log.warning("%s; relying on the vehicle's SRn_ stream rates for it", exc)
+                log.warning("%s; relying on the vehicle's stream rate parameters (MAVn_*) for it",
+                            exc)
 
     def _wait_ekf(self, startup: Startup) -> None:
         session, timeout_s = self._require_session(), self.config.ekf_timeout_s
@@ -648,34 +733,75 @@ class MavlinkAdapter:
         report = self._require_session().latest("EKF_STATUS_REPORT")
         return report is not None and ekf_position_ok(report[1].flags, self._armed())
 
-    def _why_blocked(self) -> tuple[str, str] | None:
+    def _why_blocked(self) -> Blocked | None:
         if self._session is None:
-            return ("not started", "")
+            return (HoldKind.LINK, "not started", "")
         if not self._session.alive:
-            return ("MAVLink reader stopped", "see the log")
+            return (HoldKind.LINK, "MAVLink reader stopped", "see the log")
         hb = self._heartbeat()
         age = self._heartbeat_age()
         if hb is None or age > self.config.heartbeat_timeout_s:
-            return ("heartbeat lost", f"none for {age:.1f} s" if hb else "none yet")
+            return (HoldKind.LINK, "heartbeat lost", f"none for {age:.1f} s" if hb else "none yet")
         if not self._fence_verified:
-            return ("fence not verified", "the autopilot rebooted")
+            return (HoldKind.VEHICLE, "fence not verified", "the autopilot rebooted")
         if hb[1].custom_mode != self.profile.guided:
-            return ("not in GUIDED", self.profile.mode_name(hb[1].custom_mode))
+            return self._not_guided(self.profile.mode_name(hb[1].custom_mode))
+        if not self._in_guided:
+            self._in_guided, self._out_of_guided, self._held = True, None, ""
+        self._guided_since = time.monotonic()
+        fence = self._fence_status()
+        self._breaches_at_control = fence.breach_count if fence is not None else 0
         if not self._armed():
-            return ("disarmed", "")
+            return (HoldKind.DISARMED, "disarmed", "")
         if not self._ekf_ok():
-            return ("EKF has no absolute position", "")
+            return (HoldKind.VEHICLE, "EKF has no absolute position", "")
         return None
 
-    def _log_transition(self, old: tuple[str, str] | None, new: tuple[str, str] | None) -> None:
+    def _not_guided(self, mode: str) -> Blocked:
+        """Who took the vehicle out of GUIDED: the agent's hold, a failsafe (a fence breach
+        counted since, a failsafe status or text) or an operator. Judged when it left, and
+        again while it is out, since FENCE_STATUS may come after the mode change."""
+        if self._in_guided:
+            self._in_guided, self._left_unlogged = False, True
+        judged = self._out_of_guided
+        if self._held:
+            judged = (HoldKind.SUPERVISION, "held by the agent", self._held)
+        elif judged is None or judged[0] is HoldKind.OPERATOR:
+            failsafe = self._failsafe_signal(self._guided_since, breach_chose_mode=True)
+            if failsafe:
+                judged = (HoldKind.FAILSAFE, "a failsafe", failsafe)
+            elif judged is None:
+                judged = (HoldKind.OPERATOR, "an operator", "")
+        self._out_of_guided = judged
+        kind, who, detail = judged
+        return (kind, "not in GUIDED", f"{mode} ({who}" + (f": {detail})" if detail else ")"))
+
+    def _settled(self, hold: Blocked | None) -> bool:
+        """Whether the judgement of who took the vehicle out of GUIDED can go to the log:
+        an operator is named only once a FENCE_STATUS sent after the mode change shows no
+        breach (or none comes within ``_FENCE_STATUS_WAIT_S``)."""
+        if hold is None or hold[1] != "not in GUIDED" or hold[0] is not HoldKind.OPERATOR \
+                or not self._left_unlogged:
+            return True
+        fence = self._require_session().latest("FENCE_STATUS")
+        now = time.monotonic()
+        return fence is None or fence[0] > self._guided_since + 0.05 \
+            or now - self._guided_since > _FENCE_STATUS_WAIT_S
+
+    def _log_transition(self, old: Blocked | None, new: Blocked | None) -> None:
         if new is None:
-            log.info("%s commandable again (was %s)", self._name, old[0] if old else "starting")
-        elif new[0] == "not in GUIDED":
-            log.warning("%s left GUIDED for %s (operator or failsafe): not commanding it until "
-                        "GUIDED is back", self._name, new[1])
-        elif old is None or new[0] != old[0]:
-            log.warning("%s not commandable: %s%s", self._name, new[0],
-                        f" ({new[1]})" if new[1] else "")
+            log.info("%s commandable again (was %s)", self._name, old[1] if old else "starting")
+        elif new[1] == "not in GUIDED":
+            if self._left_unlogged:
+                self._left_unlogged = False
+                log.warning("%s left GUIDED for %s: not commanding it until GUIDED is back",
+                            self._name, new[2])
+            elif old is None or old[:2] != new[:2]:
+                log.warning("%s is in %s, not GUIDED: waiting for %s", self._name, new[2],
+                            new[0].waits_for)
+        elif old is None or new[:2] != old[:2]:
+            log.warning("%s not commandable: %s%s", self._name, new[1],
+                        f" ({new[2]})" if new[2] else "")
 
     def _gps_fix(self) -> PositionFix | None:
         session = self._require_session()
@@ -688,7 +814,8 @@ class MavlinkAdapter:
         x_m, y_m = self.frame.to_local(gpi.lon / 1e7, gpi.lat / 1e7)
         depth_m = max(0.0, -gpi.relative_alt / 1000) if self.profile.name == "auv" else 0.0
         self._fix = PositionFix(x_m=float(x_m), y_m=float(y_m), depth_m=depth_m,
-                                accuracy_m=self._gps_accuracy(), time_s=t, source="gps")
+                                accuracy_m=self._gps_accuracy(),
+                                time_s=t * self.config.vehicle_speedup, source="gps")
         self._fix_received = t
         return self._fix
 

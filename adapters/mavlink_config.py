@@ -22,9 +22,12 @@ DEFAULT_RATES_HZ = {
     "EKF_STATUS_REPORT": 2.0,
     "POSITION_TARGET_GLOBAL_INT": 2.0,
     "SYSTEM_TIME": 1.0,
+    "FENCE_STATUS": 1.0,
 }
 """Message rates the adapter requests (MAV_CMD_SET_MESSAGE_INTERVAL), again after a reboot; 0
-leaves a rate alone. SYSTEM_TIME shows reboots (its time since boot goes backwards)."""
+leaves a rate alone. SYSTEM_TIME shows reboots (its time since boot goes backwards);
+FENCE_STATUS (sent while the fence is enabled) shows a breach, which Rover reports neither in
+its system status nor in a text."""
 
 
 class MavlinkConfig(BaseModel):
@@ -60,7 +63,7 @@ class MavlinkConfig(BaseModel):
     position_source: Literal["gps", "trn"] = "gps"
 
     max_fix_age_s: Seconds = 5.0
-    """A fix older than this is logged as stale. The agent judges trust by its own
+    """A fix older than this (the vehicle's seconds) is logged as stale. The agent judges trust by its own
     ``max_fix_age_s`` (no deposit, no exchange): keep the two equal."""
     default_accuracy_m: float = Field(default=5.0, gt=0, allow_inf_nan=False)
     """Accuracy claimed for a GPS fix when GPS_RAW_INT gives neither h_acc nor a usable HDOP."""
@@ -82,8 +85,10 @@ class MavlinkConfig(BaseModel):
     """Our HEARTBEAT rate, wall time. The vehicle's GCS failsafe runs on its own clock: SITL at
     ``--speedup N`` sees N times fewer per simulated second, so raise this with it."""
     vehicle_speedup: float = Field(default=1.0, gt=0, allow_inf_nan=False)
-    """The vehicle's seconds per wall second (SITL's ``--speedup``; 1 for a real vehicle): only
-    for checking FS_GCS_TIMEOUT against ``gcs_heartbeat_hz`` at start."""
+    """The vehicle's seconds per wall second (SITL's ``--speedup``; 1 for a real vehicle): the
+    adapter's clock runs at this rate, so that fix ages (``max_fix_age_s``) and the agent's
+    supervision are in the vehicle's seconds; FS_GCS_TIMEOUT is checked against
+    ``gcs_heartbeat_hz`` with it at start."""
     handover_modes: list[str] | None = None
     """Modes the agent takes control from at start (switching to GUIDED), e.g. MANUAL or HOLD
     after an operator armed; never while a failsafe is active. From any other mode it waits

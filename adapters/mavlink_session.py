@@ -80,11 +80,15 @@ class Profile:
     """What differs between the ArduPilot firmwares the adapter drives."""
 
     name: str
+    firmware: str
     mav_types: tuple[int, ...]
     mode_enum: str
     guided: int
     echoes_target: bool
     """Rover streams POSITION_TARGET_GLOBAL_INT in GUIDED; ArduSub does not."""
+    fence_acts: bool
+    """Rover takes FENCE_ACTION on a breach; ArduSub stores and verifies a polygon fence but
+    takes no action on a breach."""
 
     def mode_name(self, number: int) -> str:
         return enum_name(self.mode_enum, number).removeprefix(self.mode_enum + "_")
@@ -97,10 +101,11 @@ class Profile:
 
 
 PROFILES = {
-    "usv": Profile("usv", (mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_TYPE_GROUND_ROVER),
-                   "ROVER_MODE", mavlink.ROVER_MODE_GUIDED, echoes_target=True),
-    "auv": Profile("auv", (mavlink.MAV_TYPE_SUBMARINE,), "SUB_MODE", mavlink.SUB_MODE_GUIDED,
-                   echoes_target=False),
+    "usv": Profile("usv", "ArduRover",
+                   (mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_TYPE_GROUND_ROVER),
+                   "ROVER_MODE", mavlink.ROVER_MODE_GUIDED, echoes_target=True, fence_acts=True),
+    "auv": Profile("auv", "ArduSub", (mavlink.MAV_TYPE_SUBMARINE,), "SUB_MODE",
+                   mavlink.SUB_MODE_GUIDED, echoes_target=False, fence_acts=False),
 }
 """Rover (boat frame) GUIDED is mode 15, ArduSub GUIDED is mode 4."""
 
@@ -208,7 +213,7 @@ class Session:
         self.reboots: list[tuple[float, str]] = []
         """Reboots noticed: when, and how."""
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"mavlink {link}", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="mavlink reader", daemon=True)
 
     # lifecycle
 
@@ -269,6 +274,11 @@ class Session:
     def alive(self) -> bool:
         """Whether the reader thread runs."""
         return self._thread.is_alive()
+
+    @property
+    def thread(self) -> threading.Thread:
+        """The reader thread (the agent's process supervises it as a stage)."""
+        return self._thread
 
     def latest(self, msg_type: str) -> tuple[float, mavlink.MAVLink_message] | None:
         """The newest ``msg_type`` from the target and when it arrived, or None."""
@@ -356,6 +366,7 @@ class Session:
         if source != self.target:
             self._note_other(source, msg)
             return
+        self._garbage.heard()
         now = time.monotonic()
         rebooted = self._boot.observe(msg)
         with self._cond:
@@ -393,13 +404,25 @@ class Session:
 
 
 class _GarbageReport:
-    """Counts bytes that are not MAVLink; logs the first burst at once, then every 10 s."""
+    """Counts bytes that are not MAVLink; logs the first burst at once, then every 10 s.
+
+    Bytes before the first message from the vehicle are the tail of a frame that was on its
+    way when we connected (a TCP port that streamed before, "Bad prefix"): debug, not a
+    warning."""
 
     def __init__(self, link_name: str) -> None:
         self._link = link_name
         self._pending = 0
         self._reason = ""
         self._next_report = 0.0
+        self._connecting = True
+
+    def heard(self) -> None:
+        """A message from the vehicle arrived: garbage from now on is worth a warning."""
+        if self._connecting:
+            self._connecting = False
+            self.maybe_report()
+            self._pending, self._next_report = 0, 0.0
 
     def add(self, nbytes: int, reason: str) -> None:
         self._pending += nbytes
@@ -408,8 +431,10 @@ class _GarbageReport:
 
     def maybe_report(self) -> None:
         now = time.monotonic()
-        if self._pending and now >= self._next_report:
-            log.warning("discarded %d bytes that are not valid MAVLink on %s (%s)",
-                        self._pending, self._link, self._reason)
+        if self._pending and (now >= self._next_report or self._connecting):
+            log.log(logging.DEBUG if self._connecting else logging.WARNING,
+                    "discarded %d bytes that are not valid MAVLink on %s (%s)%s",
+                    self._pending, self._link, self._reason,
+                    " while connecting" if self._connecting else "")
             self._pending = 0
             self._next_report = now + _GARBAGE_REPORT_S

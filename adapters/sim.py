@@ -1,7 +1,10 @@
 """A simulated vehicle behind the ``VehicleAdapter`` protocol: kinematic (straight at constant
 speed toward the last waypoint, stopping on it), with optional Gaussian noise on the fixes it
 reports and a target sensor that sees the scenario's static targets within a range of the
-track it drove. Its clock is passed in: scaled wall time, or a stepped mission clock."""
+track it drove. Its clock is passed in: scaled wall time, or a stepped mission clock.
+
+A hold stops it and leaves it not commandable until :meth:`SimVehicle.hand_back`, an
+operator's hand-back, as the adapter protocol says."""
 
 from __future__ import annotations
 
@@ -12,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adapters.base import AdapterError, Detection, PositionFix, Startup, VehicleStatus, Waypoint
+from protocol.records import HoldKind
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -60,6 +64,8 @@ class SimVehicle:
         self._goal: tuple[float, float] | None = None
         self._t = 0.0
         self._started = False
+        self._held = ""  # why supervision held it, until an operator hands it back
+        self._pending: tuple[float, float] | None = None  # a waypoint given while held
 
     def start(self, startup: Startup | None = None) -> None:
         if startup is not None:
@@ -74,9 +80,15 @@ class SimVehicle:
     def now_s(self) -> float:
         return self._clock()
 
+    def take_control(self) -> VehicleStatus:
+        return self.status()
+
     def status(self) -> VehicleStatus:
         if not self._started:
-            return VehicleStatus(commandable=False, reason="not started")
+            return VehicleStatus(commandable=False, reason="not started", hold=HoldKind.LINK)
+        if self._held:
+            return VehicleStatus(commandable=False, reason=f"held: {self._held}",
+                                 hold=HoldKind.SUPERVISION)
         return VehicleStatus(commandable=True)
 
     def position(self) -> PositionFix | None:
@@ -91,8 +103,11 @@ class SimVehicle:
         if not self._started:
             raise AdapterError("goto before start()")
         self._advance()
-        self._goal = (waypoint.x_m, waypoint.y_m)
         self.depth_m = waypoint.depth_m
+        if self._held:  # kept for the hand-back, as a real vehicle's adapter keeps it
+            self._pending = (waypoint.x_m, waypoint.y_m)
+            return
+        self._goal = (waypoint.x_m, waypoint.y_m)
 
     def detections(self) -> list[Detection]:
         self._advance()
@@ -101,7 +116,14 @@ class SimVehicle:
 
     def hold(self, reason: str) -> None:
         self._advance()
-        self._goal = None
+        self._pending, self._goal = self._goal, None
+        self._held = reason or "held"
+
+    def hand_back(self) -> None:
+        """An operator hands the held vehicle back: it drives to the waypoint in hand."""
+        self._advance()
+        self._held = ""
+        self._goal, self._pending = self._pending, None
 
     def cruise_speed_m_s(self) -> float:
         return self.speed_m_s

@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from protocol.config import load_mission  # noqa: E402
-from robot_agent.__main__ import step_s  # noqa: E402
+from robot_agent.process import step_s  # noqa: E402
 from sim.batch import Setting, simulate  # noqa: E402
 from sim.mission import PAPER_SCALE, MissionRunner  # noqa: E402
 from sim.mission_scenario import Scenario  # noqa: E402

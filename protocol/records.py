@@ -40,6 +40,7 @@ nanoseconds since the Unix epoch (or the simulated clock of a simulated mission)
 from __future__ import annotations
 
 import base64
+import enum
 import math
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
@@ -109,12 +110,62 @@ class DecisionRecord(Record):
     """Index 0..8 into the 3x3 block, offset (chosen // 3 - 1, chosen % 3 - 1)."""
 
 
+class HoldKind(enum.StrEnum):
+    """Why the agent holds (does not move the vehicle on), as every consumer reads it: the
+    journal, the recording (``StateRecord.hold``), the telemetry and the station."""
+
+    NO_FIX = "no_fix"
+    """No position fix yet."""
+    STALE_FIX = "stale_fix"
+    """The latest fix is older than ``max_fix_age_s``."""
+    LINK = "link"
+    """The vehicle is not heard (heartbeat lost, its link's reader stopped)."""
+    VEHICLE = "vehicle"
+    """The vehicle cannot be commanded yet (fence not verified after a reboot, EKF without a
+    position, a waypoint it did not take)."""
+    DISARMED = "disarmed"
+    """The vehicle is disarmed: an operator arms it."""
+    OPERATOR = "operator"
+    """The vehicle is not in the mode the agent commands in (an operator took it)."""
+    FAILSAFE = "failsafe"
+    """A failsafe of the vehicle (a fence breach, the GCS failsafe) chose its mode: an
+    operator hands it back."""
+    SUPERVISION = "supervision"
+    """The agent held the vehicle after an alert: an operator hands it back."""
+
+    @property
+    def waits_for(self) -> str:
+        """The person the agent waits for, "" if it waits for nothing but the vehicle."""
+        return _WAITS_FOR.get(self, "")
+
+
+_WAITS_FOR = {
+    HoldKind.DISARMED: "an operator to arm the vehicle",
+    HoldKind.OPERATOR: "an operator to select GUIDED",
+    HoldKind.FAILSAFE: "an operator to hand the vehicle back after its failsafe",
+    HoldKind.SUPERVISION: "an operator to hand the vehicle back",
+}
+
+
+class AlertKind(enum.StrEnum):
+    """What an alert is about (``AlertRecord.kind``), for every consumer of alerts."""
+
+    OFF_COURSE = "off_course"
+    """Supervision: the vehicle did not get to its waypoint, even commanded again; held."""
+    HOLD_FAILED = "hold_failed"
+    """Supervision gave up, and holding the vehicle failed too."""
+    VEHICLE_FAILSAFE = "vehicle_failsafe"
+    """A failsafe of the vehicle (a fence breach, the GCS failsafe) took it over."""
+
+
 class StateRecord(Record):
     robot_id: str
     step: int
     state_from: str
     state_to: str
     reason: str = ""
+    hold: HoldKind | None = None
+    """Set on a hold (``reason`` then starts with "holding: "): why, as a kind."""
 
 
 class DepositRecord(Record):
@@ -152,10 +203,11 @@ class DetectionRecord(Record):
 
 
 class AlertRecord(Record):
-    """Something the agent could not handle by itself and held the vehicle for, and why."""
+    """Something the agent could not handle by itself (an operator must act), and why."""
 
     robot_id: str
     step: int
+    kind: AlertKind
     reason: str
 
 
@@ -408,6 +460,10 @@ class RobotTelemetry(Record):
     state: str = ""
     holding: str = ""
     """Why the agent holds ("stale fix ...", "vehicle not commandable: ..."), "" if moving."""
+    hold: HoldKind | None = None
+    """The kind of the hold, None if moving."""
+    waiting_for: str = ""
+    """Whom the agent waits for (``HoldKind.waits_for``), "" if for no one."""
     x_m: float | None = None
     y_m: float | None = None
     depth_m: float | None = None
@@ -427,8 +483,8 @@ class RobotTelemetry(Record):
     """The step of the last ``ok`` exchange."""
     deposits: int = 0
     detections: int = 0
-    alerts: list[str] = []
-    """Vehicle alerts since the last telemetry: fence breach, failsafe, mode override."""
+    alerts: list[AlertRecord] = []
+    """The agent's alerts since the last telemetry, each with its kind."""
     recording_ok: bool = True
     """The robot's MCAP file takes its records (False: disk full or failing)."""
     recording_dropped: int = 0

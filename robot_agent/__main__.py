@@ -1,30 +1,32 @@
-"""``robot-agent``: one vehicle's process (a thin shell; the FSM is in agent.py and fsm.py).
+"""``robot-agent``: one vehicle's process (a thin shell; the process is put together in
+process.py, the FSM is in agent.py and fsm.py).
 
 Every error that stops it (settings, mission, the vehicle refusing to start, a start position
 off the grid) is one line on stderr and exit status 2, no traceback: under systemd the unit's
-``RestartPreventExitStatus=2`` keeps a configuration error from looping through restarts.
+``RestartPreventExitStatus=2`` keeps a configuration error from looping through restarts. A
+stage of the process that dies ends it with status 70 (``runtime.lifecycle.EXIT_STAGE_DIED``),
+which the unit restarts.
+
+At the default level the journal shows the start's milestones (the vehicle found, its
+parameters, waiting for the EKF, the fence verified, control taken or what the agent waits
+for), holds, alerts and warnings; ``-v`` adds the per-message detail (debug).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
-from adapters.base import AdapterError, VehicleAdapter
-from adapters.sim import ScaledClock, SimTarget, SimVehicle
+from adapters.base import AdapterError
 from pheromone.errors import PheromoneError
-from protocol.config import ConfigError, MissionConfig, load_document, load_mission
-from protocol.records import MissionRecord, topic
-from robot_agent.agent import Agent, AgentError, Clock
+from protocol.config import ConfigError, load_document, load_mission
+from robot_agent.agent import AgentError
 from robot_agent.config import AgentConfig
-from robot_agent.link import Link, RealTimeClock, SteppedClock, control_session, node_session
-from runtime.settings import load_settings, zenoh_config
-from runtime.systemd import notify_stopping, setup_logging, stop_on_signals
+from robot_agent.process import RobotAgentProcess
+from runtime.settings import load_settings
+from runtime.systemd import setup_logging, stop_on_signals
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -39,29 +41,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--clock", choices=["realtime", "stepped"])
     p.add_argument("--max-steps", type=int)
     p.add_argument("--max-fix-age-s", type=float)
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug detail in the log")
     return p.parse_args(argv)
-
-
-def step_s(mission: MissionConfig, speed_m_s: float) -> float:
-    """Simulated seconds per stepped tick: time to cross one cell diagonally, with margin."""
-    return 1.01 * math.sqrt(2) * mission.cell_m / speed_m_s
-
-
-def build_adapter(config: AgentConfig, clock: Callable[[], float]) -> VehicleAdapter:
-    """The sim adapter (``[sim]``); the MAVLink adapter is built in :func:`main`, on the
-    agent's Zenoh session (for a TRN position source) and the real-time clock."""
-    s = config.sim
-    assert s is not None, "checked at load"
-    return SimVehicle(start_x_m=s.start_x_m, start_y_m=s.start_y_m, speed_m_s=s.speed_m_s,
-                      clock=clock, noise_m=s.noise_m, seed=config.seed,
-                      targets=[SimTarget(target_id=t.id, x_m=t.x_m, y_m=t.y_m) for t in s.targets],
-                      sensor_range_m=s.sensor_range_m)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    setup_logging(logging.INFO if args.verbose else logging.WARNING)  # journal levels under systemd
+    setup_logging(logging.DEBUG if args.verbose else logging.INFO)  # journal levels under systemd
     stop = stop_on_signals()
     try:
         config = load_settings(AgentConfig, args.config, {
@@ -72,7 +58,6 @@ def main(argv: list[str] | None = None) -> int:
         doc = load_document(config.mission_file)
         mission = load_mission(doc)
         mission.roster_place(config.robot_id)  # not in the roster 'sector' needs: stop now
-        conf = zenoh_config("client", [], config.connect, config.zenoh_config)
         if config.adapter == "sim" and config.sim is None:
             raise ConfigError("sim: the sim adapter needs a [sim] table (start_x_m, start_y_m)")
         if config.adapter == "mavlink" and (config.mavlink is None or config.clock != "realtime"):
@@ -81,50 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"robot-agent: {exc}", file=sys.stderr)
         return 2
-    recorder = config.open_recorder(mission.mission)
     try:
-        recorder.record(topic("robot", config.robot_id, "mission"), MissionRecord(
-            process="robot", process_id=config.robot_id, mission=mission.mission,
-            mission_config=doc, started_unix_s=time.time()))
-        with node_session(conf, f"robot {config.robot_id}", links=len(config.connect)) as session, \
-                control_session(config.sim_control, f"robot {config.robot_id}") as control:
-            link = Link(session, mission.mission, config.robot_id, control=control)
-            try:
-                clock, adapter = build_vehicle(config, mission, link, session, stop)
-                agent = Agent(config, mission, adapter, link, clock, recorder)
-                try:
-                    agent.run(stop)  # starts and always closes the adapter
-                finally:
-                    notify_stopping(f"robot {config.robot_id} stopping")
-                    agent.shutdown()
-            finally:
-                link.close()
+        return RobotAgentProcess(config, mission, doc, stop).run()
     except (ConfigError, AgentError, AdapterError, PheromoneError) as exc:
         print(f"robot-agent: {exc}", file=sys.stderr)
         return 2
-    finally:
-        recorder.close()
-    return 0
-
-
-def build_vehicle(config: AgentConfig, mission: MissionConfig, link: Link, session,
-                  stop) -> tuple[Clock, VehicleAdapter]:
-    """The agent's clock and its vehicle adapter, as the settings say."""
-    if config.adapter == "mavlink":
-        assert config.mavlink is not None, "checked at load"
-        # Only a MAVLink vehicle's agent loads pymavlink (~10 MB resident).
-        from adapters.mavlink import MavlinkAdapter
-
-        # One fix-age limit: the agent's decides trust, the adapter's drives its log.
-        mav = config.mavlink.model_copy(update={"max_fix_age_s": config.max_fix_age_s})
-        return (RealTimeClock(link, config.poll_s, stop),
-                MavlinkAdapter(mav, mission, robot_id=config.robot_id, zenoh_session=session))
-    assert config.sim is not None, "checked at load"
-    if config.clock == "stepped":
-        stepped = SteppedClock(link, step_s(mission, config.sim.speed_m_s), stop)
-        return stepped, build_adapter(config, stepped.now_s)
-    return (RealTimeClock(link, config.poll_s, stop),
-            build_adapter(config, ScaledClock(config.sim.time_scale, time.monotonic)))
 
 
 if __name__ == "__main__":

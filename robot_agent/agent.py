@@ -4,6 +4,11 @@ exchanges with the node servers inside the proximity gate, and records everythin
 A step is one waypoint reached with a trusted fix (no older than ``max_fix_age_s``): only
 then does the robot deposit (eq. 19-20) or exchange. A stale fix, or a vehicle that cannot
 be commanded, holds the agent where it is until the fix is fresh again.
+
+The start (:meth:`Agent.start`) takes control of the vehicle last: connect and read its state
+(the adapter's ``start()``), check the start position against the grid and the AOI, and only
+then ``take_control()``, so that a start the agent refuses leaves the vehicle as it was. The
+mission (:meth:`Agent.run_mission`) is one stage of the process (``robot_agent.process``).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from adapters.base import (
     StartCancelled,
     Startup,
     VehicleAdapter,
+    VehicleStatus,
     Waypoint,
 )
 from pheromone.errors import InvalidGrid
@@ -38,6 +44,7 @@ from protocol.messages import (
     encode,
 )
 from protocol.records import (
+    AlertKind,
     AlertRecord,
     DecisionRecord,
     DepositRecord,
@@ -45,6 +52,7 @@ from protocol.records import (
     ExchangeEnd,
     ExchangeRecord,
     FixRecord,
+    HoldKind,
     StateRecord,
     TBackRecord,
     WaypointRecord,
@@ -56,18 +64,12 @@ from robot_agent.fsm import REPORT, SEARCH, Brain, Plan
 from robot_agent.ledger import Ledger
 from robot_agent.link import Link
 from robot_agent.supervision import Leg, Limits
-from robot_agent.telemetry import attach_telemetry
 from runtime.recording import Recorder
-from runtime.systemd import Watchdog, notify_extend_timeout, notify_ready
 
 log = logging.getLogger(__name__)
 
 GOTO_RETRY_S = 1.0
 """How often a refused waypoint is sent again."""
-STARTUP_EXTEND_S = 30.0
-"""While the adapter starts, each progress report asks systemd for this much more time."""
-STARTUP_NOTIFY_S = 1.0
-"""At most one EXTEND_TIMEOUT_USEC per this many seconds."""
 
 
 FsmState = Literal["search", "visit", "report"]
@@ -98,8 +100,10 @@ def _json_floats(values: np.ndarray | None) -> list[float | None] | None:
 
 class Agent:
     def __init__(self, config: AgentConfig, mission: MissionConfig, adapter: VehicleAdapter,
-                 link: Link, clock: Clock, recorder: Recorder) -> None:
+                 link: Link, clock: Clock, recorder: Recorder,
+                 stop: threading.Event | None = None) -> None:
         self.config = config
+        self.stop = stop if stop is not None else threading.Event()
         self.mission = mission
         self.adapter = adapter
         self.link = link
@@ -122,47 +126,65 @@ class Agent:
         self._exchanges = 0
         self._state = SEARCH
         self._holding = ""
+        self._hold_kind: HoldKind | None = None
         self._off_course_tries = 0
-        self.watchdog = Watchdog.from_env()
-        self._last_startup_notify = -math.inf
+        self.beat_s = time.monotonic()
+        """When the mission loop last went round (the process's health)."""
         sup = config.supervision
         self.limits = Limits(min_speed_fraction=sup.min_speed_fraction, window_s=sup.window_s,
                              deadline_factor=sup.deadline_factor, grace_s=sup.grace_s,
                              aoi_slack_m=sup.aoi_slack_m)
-        self.alerts: list[str] = []
+        self.alerts: list[AlertRecord] = []
         """Every alert raised, in order (also in the journal and the recording)."""
-        self.telemetry = attach_telemetry(self)  # live state for the shore station (issue 13)
 
     def _topic(self, kind: str) -> str:
         return topic("robot", self.robot_id, kind)
 
-    def run(self, stop: threading.Event) -> None:
-        """Run until ``stop`` (SIGTERM) or ``max_steps``, then hold until ``stop``. The agent
-        owns the adapter's life: started here with the stop event, closed here always."""
+    @property
+    def waiting_for(self) -> str:
+        """Whom the agent waits for now ("" if for no one): an operator's arm, a handover."""
+        return self._hold_kind.waits_for if self._hold_kind is not None else ""
+
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Start and run the mission on this thread, then close the adapter (for tools and
+        tests; the process runs :meth:`start` and :meth:`run_mission` as its own stages)."""
+        if stop is not None:
+            self.stop = stop
         try:
-            if self._start_adapter(stop):
-                self._run(stop)
+            self.start(Startup(stop=self.stop, accept_radius_m=self.accept_radius_m))
+            self.run_mission()
+        except StartCancelled as exc:
+            log.info("%s: %s", self.robot_id, exc)
         finally:
             self.adapter.close()
 
-    def _start_adapter(self, stop: threading.Event) -> bool:
-        """Start the adapter, keeping systemd informed; False if stopped meanwhile."""
-        startup = Startup(stop=stop, progress=self._starting, accept_radius_m=self.accept_radius_m)
-        try:
-            self.adapter.start(startup)
-        except StartCancelled as exc:
-            log.info("%s: %s", self.robot_id, exc)
-            return False
-        return True
+    def start(self, startup: Startup) -> VehicleStatus:
+        """Connect and read the vehicle (the adapter's ``start()``), check the start position,
+        and only then take control; returns what the vehicle still waits for. Raises
+        :class:`AgentError` or :class:`AdapterError` (the vehicle left as it was found),
+        :class:`StartCancelled` once stopped."""
+        self.adapter.start(startup)
+        fix = self._start_fix(startup)
+        self._start_cell(fix)
+        startup.check("taking control")
+        status = self.adapter.take_control()
+        log.info("%s: started at (%.1f, %.1f) m%s", self.robot_id, fix.x_m, fix.y_m,
+                 f"; waiting for {w}" if (w := status.hold.waits_for if status.hold else "")
+                 else "")
+        if not status.commandable:
+            self._vehicle_held(status)
+        self.link.announce()
+        return status
 
-    def _starting(self, doing: str) -> None:
-        """Progress of a slow start (a cold vehicle's EKF takes minutes): ping the watchdog
-        and extend systemd's start timeout, so that it does not restart us in a loop."""
-        self.watchdog.ping()
-        now = time.monotonic()
-        if now - self._last_startup_notify >= STARTUP_NOTIFY_S:
-            self._last_startup_notify = now
-            notify_extend_timeout(STARTUP_EXTEND_S, f"robot {self.robot_id} starting: {doing}")
+    def _start_fix(self, startup: Startup) -> PositionFix:
+        """The first fix no older than ``max_fix_age_s``, without commanding the vehicle."""
+        while True:
+            fix = self.adapter.position()
+            if fix is not None and self.adapter.now_s() - fix.time_s <= self.config.max_fix_age_s:
+                return fix
+            startup.check("waiting for a trusted position fix")
+            if not self.clock.wait():
+                raise StartCancelled("stopped while waiting for a trusted position fix")
 
     def _start_cell(self, fix: PositionFix) -> tuple[int, int]:
         try:
@@ -174,12 +196,13 @@ class Agent:
             raise AgentError(f"start position ({fix.x_m:.1f}, {fix.y_m:.1f}) m is outside the AOI")
         return i, j
 
-    def _run(self, stop: threading.Event) -> None:
-        self.link.announce()
+    def run_mission(self) -> None:
+        """The mission loop, after :meth:`start`: until ``stop`` (SIGTERM) or ``max_steps``,
+        then hold until ``stop``."""
+        stop = self.stop
         fix = self._trusted_fix(stop, None)
         if fix is None:
             return
-        notify_ready(f"robot {self.robot_id} monitoring")
         cell = self._start_cell(fix)
         # Step 0 is the start, visited but without a deposit: the batch simulator's semantics
         # (sim.kernel); the first deposit follows the first move.
@@ -203,7 +226,7 @@ class Agent:
             self._detect()
             self.clock.stepped(self.step)
         while self.clock.wait():  # hold: keep acknowledging the clock until stopped
-            self.watchdog.ping()
+            self.beat_s = time.monotonic()
 
     # -- moving ----------------------------------------------------------------------------
 
@@ -224,6 +247,7 @@ class Agent:
             except AdapterError as exc:
                 log.error("%s: waypoint (%.1f, %.1f) m refused: %s; retrying in %.0f s",
                           self.robot_id, x, y, exc, GOTO_RETRY_S)
+                self.beat_s = time.monotonic()
                 if stop.wait(GOTO_RETRY_S):
                     return None
         self.recorder.record(self._topic("waypoint"), WaypointRecord(
@@ -242,31 +266,31 @@ class Agent:
 
     def _trusted_fix(self, stop: threading.Event, wp: Waypoint | None) -> PositionFix | None:
         """Wait for a trusted fix (at ``wp``, if given, supervising the way there); None once
-        stopped. Holding for a fix or a commandable vehicle still feeds the watchdog: a
-        restart would not help there."""
+        stopped. Holding for a fix or a commandable vehicle keeps the loop going round
+        (``beat_s``), so the process stays healthy: a restart would not help there."""
         leg = self._leg(wp)
         paused = True  # the leg's clock starts with the first trusted fix
         while not stop.is_set():
-            self.watchdog.ping()
+            self.beat_s = time.monotonic()
             if not self.clock.wait():
                 return None
             status = self.adapter.status()
             if not status.commandable:
-                self._hold(f"vehicle not commandable: {status.reason}")
+                self._vehicle_held(status)
                 paused = True
                 continue
             fix = self.adapter.position()
             if fix is None:
-                self._hold("no position fix yet")
+                self._hold("no position fix yet", HoldKind.NO_FIX)
                 continue
             age_s = self.adapter.now_s() - fix.time_s
             if age_s > self.config.max_fix_age_s:
-                if not self._holding.startswith("stale"):
+                if self._hold_kind is not HoldKind.STALE_FIX:
                     self._record_fix(fix, age_s, trusted=False)
-                self._hold(f"stale fix ({age_s:.1f} s old)")
+                self._hold(f"stale fix ({age_s:.1f} s old)", HoldKind.STALE_FIX)
                 paused = True
                 continue
-            self._holding = ""
+            self._moving()
             if wp is None or math.hypot(fix.x_m - wp.x_m, fix.y_m - wp.y_m) <= wp.accept_radius_m:
                 self._record_fix(fix, age_s, trusted=True)
                 return fix
@@ -303,25 +327,41 @@ class Agent:
         self._off_course_tries = 0
         try:
             self.adapter.hold(why)
-            self._alert(f"{why}: holding the vehicle until an operator hands it back")
+            self._alert(AlertKind.OFF_COURSE,
+                        f"{why}: holding the vehicle until an operator hands it back")
         except AdapterError as exc:
-            self._alert(f"{why}; holding the vehicle failed too: {exc}")
+            self._alert(AlertKind.HOLD_FAILED, f"{why}; holding the vehicle failed too: {exc}")
         return True
 
-    def _alert(self, reason: str) -> None:
-        """The one place alerts go: the journal at warning, an AlertRecord in the recording
-        (live telemetry, when there is some, hooks in here)."""
-        log.warning("%s: ALERT: %s", self.robot_id, reason)
-        self.alerts.append(reason)
-        self.recorder.record(self._topic("alert"), AlertRecord(
-            robot_id=self.robot_id, step=self.step, reason=reason))
+    def _alert(self, kind: AlertKind, reason: str) -> None:
+        """The one place alerts go: the journal at warning, an AlertRecord in the recording,
+        which the live telemetry takes to the station."""
+        log.warning("%s: ALERT (%s): %s", self.robot_id, kind.value, reason)
+        alert = AlertRecord(robot_id=self.robot_id, step=self.step, kind=kind, reason=reason)
+        self.alerts.append(alert)
+        self.recorder.record(self._topic("alert"), alert)
 
-    def _hold(self, reason: str) -> None:
-        if reason.split(" ")[0] != self._holding.split(" ")[0]:
+    def _vehicle_held(self, status: VehicleStatus) -> None:
+        """The vehicle is not commandable: hold; a failsafe of the vehicle that took it over
+        (a fence breach's RTL) is an alert, once."""
+        kind = status.hold or HoldKind.VEHICLE
+        if kind is HoldKind.FAILSAFE and self._hold_kind is not HoldKind.FAILSAFE:
+            self._alert(AlertKind.VEHICLE_FAILSAFE, f"the vehicle's failsafe took it over "
+                        f"({status.reason}): waiting for {kind.waits_for}")
+        self._hold(f"vehicle not commandable: {status.reason}", kind)
+
+    def _hold(self, reason: str, kind: HoldKind) -> None:
+        if kind is not self._hold_kind:
+            log.info("%s: holding (%s): %s", self.robot_id, kind.value, reason)
             self.recorder.record(self._topic("state"), StateRecord(
                 robot_id=self.robot_id, step=self.step, state_from=self._state,
-                state_to=self._state, reason=f"holding: {reason}"))
-        self._holding = reason
+                state_to=self._state, reason=f"holding: {reason}", hold=kind))
+        self._holding, self._hold_kind = reason, kind
+
+    def _moving(self) -> None:
+        if self._hold_kind is not None:
+            log.info("%s: moving on (was holding: %s)", self.robot_id, self._holding)
+        self._holding, self._hold_kind = "", None
 
     def _record_fix(self, fix: PositionFix, age_s: float, trusted: bool) -> None:
         if trusted:
@@ -433,7 +473,8 @@ class Agent:
             if reply is None or reply.code != Code.BUSY or time.monotonic() + backoff_s >= deadline:
                 break
             busy += 1
-            time.sleep(backoff_s)
+            if self.stop.wait(backoff_s):
+                break
             backoff_s = min(2 * backoff_s, 0.4)
         latency_s = time.monotonic() - t0
         self.recorder.record(self._topic("exchange"), ExchangeRecord(

@@ -6,7 +6,9 @@ reached inside WP_RADIUS and stops driving, an undriven boat drifts with wind an
 (docs/MAVLINK.md, "ArduPilot as measured"), a failing thruster or a foul current slows it. A :class:`Leg`
 judges one waypoint's leg, from when it was commanded, on three counts:
 
-- the vehicle stays inside the AOI (grown by ``aoi_slack_m``: overshoot at the edge cells);
+- the vehicle stays inside the AOI (grown by ``aoi_slack_m``: overshoot at the edge cells),
+  judged from one ``window_s`` after the leg (re)started: a vehicle commanded again from
+  outside gets that long to come back;
 - it arrives before a deadline ``deadline_factor * d0 / v + grace_s`` from the distance
   ``d0`` at the command and the cruise speed ``v``;
 - the distance shrinks: over every ``window_s`` by at least ``min_speed_fraction * v *
@@ -48,6 +50,7 @@ class Leg:
         self.started_s: float | None = None
         self.deadline_s = math.inf
         self._window: tuple[float, float] | None = None  # (time, distance) at the window start
+        self._area_from_s = math.inf  # the AOI is judged from then on
 
     def distance_m(self, x_m: float, y_m: float) -> float:
         return math.hypot(x_m - self.goal[0], y_m - self.goal[1])
@@ -58,6 +61,7 @@ class Leg:
         self.deadline_s = t_s + self.limits.deadline_factor * d0 / self.cruise_m_s \
             + self.limits.grace_s
         self._window = (t_s, d0)
+        self._area_from_s = t_s + self.limits.window_s
 
     @property
     def started(self) -> bool:
@@ -69,7 +73,7 @@ class Leg:
             self.restart(t_s, x_m, y_m)
             return None
         lim, d = self.limits, self.distance_m(x_m, y_m)
-        if not self.area.covers(Point(x_m, y_m)):
+        if t_s >= self._area_from_s and not self.area.covers(Point(x_m, y_m)):
             return (f"outside the AOI at ({x_m:.1f}, {y_m:.1f}) m, {d:.0f} m from the waypoint "
                     f"({self.goal[0]:.1f}, {self.goal[1]:.1f})")
         if t_s > self.deadline_s:

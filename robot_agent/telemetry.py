@@ -14,12 +14,14 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
 from protocol import keys
 from protocol.records import (
+    AlertRecord,
     DepositRecord,
     DetectionRecord,
     ExchangeRecord,
@@ -28,39 +30,49 @@ from protocol.records import (
     StateRecord,
     TBackRecord,
 )
-from runtime.recording import Entry, Recorder
-
-if TYPE_CHECKING:
-    from robot_agent.agent import Agent
+from runtime.recording import Entry
 
 log = logging.getLogger(__name__)
 
 HEARTBEAT_PERIODS = 10
 """A robot whose state does not change still says it is alive every this many periods."""
-ALERT_WORDS = ("fence", "failsafe", "breach", "not commandable", "override", "heartbeat")
+
+
+def declare_telemetry(session: zenoh.Session, mission: str, robot_id: str) -> zenoh.Publisher:
+    """The publisher of a robot's telemetry: congestion control DROP, low priority."""
+    return session.declare_publisher(
+        keys.robot_telemetry(mission, robot_id),
+        congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_LOW)
+
+
+def _no_file_health() -> dict[str, Any]:
+    return {}
 
 
 class RobotTelemetryPublisher:
-    """Builds :class:`RobotTelemetry` from the agent's records; publishes rate-limited."""
+    """Builds :class:`RobotTelemetry` from the agent's records; publishes rate-limited.
+
+    :param publisher: from :func:`declare_telemetry`; undeclared when the sink closes.
+    :param file_health: the MCAP file's health as telemetry carries it
+        (``Recorder.file_health``).
+    """
 
     name = "telemetry"
 
-    def __init__(self, session: zenoh.Session, mission: str, robot_id: str, period_s: float,
-                 at_node_only: bool = False) -> None:
+    def __init__(self, publisher: zenoh.Publisher, robot_id: str, period_s: float, *,
+                 at_node_only: bool = False,
+                 file_health: Callable[[], dict[str, Any]] = _no_file_health) -> None:
         self.period_s = period_s
         self.at_node_only = at_node_only
         self.tick_s: float | None = None if at_node_only else period_s
-        self._pub = session.declare_publisher(
-            keys.robot_telemetry(mission, robot_id),
-            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.DATA_LOW)
+        self._pub = publisher
+        self._file_health = file_health
         self._now: dict[str, Any] = {"robot_id": robot_id}
-        self._alerts: list[str] = []
+        self._alerts: list[AlertRecord] = []
         self._dirty = True
         self._last_put = float("-inf")
         self.sent = 0
         self.sent_bytes = 0
-        self.recorder: Recorder | None = None
-        """Whose MCAP file's health the telemetry reports (set by ``attach_telemetry``)."""
 
     # -- Sink ------------------------------------------------------------------------------
 
@@ -70,11 +82,11 @@ class RobotTelemetryPublisher:
             now.update(x_m=m.x_m, y_m=m.y_m, depth_m=m.depth_m, fix_age_s=m.age_s,
                        fix_trusted=m.trusted)
         elif isinstance(m, StateRecord):
-            now.update(step=m.step, state=m.state_to)
-            holding = m.reason.removeprefix("holding: ") if m.reason.startswith("holding") else ""
-            now["holding"] = holding
-            if any(w in holding for w in ALERT_WORDS):
-                self._alerts.append(holding)
+            now.update(step=m.step, state=m.state_to, hold=m.hold,
+                       holding=m.reason.removeprefix("holding: ") if m.hold else "",
+                       waiting_for=m.hold.waits_for if m.hold else "")
+        elif isinstance(m, AlertRecord):
+            self._alerts.append(m)
         elif isinstance(m, DepositRecord):
             now.update(step=m.step, deposits=now.get("deposits", 0) + 1)
         elif isinstance(m, DetectionRecord):
@@ -106,14 +118,14 @@ class RobotTelemetryPublisher:
     def flush(self) -> None: ...
 
     def close(self) -> None:
-        with contextlib.suppress(zenoh.ZError):  # the session went first: nothing to undo
+        with contextlib.suppress(zenoh.ZError):  # a session closed early: nothing to undo
             self._pub.undeclare()
 
     # -- internals -------------------------------------------------------------------------
 
     def _put(self) -> None:
         msg = RobotTelemetry(time_unix_s=time.time(), alerts=self._alerts, **self._now,
-                             **(self.recorder.file_health() if self.recorder else {}))
+                             **self._file_health())
         payload = msg.model_dump_json().encode()
         self._last_put, self._dirty, self._alerts = time.monotonic(), False, []
         try:
@@ -123,20 +135,3 @@ class RobotTelemetryPublisher:
             return
         self.sent += 1
         self.sent_bytes += len(payload)
-
-
-def attach_telemetry(agent: Agent) -> RobotTelemetryPublisher | None:
-    """Publish ``agent``'s telemetry (the one call site: ``Agent.__init__``); None when its
-    settings turn telemetry off (``telemetry_period_s = None``)."""
-    period_s = getattr(agent.config, "telemetry_period_s", None)
-    session = getattr(agent.link, "session", None)
-    if period_s is None or session is None:
-        return None
-    mav = getattr(agent.config, "mavlink", None)
-    auv = agent.config.adapter == "mavlink" and getattr(mav, "profile", "") == "auv"
-    publisher = RobotTelemetryPublisher(session, agent.mission.mission, agent.robot_id,
-                                        period_s, at_node_only=auv)
-    publisher.recorder = agent.recorder
-    agent.recorder.add_sink(publisher, max_items=1000, max_bytes=4 * 2**20)
-    return publisher
-

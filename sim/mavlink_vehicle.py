@@ -13,10 +13,15 @@ It behaves as docs/MAVLINK.md's "ArduPilot as measured" describe SITL (ArduPilot
   ``--current`` (east,north m/s of drift; SITL's motorboat carries both).
 - Fence: uploaded with the mission protocol (asks with MISSION_REQUEST like ArduPilot, re-asks
   after 1 s, reads back with MISSION_REQUEST_LIST/MISSION_REQUEST_INT); targets outside it are
-  accepted; a breach while armed triggers FENCE_ACTION (0 report, 1 RTL, 2 HOLD); arming outside
-  it is refused. MAV_CMD_DO_FENCE_ENABLE lasts until a reboot; the FENCE_ENABLE parameter
-  persists.
-- Reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN or ``reboot``): boot time restarts (SYSTEM_TIME),
+  accepted, but Rover's avoidance (AVOID_ENABLE, on by default) stops the boat FENCE_MARGIN
+  inside it; a breach while armed switches Rover to FENCE_ACTION's mode (0 report, 1 RTL,
+  2 HOLD) with no CRITICAL system status and no breach text (an operator's mode change during
+  it says "Manual recovery started"), ArduSub takes no action; FENCE_STATUS (breach_status,
+  breach_count since boot, breach_type) is sent while the fence is enabled; arming outside it
+  is refused. MAV_CMD_DO_FENCE_ENABLE lasts until a reboot; the FENCE_ENABLE parameter
+  persists. HOLD reports system status STANDBY, as Rover does.
+- Reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN or ``reboot``; the command is refused with
+  MAV_RESULT_FAILED while armed): boot time restarts (SYSTEM_TIME),
   the sequence number restarts, the boot texts come again (the banner "ArduRover V4.7.0-dev
   (9c2b1e4f)" or "ArduSub ...", "Frame: BOAT", ..., "ArduPilot Ready"; the banner also answers
   every PARAM_REQUEST_LIST, as ArduPilot's does), the fence is enabled again only if
@@ -43,7 +48,8 @@ Usage::
     python -m sim.mavlink_vehicle --listen udpin:127.0.0.1:0 --profile usv --speedup 10
 
 ``--listen`` takes ``udpin:`` (answers whoever speaks), ``tcpin:`` (waits for its client before
-the simulation starts, like SITL) or ``udpout:`` (sends to a listening GCS). Port 0 picks a free
+the simulation starts and serves one client at a time, like SITL's ports: a second client
+connects and hears nothing) or ``udpout:`` (sends to a listening GCS). Port 0 picks a free
 port. Once listening it prints ``READY <connection>`` on stdout, with the real port.
 
 Control channel: one command per line on stdin, answered with ``OK <command>`` or
@@ -60,7 +66,7 @@ Control channel: one command per line on stdin, answered with ``OK <command>`` o
     drop-in TYPE [N]     ignore the next N incoming TYPE messages (default 1)
     fence-nack RESULT    answer fence uploads with MISSION_ACK RESULT (MAV_MISSION_...); "off"
     reboot [quiet]       reboot the autopilot; quiet: SYSTEM_TIME and GLOBAL_POSITION_INT stay
-                         off until a GCS requests them (SRn_ rates that leave them out)
+                         off until a GCS requests them (MAVn_* rates that leave them out)
     param NAME VALUE     set a parameter as from another GCS
     drift E N            set the wind drift to (E, N) m/s
     quit                 exit
@@ -81,7 +87,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from shapely.geometry import Point, Polygon
+from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry.base import BaseGeometry
 
 from adapters.mavlink_link import LinkError, open_link, parse_endpoint
 from adapters.mavlink_session import PROFILES, enum_value, message_id
@@ -104,9 +111,9 @@ _EKF_GOOD = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_VEL
 _EKF_CONVERGING = mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_VERT | mavlink.EKF_CONST_POS_MODE
 _UPLOAD_TIMEOUT_S = 8.0
 _STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "EKF_STATUS_REPORT", "POSITION_TARGET_GLOBAL_INT",
-            "SYSTEM_TIME")
+            "SYSTEM_TIME", "FENCE_STATUS")
 _DEFAULT_INTERVAL_S = 1.0
-"""Every stream's interval after boot (the SRn_ rates), wall seconds."""
+"""Every stream's interval after boot (the MAVn_* rates), wall seconds."""
 _FIRMWARE = "V4.7.0-dev (9c2b1e4f)"
 """The banner's version and git hash, as SITL built from master prints them."""
 _BOOT_TEXTS = ("RCOut: PWM:1-16", "ArduPilot Ready", "EKF3 waiting for GPS config data",
@@ -126,7 +133,7 @@ def default_params(profile: str, args: argparse.Namespace) -> dict[str, float]:
                            "FS_GCS_ENABLE": 2.0}
     else:
         params = common | {"WP_RADIUS": 2.0, "WP_SPEED": 0.0, "CRUISE_SPEED": args.speed_m_s,
-                           "FS_GCS_ENABLE": 0.0}
+                           "FS_GCS_ENABLE": 0.0, "AVOID_ENABLE": 3.0}
     for spec in args.param:
         name, _, value = spec.partition("=")
         if name not in params:
@@ -181,6 +188,8 @@ class Simulator:
         self.fence: list = []
         self.fence_enabled = False
         self.breached = False
+        self.breach_count = 0  # since boot (FENCE_STATUS)
+        self._fence_area: tuple[int, BaseGeometry] | None = None  # (id of the fence list, area)
         self.gcs_failsafe = False
         self.last_gcs_s: float | None = None  # simulated time of the last GCS heartbeat
         self.upload: Upload | None = None
@@ -225,6 +234,7 @@ class Simulator:
         self.target, self.reached = None, False
         self.fence_enabled = self.params["FENCE_ENABLE"] == 1
         self.breached = self.gcs_failsafe = False
+        self.breach_count = 0
         self.last_gcs_s = None
         self.upload = None
         self.intervals = {name: _DEFAULT_INTERVAL_S for name in _STREAMS}
@@ -249,7 +259,7 @@ class Simulator:
     def banner(self) -> None:
         """ArduPilot's banner (GCS_MAVLINK::send_banner): the firmware string, then the frame;
         sent while booting and again whenever a GCS asks for the parameter list."""
-        firmware = "ArduRover" if self.profile.name == "usv" else "ArduSub"
+        firmware = self.profile.firmware
         frame = "BOAT" if self.profile.name == "usv" else "VECTORED"
         self.text(mavlink.MAV_SEVERITY_INFO, f"{firmware} {_FIRMWARE}")
         self.text(mavlink.MAV_SEVERITY_INFO, f"Frame: {frame}")
@@ -348,6 +358,8 @@ class Simulator:
         return mavlink.MAV_RESULT_ACCEPTED
 
     def change_mode(self, mode: int, why: str) -> None:
+        if mode != self.mode and self.breached and why in ("GCS", "operator"):
+            self.text(mavlink.MAV_SEVERITY_INFO, "Manual recovery started")  # AC_Fence's
         if mode != self.mode:
             log.info("mode %s -> %s (%s)", self.profile.mode_name(self.mode),
                      self.profile.mode_name(mode), why)
@@ -515,9 +527,13 @@ class Simulator:
         elif now - up.last_request > self.args.mission_retry_s:
             self.request_next()
 
-    def inside_fence(self, x: float, y: float) -> bool:
+    def fence_area(self) -> BaseGeometry:
         """Inside every inclusion polygon and outside every exclusion polygon."""
-        i, point = 0, Point(x, y)
+        if self._fence_area is not None and self._fence_area[0] == id(self.fence):
+            return self._fence_area[1]
+        area: BaseGeometry | None = None
+        holes: list[BaseGeometry] = []
+        i = 0
         while i < len(self.fence):
             ring = self.fence[i:i + max(1, int(self.fence[i].param1))]
             i += len(ring)
@@ -525,11 +541,41 @@ class Simulator:
                                        mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
                 continue
             xs, ys = self.frame.to_local([v.y / 1e7 for v in ring], [v.x / 1e7 for v in ring])
-            inside = Polygon(zip(xs, ys, strict=True)).contains(point) if len(ring) >= 3 else False
-            inclusion = ring[0].command == mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
-            if inside != inclusion:
-                return False
-        return True
+            polygon = Polygon(zip(xs, ys, strict=True)) if len(ring) >= 3 else Polygon()
+            if ring[0].command == mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
+                area = polygon if area is None else area.intersection(polygon)
+            else:
+                holes.append(polygon)
+        area = (area if area is not None else Polygon([(-1e9, -1e9), (1e9, -1e9), (1e9, 1e9),
+                                                      (-1e9, 1e9)]))
+        for hole in holes:
+            area = area.difference(hole)
+        self._fence_area = (id(self.fence), area)
+        return area
+
+    def inside_fence(self, x: float, y: float) -> bool:
+        return self.fence_area().contains(Point(x, y))
+
+    def avoidance_stop(self, tx: float, ty: float) -> tuple[float, float]:
+        """Where Rover's avoidance (AVOID_ENABLE) stops a boat driven toward ``(tx, ty)``:
+        FENCE_MARGIN inside the fence on the way there, or the target itself."""
+        if (self.profile.name != "usv" or not self.params.get("AVOID_ENABLE")
+                or not self.fence_active()):
+            return tx, ty
+        inner = self.fence_area().buffer(-self.params["FENCE_MARGIN"])
+        here = Point(self.x_m, self.y_m)
+        if inner.covers(Point(tx, ty)):
+            return tx, ty
+        if not inner.covers(here):
+            return self.x_m, self.y_m  # within the margin already: no further out
+        way = LineString([(self.x_m, self.y_m), (tx, ty)]).intersection(inner)
+        parts = getattr(way, "geoms", [way])
+        for part in parts:
+            if part.distance(here) < 1e-6 and isinstance(part, LineString):
+                ends = [Point(c) for c in part.coords]
+                far = max(ends, key=lambda p: p.distance(here))
+                return far.x, far.y
+        return self.x_m, self.y_m
 
     # physics and telemetry
 
@@ -557,9 +603,15 @@ class Simulator:
         if self.driving():
             assert self.target is not None
             tx, ty, tdepth = self.target
+            sx, sy = self.avoidance_stop(tx, ty) if self.mode == self.profile.guided else (tx, ty)
             dx, dy = tx - self.x_m, ty - self.y_m
             dist = math.hypot(dx, dy)
-            if dist <= self.radius_m():
+            short = math.hypot(sx - self.x_m, sy - self.y_m)
+            if (sx, sy) != (tx, ty):  # avoidance: slows to stop short of the fence
+                want = (0.0, 0.0) if short < 1e-6 else self._driven_velocity(
+                    (sx - self.x_m) / short, (sy - self.y_m) / short, drift,
+                    min(self.args.speed_m_s, short / max(self.args.response_s, 0.1)))
+            elif dist <= self.radius_m():
                 self.reached = True  # Rover: reached, stop driving, report the loiter point
                 lon, lat = self.frame.to_wgs84(self.x_m, self.y_m)
                 self.target_e7 = (round(lat * 1e7), round(lon * 1e7))
@@ -580,11 +632,11 @@ class Simulator:
         self.check_fence()
         self.check_gcs_failsafe()
 
-    def _driven_velocity(self, ux: float, uy: float, drift: tuple[float, float]
-                         ) -> tuple[float, float]:
-        """Over ground: cruise speed toward the target, the autopilot cancelling the drift as
-        far as the hull can (at most ``--max-water-speed-m-s`` through the water)."""
-        speed = self.args.speed_m_s
+    def _driven_velocity(self, ux: float, uy: float, drift: tuple[float, float],
+                         speed: float | None = None) -> tuple[float, float]:
+        """Over ground: cruise speed (or ``speed``) toward the target, the autopilot cancelling
+        the drift as far as the hull can (at most ``--max-water-speed-m-s`` through the water)."""
+        speed = self.args.speed_m_s if speed is None else speed
         tx, ty = ux * speed - drift[0], uy * speed - drift[1]
         thrust, limit = math.hypot(tx, ty), self.args.max_water_speed_m_s or 2 * speed
         if thrust > limit:
@@ -601,9 +653,10 @@ class Simulator:
             self.breached = not inside
             return
         self.breached = True
+        self.breach_count += 1
         action = int(self.params["FENCE_ACTION"])
-        self.text(mavlink.MAV_SEVERITY_CRITICAL, "Fence Breach")
-        if action in (1, 2):
+        log.info("fence breach %d (FENCE_ACTION %d)", self.breach_count, action)
+        if action in (1, 2) and self.profile.fence_acts:  # no text, no CRITICAL: as Rover does
             self.change_mode(self._rtl_mode() if action == 1 else self._hold_mode(), "fence breach")
 
     def check_gcs_failsafe(self) -> None:
@@ -642,9 +695,10 @@ class Simulator:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         if self.mode == self.profile.guided:
             base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        hold = self.profile.name == "usv" and self.mode == self._hold_mode()
         state = (mavlink.MAV_STATE_BOOT if self.booting else
-                 mavlink.MAV_STATE_CRITICAL if self.breached or self.gcs_failsafe else
-                 mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY)
+                 mavlink.MAV_STATE_CRITICAL if self.gcs_failsafe else
+                 mavlink.MAV_STATE_ACTIVE if self.armed and not hold else mavlink.MAV_STATE_STANDBY)
         return self.mav.heartbeat_encode(
             self.profile.mav_types[0], mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, state)
 
@@ -676,6 +730,14 @@ class Simulator:
     def ekf_status_report(self):
         flags = _EKF_GOOD if self.ekf_ready() else _EKF_CONVERGING
         return self.mav.ekf_status_report_encode(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
+
+    def fence_status(self):
+        if not self.fence_enabled or self.booting:
+            return None  # ArduPilot sends FENCE_STATUS only while the fence is enabled
+        return self.mav.fence_status_encode(
+            int(self.breached), self.breach_count,
+            mavlink.FENCE_BREACH_BOUNDARY if self.breach_count else mavlink.FENCE_BREACH_NONE,
+            0)
 
     def position_target_global_int(self):
         if not self.profile.echoes_target or self.mode != self.profile.guided or self.booting:

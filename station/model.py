@@ -29,6 +29,7 @@ from protocol.records import (
     FoxgloveLog,
     FoxgloveSceneUpdate,
     FoxgloveTime,
+    HoldKind,
     MapVersionRecord,
     NodeTelemetry,
     RobotSeen,
@@ -182,7 +183,8 @@ class Picture:
             robot.first_heard_s = now_s
         out: Out = []
         for alert in msg.alerts:
-            out.append(self._log(now_s, FoxgloveLog.WARNING, f"robot {msg.robot_id}: {alert}"))
+            out.append(self._log(now_s, FoxgloveLog.WARNING,
+                                 f"robot {msg.robot_id}: ALERT ({alert.kind}): {alert.reason}"))
         if msg.x_m is not None and msg.y_m is not None:
             out += self._location(msg.robot_id, msg.x_m, msg.y_m, msg.time_unix_s,
                                   depth_m=msg.depth_m or 0.0)
@@ -304,10 +306,11 @@ class Picture:
                 problems.append(f"{t.refusals_in_row} exchanges refused in a row "
                                 f"({t.last_exchange_reason or t.last_exchange_outcome})")
             if (t.fix_age_s is not None and t.fix_age_s > r.stale_fix_s) or \
-                    t.holding.startswith("stale"):
+                    t.hold is HoldKind.STALE_FIX:
                 problems.append(f"stale fix ({t.holding or f'{t.fix_age_s:.0f} s old'})")
-            elif t.holding and t.holding != "no position fix yet":
-                problems.append(f"holding: {t.holding}")
+            elif t.hold is not None and t.hold is not HoldKind.NO_FIX:
+                problems.append(f"{t.hold} hold: {t.holding}"
+                                + (f"; waiting for {t.waiting_for}" if t.waiting_for else ""))
             if not t.recording_ok:
                 problems.append(f"recording failing ({t.recording_dropped} records dropped)")
         return self._changed(f"robot {robot.robot_id}", robot.problems, problems, now_s,

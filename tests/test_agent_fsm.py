@@ -187,3 +187,30 @@ def test_the_agents_deposit_record_names_the_cell_the_pheromone_went_to(tmp_path
                for _k, rec, _t in robot_records(tmp_path / "r01.mcap", {"deposit"})]
     assert records == (left if reading == "deposit-left" else entered)
     assert [divmod(c, agent.brain.n) for c in agent.brain.trace] == records
+
+
+def test_a_held_sim_vehicle_stays_held_until_handed_back():
+    """The adapter protocol's hold: not commandable, not moving, the waypoint kept for the
+    operator's hand-back."""
+    from adapters.base import Waypoint
+    from adapters.sim import SimVehicle
+    from protocol.records import HoldKind
+
+    now = [0.0]
+    vehicle = SimVehicle(start_x_m=0.0, start_y_m=0.0, speed_m_s=1.0, clock=lambda: now[0])
+    vehicle.start()
+    vehicle.goto(Waypoint(x_m=10.0, y_m=0.0, depth_m=0.0, accept_radius_m=1.0))
+    now[0] = 2.0
+    vehicle.hold("off course")
+    status = vehicle.status()
+    assert not status.commandable and status.hold is HoldKind.SUPERVISION
+    vehicle.goto(Waypoint(x_m=0.0, y_m=10.0, depth_m=0.0, accept_radius_m=1.0))
+    now[0] = 5.0
+    fix = vehicle.position()
+    assert (fix.x_m, fix.y_m) == (2.0, 0.0)  # held where it was
+    assert not vehicle.status().commandable
+    vehicle.hand_back()
+    assert vehicle.status().commandable
+    now[0] = 7.0
+    fix = vehicle.position()
+    assert fix.x_m < 2.0 and fix.y_m > 0.0  # on to the waypoint given while held

@@ -18,7 +18,7 @@ from helpers_oracle import RobotExchanges, assert_exactly_once, durable
 from helpers_proxy import TcpProxy
 
 from protocol.config import load_mission
-from robot_agent.__main__ import step_s
+from robot_agent.process import step_s
 from runtime.security import LoginRefused, open_session_or_explain
 from runtime.settings import zenoh_config
 from sim.mission import MissionRunner, format_summary

@@ -23,11 +23,12 @@ def test_connect_over_udp_and_receive_position(vehicles, adapters, caplog):
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
     assert isinstance(adapter, VehicleAdapter)
     adapter.start()
+    adapter.take_control()
     assert adapter.status().commandable
     fix = wait_until(adapter.position, 2.0, "a first fix")
     assert fix.source == "gps" and distance(fix, 0, 0) < 0.5
     assert fix.accuracy_m == pytest.approx(2.0)  # GPS_RAW_INT h_acc
-    assert adapter.now_s() - fix.time_s < 1.0
+    assert adapter.now_s() - fix.time_s < 20.0  # the vehicle's seconds: 1 s at FAST_SIM
     assert "verified by read-back, enabled" in caplog.text
     assert adapter.detections() == []
     adapter.close()
@@ -37,8 +38,9 @@ def test_connect_over_udp_and_receive_position(vehicles, adapters, caplog):
 
 def test_goto_and_arrival_over_tcp(vehicles, adapters):
     vehicle = vehicles("--speedup", "80", listen="tcpin:127.0.0.1:0")
-    adapter = adapters(adapter_config(f"tcp:127.0.0.1:{vehicle.port}"))
+    adapter = adapters(adapter_config(f"tcp:127.0.0.1:{vehicle.port}", vehicle_speedup=80))
     adapter.start()
+    adapter.take_control()
     for x_m, y_m in [(30.0, 45.0), (-45.0, -15.0)]:
         adapter.goto(Waypoint(x_m=x_m, y_m=y_m, depth_m=0.0, accept_radius_m=3.0))
         wait_until(lambda x=x_m, y=y_m: (f := adapter.position()) and distance(f, x, y) <= 3.0,
@@ -50,6 +52,7 @@ def test_adapter_listening_with_udpin(vehicles, adapters):
     vehicles(listen=f"udpout:127.0.0.1:{port}")
     adapter = adapters(adapter_config(f"udpin:127.0.0.1:{port}"))
     adapter.start()
+    adapter.take_control()
     assert adapter.status().commandable
 
 
@@ -76,6 +79,7 @@ def test_never_arms_unless_allowed(vehicles, adapters, caplog):
     vehicle = vehicles()
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", allow_arming=False))
     adapter.start()
+    adapter.take_control()
     assert "is disarmed and allow_arming is off" in caplog.text
     status = adapter.status()
     assert not status.commandable and status.reason == "disarmed"
@@ -92,6 +96,7 @@ def test_auv_dives_to_the_configured_depth(vehicles, adapters):
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", profile="auv",
                                       depth_m=4.0))
     adapter.start()
+    adapter.take_control()
     adapter.goto(Waypoint(x_m=20.0, y_m=-20.0, depth_m=0.0, accept_radius_m=3.0))
     fix = wait_until(lambda: (f := adapter.position()) and distance(f, 20, -20) <= 3.0
                      and abs(f.depth_m - 4.0) < 0.5 and f, 10.0, "arrival at 4 m depth")

@@ -1,10 +1,10 @@
-"""The robot agent over the MAVLink adapter: its start-up (stop event, systemd progress) and
-the supervision of motion (re-command, then hold and alert), against the vehicle simulator."""
+"""The robot agent over the MAVLink adapter: its start-up (the stop event), the supervision of
+motion (re-command, then hold and alert) and the alerts of a vehicle failsafe, against the
+vehicle simulator."""
 
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 
@@ -41,14 +41,17 @@ def test_leg_names_no_progress():
 
 
 def test_leg_names_a_missed_deadline_and_leaving_the_aoi():
-    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, Limits(window_s=1000, grace_s=5))
+    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, Limits(window_s=10, grace_s=5))
     assert leg.check(0.0, 0.0, 0.0) is None
     why = leg.check(46.0, 20.0, 0.0)  # deadline 2 * 30 / 1.5 + 5 = 45 s
     assert why is not None and why.startswith("not at the waypoint (30.0, 0.0) after 46 s")
-    leg.restart(50.0, 20.0, 0.0)
-    why = leg.check(51.0, 90.0, 0.0)  # beyond the AOI and its 5 m of slack
+    leg.restart(50.0, 20.0, 0.0)  # commanded again
+    assert leg.check(51.0, 90.0, 0.0) is None  # a re-command gets one window to come back
+    why = leg.check(60.0, 90.0, 0.0)  # beyond the AOI and its 5 m of slack
     assert why is not None and why.startswith("outside the AOI at (90.0, 0.0) m")
-    assert leg.check(52.0, 78.0, 0.0) is None  # within the slack: overshoot at an edge cell
+    edge = Leg((74.0, 0.0), 2.5, 1.5, AOI, Limits(window_s=10, grace_s=5))
+    edge.restart(0.0, 64.0, 0.0)
+    assert edge.check(10.0, 78.0, 0.0) is None  # within the slack: overshoot at an edge cell
 
 
 @pytest.fixture
@@ -95,12 +98,14 @@ def agents(tmp_path, zenoh_session):
         cfg = AgentConfig.model_validate({
             "robot_id": "r1", "mission_file": tmp_path / "mission.json",
             "connect": ["tcp/127.0.0.1:9"], "state_dir": tmp_path / "r1",
-            "record": tmp_path / "r1.mcap", "exchange_timeout_s": 0.3} | config)
+            "record": tmp_path / "r1.mcap", "exchange_timeout_s": 0.3,
+            "max_fix_age_s": 40.0} | config)  # the vehicle's seconds: 2 s at FAST_SIM
         recorder = cfg.open_recorder(doc.mission)
         recorders.append(recorder)
         link = Link(zenoh_session, doc.mission, "r1")
         stop = threading.Event()
-        agent = Agent(cfg, doc, adapter, link, RealTimeClock(link, 0.02, stop), recorder)
+        agent = Agent(cfg, doc, adapter, link, RealTimeClock(link, 0.02, stop), recorder,
+                      stop=stop)
         run = RunningAgent(agent)
         run.stop_event = stop
         running.append(run)
@@ -123,48 +128,32 @@ def test_start_honours_the_stop_event(adapters):
     assert time.monotonic() - t0 < 3.0
 
 
-def test_slow_cold_start_keeps_systemd_informed(vehicles, adapters, agents, tmp_path,
-                                                monkeypatch):
-    listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    path = str(tmp_path / "notify.sock")
-    listener.bind(path)
-    listener.settimeout(10.0)
-    monkeypatch.setenv("NOTIFY_SOCKET", path)
-    vehicle = vehicles("--ekf-delay-s", "60")  # 3 s of wall time at FAST_SIM's speed-up
-    adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
-    run = agents(adapter)
-    heard: list[str] = []
-    try:
-        while not any(m.startswith("READY=1") for m in heard):
-            heard.append(listener.recv(4096).decode())
-    finally:
-        listener.close()
-    extend = [m for m in heard if m.startswith("EXTEND_TIMEOUT_USEC=30000000")]
-    assert any("waiting for the EKF of vehicle 1" in m for m in extend), heard
-    assert not run.failure
-
-
 def test_supervision_recommands_then_holds_and_alerts(vehicles, adapters, agents, caplog,
                                                       tmp_path):
+    """In the vehicle's seconds (a window of 20 s is 1 s of wall time at FAST_SIM's speed-up);
+    a re-command gets a window's time before the hold, also outside the AOI."""
     vehicle = vehicles("--param", "FENCE_ACTION=0")  # a breach only reported: the agent acts
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
-    run = agents(adapter, supervision={"window_s": 1.0, "grace_s": 2.0})
+    run = agents(adapter, supervision={"window_s": 20.0, "grace_s": 40.0})
     wait_until(lambda: run.agent.step >= 1 or run.failure, 20.0, "a first step")
     vehicle.control("drift -10 0")  # a wind no boat can make way against: it leaves the AOI
-    wait_until(lambda: run.agent.alerts or run.failure, 20.0, "an alert")
+    wait_until(lambda: run.agent.alerts or run.failure, 30.0, "an alert")
     assert not run.failure, run.failure
-    assert "commanding the waypoint again" in caplog.text
+    [again] = [r for r in caplog.records if "commanding the waypoint again" in r.getMessage()]
+    [held] = [r for r in caplog.records if "ALERT (off_course): " in r.getMessage()]
+    assert held.created - again.created >= 0.9  # a window (1 s of wall time), not one poll
     [alert] = run.agent.alerts
-    assert "holding the vehicle until an operator hands it back" in alert
-    assert any(word in alert for word in ("outside the AOI", "no progress", "not at the waypoint"))
-    assert "ALERT: " in caplog.text
-    wait_until(lambda: adapter.status().reason == "not in GUIDED: HOLD", 10.0, "HOLD")
+    assert alert.kind == "off_course"
+    assert "holding the vehicle until an operator hands it back" in alert.reason
+    assert any(word in alert.reason
+               for word in ("outside the AOI", "no progress", "not at the waypoint"))
+    wait_until(lambda: adapter.status().reason.startswith("not in GUIDED: HOLD"), 10.0, "HOLD")
     run.stop()
     run.agent.recorder.close()
     with open(tmp_path / "r1.mcap", "rb") as f:
         alerts = [json.loads(m.data) for _s, c, m in make_reader(f).iter_messages()
                   if c.topic == "/robot/r1/alert"]
-    assert [a["reason"] for a in alerts] == [alert]
+    assert [(a["kind"], a["reason"]) for a in alerts] == [("off_course", alert.reason)]
 
 
 def test_an_agent_whose_radius_is_below_wp_radius_does_not_start(vehicles, adapters, agents):
@@ -191,9 +180,32 @@ def test_detections_from_the_payload_process(vehicles, adapters, zenoh_session):
         adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"),
                            robot_id="r1", zenoh_session=router)
         adapter.start()
+        adapter.take_control()
         [found] = wait_until(adapter.detections, 10.0, "a detection")
         assert (found.target_id, found.x_m, found.y_m) == ("t1", 5.0, 0.0)
         adapter.goto(Waypoint(x_m=60.0, y_m=55.0, depth_m=0.0, accept_radius_m=2.5))
         [second] = wait_until(adapter.detections, 10.0, "the second target")
         assert second.target_id == "t2"
         assert adapter.detections() == []  # repeats are not reported again
+
+
+def test_a_leg_ended_by_the_vehicles_fence_rtl_is_an_alert(vehicles, adapters, agents, tmp_path):
+    """Rover's breach says nothing but FENCE_STATUS: the leg it ends is an alert all the same,
+    in the agent's alerts and its recording, of its own kind."""
+    vehicle = vehicles()  # FENCE_ACTION 1: RTL
+    adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
+    run = agents(adapter, supervision={"enabled": False})
+    wait_until(lambda: run.agent.step >= 1 or run.failure, 20.0, "a first step")
+    vehicle.control("drift 10 0")  # pushed east out of the fence
+    wait_until(lambda: run.agent.alerts or run.failure, 20.0, "an alert")
+    assert not run.failure, run.failure
+    [alert] = run.agent.alerts
+    assert alert.kind == "vehicle_failsafe"
+    assert "not in GUIDED: RTL (a failsafe: fence breach" in alert.reason
+    assert run.agent.waiting_for == "an operator to hand the vehicle back after its failsafe"
+    run.stop()
+    run.agent.recorder.close()
+    with open(tmp_path / "r1.mcap", "rb") as f:
+        kinds = [json.loads(m.data)["kind"] for _s, c, m in make_reader(f).iter_messages()
+                 if c.topic == "/robot/r1/alert"]
+    assert kinds == ["vehicle_failsafe"]

@@ -4,6 +4,7 @@ MAVLink vehicle simulator as a process over UDP, and what the adapter does about
 from __future__ import annotations
 
 import logging
+import socket
 import time
 
 import pytest
@@ -20,6 +21,7 @@ def started(vehicles, adapters, *sim_args: str, **config):
     vehicle = vehicles(*sim_args)
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", **config))
     adapter.start()
+    adapter.take_control()
     return vehicle, adapter
 
 
@@ -104,34 +106,80 @@ def test_loiter_point_echo_inside_wp_radius_counts_as_taken(vehicles, adapters, 
 
 
 def test_undriven_boat_drifts_and_breach_triggers_fence_action(vehicles, adapters, caplog):
-    vehicle, adapter = started(vehicles, adapters, "--wind", "1.4,0")  # 28 m/s at FAST_SIM
+    """Rover's breach: FENCE_ACTION's mode, no CRITICAL status, no breach text; FENCE_STATUS
+    is what shows it, and the adapter names it a failsafe."""
+    vehicle, adapter = started(vehicles, adapters)
+    vehicle.control("drift 1.4 0")  # 28 m/s at FAST_SIM
     adapter.goto(Waypoint(x_m=5.0, y_m=0.0, depth_m=0.0, accept_radius_m=2.5))
     wait_until(lambda: (f := adapter.position()) and abs(f.x_m - 5.0) <= 2.5, 10.0, "arrival")
     # reached inside WP_RADIUS, undriven: it drifts east out of the AOI (75 m), then RTL
-    status = wait_until(lambda: blocked(adapter), 10.0, "the fence action")
-    assert status.reason == "not in GUIDED: RTL"
-    assert "vehicle 1 says: Fence Breach" in caplog.text
+    status = wait_until(lambda: (s := blocked(adapter)) and s.hold == "failsafe" and s, 10.0,
+                        "the fence action")  # FENCE_STATUS may come after the mode change
+    assert status.reason.startswith("not in GUIDED: RTL (a failsafe: fence breach (FENCE_STATUS "
+                                    "breach_status ")  # 0 again once RTL is back inside
+    assert "breach_count 1, FENCE_BREACH_BOUNDARY)" in status.reason
+    wait_until(lambda: not adapter.status().commandable
+               and "left GUIDED for RTL (a failsafe: fence breach" in caplog.text, 3.0,
+               "the journal line")
+    assert "an operator" not in caplog.text and "says: Fence Breach" not in caplog.text
+    assert adapter._heartbeat()[1].system_status == mavlink.MAV_STATE_ACTIVE
     fix = adapter.position()
     assert fix is not None and fix.x_m > 70.0
 
 
 def test_fence_action_hold(vehicles, adapters):
-    vehicle, adapter = started(vehicles, adapters, "--wind", "3,0", "--param", "FENCE_ACTION=2")
-    status = wait_until(lambda: blocked(adapter), 10.0, "the fence action")
-    assert status.reason == "not in GUIDED: HOLD"
+    vehicle, adapter = started(vehicles, adapters, "--param", "FENCE_ACTION=2")
+    vehicle.control("drift 3 0")
+    status = wait_until(lambda: (s := blocked(adapter)) and s.hold == "failsafe" and s, 10.0,
+                        "the fence action")
+    assert status.reason.startswith("not in GUIDED: HOLD (a failsafe: fence breach")
+    assert adapter._heartbeat()[1].system_status == mavlink.MAV_STATE_STANDBY  # as Rover's
 
 
-def test_target_outside_the_fence_is_taken_by_the_vehicle(vehicles, adapters):
-    """Rover takes targets outside the fence: the adapter is what keeps them from it."""
+def test_a_restarted_agent_never_takes_over_a_hold_a_fence_breach_chose(vehicles, adapters,
+                                                                        caplog):
+    """No CRITICAL status, no text: FENCE_STATUS (breach_count since boot) shows the breach."""
+    vehicle, first = started(vehicles, adapters, "--param", "FENCE_ACTION=2")
+    vehicle.control("drift 3 0")
+    wait_until(lambda: blocked(first), 10.0, "the fence action")
+    vehicle.control("drift 0 0")
+    first.close()  # the agent restarts
+    second = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
+    second.start()
+    status = second.take_control()
+    assert not status.commandable and status.hold == "failsafe"
+    assert status.reason.startswith("not in GUIDED: HOLD (a failsafe: fence breach")
+    assert "vehicle 1 is in HOLD: not taking control (a failsafe: fence breach" in caplog.text
+    time.sleep(0.5)
+    assert second.profile.mode_name(second._mode()) == "HOLD"  # left as it was
+
+
+def test_fence_status_is_sent_while_the_fence_is_enabled(vehicles, adapters):
+    vehicle = vehicles()
+    adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", upload_fence=False))
+    adapter.start()
+    session = adapter._require_session()
+    time.sleep(0.5)
+    assert session.latest("FENCE_STATUS") is None  # FENCE_ENABLE 0
+    vehicle.control("param FENCE_ENABLE 1")
+    fence = wait_until(lambda: session.latest("FENCE_STATUS"), 3.0, "FENCE_STATUS")[1]
+    assert (fence.breach_status, fence.breach_count) == (0, 0)
+
+
+def test_target_outside_the_fence_stops_short_of_it(vehicles, adapters):
+    """Rover takes targets outside the fence, and its avoidance (AVOID_ENABLE 3) stops the boat
+    about FENCE_MARGIN (2 m) inside: no breach. The adapter keeps such targets from it."""
     vehicle, adapter = started(vehicles, adapters)
     session = adapter._require_session()
     lon, lat = adapter.frame.to_wgs84(300.0, 0.0)
     session.send(session.mav.set_position_target_global_int_encode(
         0, *session.target, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0xDF8,
         round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, 0, 0, 0, 0))
-    status = wait_until(lambda: blocked(adapter), 10.0, "RTL on the breach")
-    assert status.reason == "not in GUIDED: RTL"
-    assert adapter.position().x_m > 70.0  # it went for the target beyond the fence
+    wait_until(lambda: adapter.position().x_m > 70.0, 10.0, "the boat near the fence")
+    time.sleep(1.0)  # 20 s of the vehicle's time at the fence
+    assert 71.0 < adapter.position().x_m < 74.0
+    assert adapter.status().commandable  # still GUIDED: no breach
+    assert session.latest("FENCE_STATUS")[1].breach_count == 0
 
 
 def test_arming_outside_the_fence_is_refused(vehicles, adapters):
@@ -140,31 +188,37 @@ def test_arming_outside_the_fence_is_refused(vehicles, adapters):
     far = mission().frame.to_wgs84(200.0, 0.0)  # the vehicle sits 200 m east of the AOI
     vehicle = vehicles("--lon", str(far[0]), "--lat", str(far[1]))
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
+    adapter.start()
     with pytest.raises(CommandRefused, match=r"refused arming: MAV_RESULT_FAILED \(vehicle says: "
                                              r"PreArm: vehicle outside fence\)"):
-        adapter.start()
+        adapter.take_control()
+    assert adapter.profile.mode_name(adapter._mode()) == "MANUAL"  # as it was found
 
 
 def test_no_takeover_from_a_mode_that_is_not_a_handover_mode(vehicles, adapters, caplog):
     _, adapter = started(vehicles, adapters, "--mode", "RTL")
-    assert ("vehicle 1 is in RTL, not a handover mode (MANUAL, HOLD): not taking control from "
-            "it; waiting for an operator to select GUIDED") in caplog.text
-    assert blocked(adapter).reason == "not in GUIDED: RTL"
+    assert ("vehicle 1 is in RTL: not taking control (not a handover mode: MANUAL, HOLD); "
+            "waiting for an operator to select GUIDED") in caplog.text
+    assert blocked(adapter).reason == "not in GUIDED: RTL (not a handover mode: MANUAL, HOLD)"
+    assert "left GUIDED" not in caplog.text  # it never was
 
 
 def test_no_takeover_after_a_gcs_failsafe(vehicles, adapters, caplog):
     vehicle = vehicles("--param", "FS_GCS_ENABLE=1", "--param", "FS_GCS_TIMEOUT=5")
     first = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
     first.start()
+    first.take_control()
     assert first.status().commandable
     first._require_session().heartbeat_period_s = 1e6  # its heartbeats stop
     status = wait_until(lambda: blocked(first), 10.0, "the GCS failsafe")  # 5 simulated s
-    assert status.reason == "not in GUIDED: HOLD"
+    assert status.reason.startswith("not in GUIDED: HOLD")
     first.close()
     second = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
     second.start()
-    assert "vehicle 1 is in HOLD after a failsafe" in caplog.text
-    assert blocked(second).reason == "not in GUIDED: HOLD"
+    second.take_control()
+    assert "vehicle 1 is in HOLD: not taking control (a failsafe: it said: GCS Failsafe" \
+        in caplog.text
+    assert blocked(second).reason.startswith("not in GUIDED: HOLD")
 
 
 def test_gcs_failsafe_runs_on_the_vehicle_clock(vehicles, adapters, caplog):
@@ -271,3 +325,33 @@ def test_repeated_banner_in_one_boot_is_not_a_reboot(vehicles, adapters, caplog)
     assert len(session.reboots) == 1, session.reboots
     assert caplog.text.count("fence verified again after the reboot") == 1
     assert caplog.text.count("rebooted: not commandable") == 1
+
+
+def test_a_fence_that_will_do_nothing_is_a_warning(vehicles, adapters, caplog):
+    """ArduSub stores and verifies the fence but takes no action on a breach; Rover with
+    FENCE_ACTION 0 only reports it."""
+    started(vehicles, adapters, "--profile", "auv", profile="auv")
+    assert "vehicle 1: ArduSub takes no action on a fence breach: a fence breach is only " \
+        "reported" in caplog.text
+    caplog.clear()
+    started(vehicles, adapters, "--param", "FENCE_ACTION=0")
+    assert "vehicle 1: FENCE_ACTION = 0: a fence breach is only reported" in caplog.text
+
+
+def test_an_armed_vehicle_refuses_to_reboot(vehicles, adapters):
+    _, adapter = started(vehicles, adapters)
+    assert adapter._armed()
+    with pytest.raises(CommandRefused, match="MAV_RESULT_FAILED"):
+        adapter._command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, what="reboot")
+
+
+def test_each_tcp_port_serves_one_client_at_a_time(vehicles):
+    """A second client connects and hears nothing, as on SITL's ports."""
+    vehicle = vehicles(listen="tcpin:127.0.0.1:0")
+    with socket.create_connection(("127.0.0.1", vehicle.port), timeout=5) as first, \
+            socket.create_connection(("127.0.0.1", vehicle.port), timeout=5) as second:
+        first.settimeout(5.0)
+        assert first.recv(4096)  # the simulation started for it: telemetry flows
+        second.settimeout(1.5)
+        with pytest.raises(TimeoutError):
+            second.recv(4096)

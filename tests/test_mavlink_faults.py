@@ -31,6 +31,7 @@ def started(vehicles, adapters, *sim_args: str, **config):
     vehicle = vehicles(*sim_args)
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", **config))
     adapter.start()
+    adapter.take_control()
     return vehicle, adapter
 
 
@@ -72,17 +73,17 @@ def test_heartbeat_loss_then_return(vehicles, adapters, caplog):
 
 
 def test_link_outage_stales_the_fix(vehicles, adapters, caplog):
-    vehicle, adapter = started(vehicles, adapters, max_fix_age_s=0.5)
+    vehicle, adapter = started(vehicles, adapters, max_fix_age_s=10.0)  # 0.5 s at FAST_SIM
     vehicle.control("link off")
     wait_until(lambda: not adapter.status().commandable, 3.0, "link loss")
-    fix = wait_until(lambda: (f := adapter.position()) and adapter.now_s() - f.time_s > 0.5 and f,
+    fix = wait_until(lambda: (f := adapter.position()) and adapter.now_s() - f.time_s > 10.0 and f,
                      3.0, "a stale fix")
     assert fix is not None
     assert "gps fix is" in caplog.text
     assert "no deposits or exchanges until a fresh one" in caplog.text
     vehicle.control("link on")
     wait_until(lambda: adapter.status().commandable, 3.0, "link back")
-    wait_until(lambda: adapter.now_s() - adapter.position().time_s < 0.5, 3.0, "a fresh fix")
+    wait_until(lambda: adapter.now_s() - adapter.position().time_s < 10.0, 3.0, "a fresh fix")
 
 
 def test_operator_mode_override_and_return(vehicles, adapters, caplog):
@@ -91,8 +92,10 @@ def test_operator_mode_override_and_return(vehicles, adapters, caplog):
     adapter.goto(WAYPOINT)
     vehicle.control("mode HOLD")
     status = wait_until(lambda: blocked(adapter), 3.0, "the override")
-    assert status.reason == "not in GUIDED: HOLD"
-    assert "vehicle 1 left GUIDED for HOLD (operator or failsafe): not commanding it" in caplog.text
+    assert status.reason.startswith("not in GUIDED: HOLD")
+    # named an operator's once a FENCE_STATUS after the change shows no breach
+    wait_until(lambda: not adapter.status().commandable and "vehicle 1 left GUIDED for HOLD "
+               "(an operator): not commanding it" in caplog.text, 3.0, "the journal line")
     far = Waypoint(x_m=-60.0, y_m=60.0, depth_m=0.0, accept_radius_m=3.0)
     adapter.goto(far)  # held, not sent, while the operator has the vehicle
     assert "holding the waypoint (-60.0, 60.0) until the vehicle is commandable" in caplog.text
@@ -105,14 +108,21 @@ def test_operator_mode_override_and_return(vehicles, adapters, caplog):
 def test_vehicle_leaving_guided_by_itself_is_noticed(vehicles, adapters, caplog):
     _, adapter = started(vehicles, adapters, "--at", "2.5:mode RTL")
     status = wait_until(lambda: blocked(adapter), 5.0, "the mode change")
-    assert status.reason == "not in GUIDED: RTL"
-    assert "vehicle 1 left GUIDED for RTL (operator or failsafe)" in caplog.text
+    assert status.reason.startswith("not in GUIDED: RTL")
+    wait_until(lambda: not adapter.status().commandable
+               and "vehicle 1 left GUIDED for RTL (an operator)" in caplog.text, 3.0,
+               "the journal line")
 
 
-def test_refused_command_is_an_error(vehicles, adapters):
+def test_refused_guided_is_an_error_and_leaves_the_vehicle_as_found(vehicles, adapters):
+    vehicle = vehicles("--deny", "MAV_CMD_DO_SET_MODE")
+    adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
+    adapter.start()
     with pytest.raises(CommandRefused, match="vehicle refused MAV_CMD_DO_SET_MODE GUIDED: "
                                              "MAV_RESULT_DENIED"):
-        started(vehicles, adapters, "--deny", "MAV_CMD_DO_SET_MODE")
+        adapter.take_control()
+    hb = adapter._heartbeat()[1]  # armed for GUIDED, disarmed again when GUIDED was refused
+    assert adapter.profile.mode_name(hb.custom_mode) == "MANUAL" and not adapter._armed()
 
 
 def test_refused_arming_carries_the_vehicle_reason(vehicles, adapters):
@@ -124,7 +134,7 @@ def test_refused_arming_carries_the_vehicle_reason(vehicles, adapters):
 def test_refused_rate_request_is_logged_not_ignored(vehicles, adapters, caplog):
     _, adapter = started(vehicles, adapters, "--deny", "MAV_CMD_SET_MESSAGE_INTERVAL")
     assert ("vehicle refused MAV_CMD_SET_MESSAGE_INTERVAL GLOBAL_POSITION_INT 10 Hz: "
-            "MAV_RESULT_DENIED; relying on the vehicle's SRn_ stream rates") in caplog.text
+            "MAV_RESULT_DENIED; relying on the vehicle's stream rate parameters (MAVn_*)") in caplog.text
     assert adapter.status().commandable
 
 

@@ -3,7 +3,10 @@ the reboot decision."""
 
 from __future__ import annotations
 
+import logging
 import os
+import socket
+import time
 
 import pytest
 from helpers_mavlink import mission
@@ -17,7 +20,7 @@ from adapters.mavlink import MavlinkAdapter, ekf_position_ok
 from adapters.mavlink_config import MavlinkConfig
 from adapters.mavlink_fence import EXCLUSION, INCLUSION, fence_area, fence_items
 from adapters.mavlink_link import Endpoint, LinkError, open_link, parse_endpoint
-from adapters.mavlink_session import PROFILES, BootWatch, mavlink
+from adapters.mavlink_session import PROFILES, BootWatch, Session, mavlink
 
 
 @pytest.mark.parametrize(("text", "expected"), [
@@ -205,3 +208,34 @@ def test_time_since_boot_going_back_is_one_reboot_with_its_heartbeat():
     assert watch.observe(v.heartbeat(14)) == ""
     assert "HEARTBEAT says it is booting" in watch.observe(
         v.heartbeat(15, mavlink.MAV_STATE_BOOT))  # a second reboot, seen by its heartbeat
+
+
+def test_bytes_before_the_vehicle_is_heard_are_debug_then_warnings(caplog):
+    """The tail of a frame on its way when we connected ("Bad prefix") is no news; garbage
+    once the vehicle is heard is."""
+    caplog.set_level(logging.DEBUG, logger="adapters.mavlink_session")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    session = Session(open_link(parse_endpoint(f"udpin:127.0.0.1:{port}")), source_system=255,
+                      source_component=190, target_system=1, target_component=1)
+    session.start()
+    vehicle = _Vehicle()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer:
+        try:
+            peer.sendto(b"\x01" * 40, ("127.0.0.1", port))
+            time.sleep(0.3)
+            peer.sendto(vehicle.heartbeat(1).get_msgbuf(), ("127.0.0.1", port))
+            deadline = time.monotonic() + 5
+            while session.latest("HEARTBEAT") is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+            peer.sendto(b"\x02" * 30, ("127.0.0.1", port))
+            deadline = time.monotonic() + 5
+            while "discarded 30 bytes" not in caplog.text and time.monotonic() < deadline:
+                time.sleep(0.02)
+        finally:
+            session.close()
+    discarded = [(r.levelno, r.getMessage()) for r in caplog.records
+                 if "discarded" in r.getMessage()]
+    assert discarded[0][0] == logging.DEBUG and "discarded 40 bytes" in discarded[0][1]
+    assert discarded[-1][0] == logging.WARNING and "discarded 30 bytes" in discarded[-1][1]

@@ -34,11 +34,11 @@ def test_agent_completes_a_mission_through_the_mavlink_adapter(make_fleet, vehic
     mission = load_mission(SCENARIO.mission_document() | {"origin": ORIGIN})
     lon, lat = mission.frame.to_wgs84(*SCENARIO.start_xy_m())
     vehicle = vehicles("--lat", str(lat), "--lon", str(lon), *FAST_SIM, "--speedup", "40")
-    adapter = MavlinkAdapter(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"), mission,
-                             robot_id="r01")
+    adapter = MavlinkAdapter(adapter_config(f"udpout:127.0.0.1:{vehicle.port}",
+                                            vehicle_speedup=40.0), mission, robot_id="r01")
     config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file, connect=fleet.endpoints,
                          state_dir=tmp_path / "r01", record=tmp_path / "r01.mcap", max_steps=STEPS,
-                         exchange_timeout_s=2.0)
+                         exchange_timeout_s=2.0, max_fix_age_s=80.0)  # 2 s of wall time
     stop = threading.Event()
     recorder = config.open_recorder(mission.mission)
     failure: list[Exception] = []

@@ -13,7 +13,15 @@ import pytest
 
 from protocol.config import load_mission
 from protocol.messages import StatusReply, TargetEntry
-from protocol.records import NodeTelemetry, RobotSeen, RobotTelemetry, StationStatus
+from protocol.records import (
+    AlertKind,
+    AlertRecord,
+    HoldKind,
+    NodeTelemetry,
+    RobotSeen,
+    RobotTelemetry,
+    StationStatus,
+)
 from runtime.recording import json_schema
 from sim.mission_scenario import Scenario
 from station.__main__ import main as station_main
@@ -92,18 +100,27 @@ def test_robot_overdue_by_steps_when_live_and_by_its_pace_when_heard_only_at_nod
 
 def test_robot_refusals_stale_fix_and_vehicle_alerts() -> None:
     p = Picture(_mission())
+    breach = AlertRecord(robot_id="r01", step=3, kind=AlertKind.VEHICLE_FAILSAFE,
+                         reason="the vehicle's failsafe took it over (not in GUIDED: RTL)")
     out = p.robot_telemetry(_telemetry(refusals_in_row=3, last_exchange_outcome="refused",
                                        last_exchange_reason="outside the gate",
                                        fix_age_s=9.0, holding="stale fix (9.0 s old)",
-                                       alerts=["vehicle not commandable: fence breach"],
+                                       hold=HoldKind.STALE_FIX, alerts=[breach],
                                        recording_ok=False, recording_dropped=12), T0)
-    assert _logs(out) == ["robot r01: vehicle not commandable: fence breach"]
+    assert _logs(out) == ["robot r01: ALERT (vehicle_failsafe): the vehicle's failsafe took it "
+                          "over (not in GUIDED: RTL)"]
     problems = _row(p, "r01", T0).problems
     assert "3 exchanges refused in a row (outside the gate)" in problems
     assert "stale fix" in problems
     assert "recording failing (12 records dropped)" in problems
     out = p.robot_telemetry(_telemetry(time_unix_s=T0 + 1), T0 + 1)
     assert _logs(p.tick(T0 + 1)) == ["robot r01: ok again"]
+    p.robot_telemetry(_telemetry(time_unix_s=T0 + 2, hold=HoldKind.FAILSAFE,
+                                 holding="vehicle not commandable: not in GUIDED: RTL",
+                                 waiting_for=HoldKind.FAILSAFE.waits_for), T0 + 2)
+    assert _logs(p.tick(T0 + 2)) == [
+        "robot r01: failsafe hold: vehicle not commandable: not in GUIDED: RTL; waiting for an "
+        "operator to hand the vehicle back after its failsafe"]
 
 
 def test_positions_live_or_last_seen_at_a_node_as_fix_and_location_fix() -> None:

@@ -14,14 +14,17 @@ import zenoh
 from node_server.telemetry import NodeTelemetryPublisher
 from protocol import keys
 from protocol.records import (
+    AlertKind,
+    AlertRecord,
     ExchangeRecord,
     FixRecord,
+    HoldKind,
     MapVersionRecord,
     NodeTelemetry,
     RobotTelemetry,
     StateRecord,
 )
-from robot_agent.telemetry import RobotTelemetryPublisher
+from robot_agent.telemetry import RobotTelemetryPublisher, declare_telemetry
 from runtime.recording import Recorder
 from runtime.settings import zenoh_config
 from sim.mission_procs import endpoint, free_port
@@ -67,7 +70,7 @@ def _exchange(outcome: Literal["ok", "refused"]) -> ExchangeRecord:
 
 def test_robot_telemetry_is_rate_limited_and_says_the_latest(session, tmp_path: Path) -> None:
     heard = _Heard(session, keys.robot_telemetry("m", "r01"))
-    pub = RobotTelemetryPublisher(session, "m", "r01", period_s=0.5)
+    pub = RobotTelemetryPublisher(declare_telemetry(session, "m", "r01"), "r01", period_s=0.5)
     assert pub._pub.congestion_control == zenoh.CongestionControl.DROP
     with Recorder(tmp_path / "r.mcap") as rec:
         rec.add_sink(pub)
@@ -78,7 +81,8 @@ def test_robot_telemetry_is_rate_limited_and_says_the_latest(session, tmp_path: 
         rec.record("/robot/r01/exchange", _exchange("refused"))
         rec.record("/robot/r01/state", StateRecord(robot_id="r01", step=7, state_from="search",
                                                    state_to="search",
-                                                   reason="holding: stale fix (9.0 s old)"))
+                                                   reason="holding: stale fix (9.0 s old)",
+                                                   hold=HoldKind.STALE_FIX))
         payloads = heard.wait(5, timeout_s=5.0)
     times = [t for t, _ in heard.samples]
     assert 3 <= len(times) <= 6, len(times)  # 0.5 s period over ~2 s, not one per record
@@ -86,12 +90,14 @@ def test_robot_telemetry_is_rate_limited_and_says_the_latest(session, tmp_path: 
     last = RobotTelemetry.model_validate_json(payloads[-1])
     assert last.refusals_in_row == 1 and last.last_exchange_outcome == "refused"
     assert last.holding == "stale fix (9.0 s old)" and last.step == 7
+    assert last.hold is HoldKind.STALE_FIX and last.waiting_for == ""
     assert pub.sent == len(payloads) and pub.sent_bytes == sum(len(p) for p in payloads)
 
 
 def test_an_auv_publishes_only_after_an_exchange(session, tmp_path: Path) -> None:
     heard = _Heard(session, keys.robot_telemetry("m", "r01"))
-    pub = RobotTelemetryPublisher(session, "m", "r01", period_s=0.05, at_node_only=True)
+    pub = RobotTelemetryPublisher(declare_telemetry(session, "m", "r01"), "r01", period_s=0.05,
+                                  at_node_only=True)
     with Recorder(tmp_path / "r.mcap") as rec:
         rec.add_sink(pub)
         for k in range(50):
@@ -102,6 +108,30 @@ def test_an_auv_publishes_only_after_an_exchange(session, tmp_path: Path) -> Non
         (payload,) = heard.wait(1)
     msg = RobotTelemetry.model_validate_json(payload)
     assert msg.x_m == 49 and msg.last_exchange_outcome == "ok" and msg.last_ok_unix_s
+
+
+def test_alerts_and_holds_reach_the_station_by_their_kinds(session, tmp_path: Path) -> None:
+    """The alert records themselves, every kind (none found by words in a hold's text), and
+    whom a hold waits for."""
+    heard = _Heard(session, keys.robot_telemetry("m", "r01"))
+    pub = RobotTelemetryPublisher(declare_telemetry(session, "m", "r01"), "r01", period_s=0.1)
+    alerts = [AlertRecord(robot_id="r01", step=4, kind=kind, reason=f"reason {kind}")
+              for kind in AlertKind]
+    with Recorder(tmp_path / "r.mcap") as rec:
+        rec.add_sink(pub)
+        rec.record("/robot/r01/state", StateRecord(
+            robot_id="r01", step=4, state_from="search", state_to="search",
+            reason="holding: vehicle not commandable: disarmed", hold=HoldKind.DISARMED))
+        for alert in alerts:
+            rec.record("/robot/r01/alert", alert)
+        rec.flush()
+        deadline = time.monotonic() + 5.0
+        got: list[RobotTelemetry] = []
+        while time.monotonic() < deadline and sum(len(m.alerts) for m in got) < len(alerts):
+            got = [RobotTelemetry.model_validate_json(p) for p in heard.wait(len(got) + 1, 1.0)]
+    assert [a for m in got for a in m.alerts] == alerts
+    assert got[-1].hold is HoldKind.DISARMED
+    assert got[-1].waiting_for == "an operator to arm the vehicle"
 
 
 def test_node_telemetry_heartbeat_with_versions_and_last_seen_robots(session, tmp_path) -> None:
