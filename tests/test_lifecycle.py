@@ -122,3 +122,23 @@ def test_a_killed_stage_ends_the_process_after_its_first_watchdog_ping(caplog):
     proc.kill_stage = "work"
     assert proc.run() == EXIT_STAGE_DIED
     assert "stage 'work' died: InjectedFault" in caplog.text
+
+
+def test_a_watched_thread_is_a_stage_its_owner_ends():
+    stop, gate = threading.Event(), threading.Event()
+    owned = threading.Thread(target=gate.wait, daemon=True)
+    owned.start()
+    stages = Stages(stop)
+    stages.watch("sink-mcap", owned)
+    assert stages.alive()
+    gate.set()
+    owned.join()
+    assert not stages.alive()
+    with pytest.raises(Exception, match="sink-mcap"):
+        stages.check()
+    stop.set()
+    running = threading.Thread(target=threading.Event().wait, daemon=True)
+    running.start()
+    later = Stages(stop)
+    later.watch("reader", running)
+    assert later.join(timeout_s=0.01) == []  # left to its owner, not waited for
