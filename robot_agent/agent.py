@@ -195,7 +195,8 @@ class Agent:
         try:
             return self.mission.start_cell("start position", fix.x_m, fix.y_m)
         except InvalidGrid as exc:
-            raise AgentError(f"{exc}: move the vehicle onto water of the AOI") from None
+            raise AgentError(f"start position ({fix.x_m:.1f}, {fix.y_m:.1f}) m is {exc.reason}: "
+                             "move the vehicle onto water of the AOI") from None
 
     def run_mission(self) -> None:
         """The mission loop, after :meth:`start`: until ``stop`` (SIGTERM) or ``max_steps``,

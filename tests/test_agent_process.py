@@ -154,7 +154,7 @@ def _l_shaped():
 
 @pytest.mark.parametrize(("where", "sim_args", "doc", "error"), [
     ((200.0, 0.0), (), None, "start position (200.0, 0.0) m is outside the grid of the AOI"),
-    ((45.0, 45.0), (), _l_shaped, "start position (45.0, 45.0) m is outside the AOI"),
+    ((45.0, 45.0), (), _l_shaped, "start position (45.0, 45.0) m is outside the area of interest"),
     ((0.0, 0.0), ("--prearm-failure", "Battery below minimum"), None,
      "vehicle refused arming: MAV_RESULT_FAILED (vehicle says: PreArm: Battery below minimum)"),
 ], ids=["outside-the-grid", "outside-the-aoi", "refused-arming"])
