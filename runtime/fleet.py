@@ -54,6 +54,7 @@ from protocol.config import ConfigError, describe_validation_error, load_documen
 from runtime.security import (
     AuthMode,
     Kind,
+    common_name,
     dumps_json5,
     endpoint_address,
     fleet_acl,
@@ -109,6 +110,10 @@ class FleetFile(_Frozen):
     operators: list[Identifier] = []
     """Read-only clients (the shore station): robot and node telemetry, liveliness, node status;
     they may not query an exchange or put anything."""
+    node_interfaces: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.:-]{1,15}$")]] = []
+    """Network interfaces the links between nodes arrive on (the buoys' cable, e.g. ``eth1``);
+    when given, a node's certificate gives node powers only there (the ACL's subject
+    interfaces). Empty: on any interface."""
     cert_days: int = Field(default=825, ge=1, le=3650)
     ca_days: int = Field(default=3650, ge=1, le=36500)
 
@@ -143,10 +148,12 @@ class FleetFile(_Frozen):
         return ([("robot", r) for r in self.robots] + [("node", n.id) for n in self.nodes]
                 + [("runner", u) for u in self.runners] + [("operator", o) for o in self.operators])
 
-    def acl(self, auth: AuthMode) -> dict[str, Any]:
-        """The fleet's access-control list (``runtime.security.fleet_acl``)."""
+    def acl(self, auth: AuthMode, generations: dict[str, int] | None = None) -> dict[str, Any]:
+        """The fleet's access-control list (``runtime.security.fleet_acl``); ``generations``:
+        how often each id was rotated (``swarm-fleet rotate``)."""
         return fleet_acl(self.mission, self.robots, [n.id for n in self.nodes], self.operators,
-                         auth, runners=self.runners)
+                         auth, runners=self.runners, generations=generations,
+                         node_interfaces=self.node_interfaces)
 
     def linked_from(self, node_id: str) -> list[str]:
         """The nodes that connect to node ``node_id`` (and so log in at its router)."""
@@ -254,9 +261,10 @@ def make_ca(key_path: Path, cert_path: Path, mission: str, days: int) -> None:
 
 
 def issue(ca_key: Path, ca_cert: Path, key_path: Path, cert_path: Path, *, mission: str, ident: str,
-          names: Sequence[str], server: bool, days: int) -> None:
-    """A certificate of the fleet CA for ``ident`` (its common name), with ``names`` as subject
-    alternative names; ``server`` certificates (node routers) also serve TLS."""
+          names: Sequence[str], server: bool, days: int, cn: str | None = None) -> None:
+    """A certificate of the fleet CA for ``ident`` (common name ``cn``, default the id), with
+    ``ident`` and ``names`` as subject alternative names; ``server`` certificates (node
+    routers) also serve TLS."""
     if not key_path.exists():
         _write(key_path, new_key(), 0o600)
     sans = [f"IP:{n}" if _is_ip(n) else f"DNS:{n}" for n in [ident, *names]]
@@ -269,7 +277,7 @@ def issue(ca_key: Path, ca_cert: Path, key_path: Path, cert_path: Path, *, missi
                        f"extendedKeyUsage = {usage}\nsubjectAltName = {', '.join(sans)}\n"
                        "subjectKeyIdentifier = hash\nauthorityKeyIdentifier = keyid\n")
         csr = _openssl("req", "-new", "-config", str(conf), "-key", str(key_path),
-                       "-subj", f"/O=pheronet/OU={mission}/CN={ident}")
+                       "-subj", f"/O=pheronet/OU={mission}/CN={cn or ident}")
         pem = _openssl("x509", "-req", "-CA", str(ca_cert), "-CAkey", str(ca_key), "-sha256",
                        "-days", str(days), "-set_serial", str(secrets.randbits(120)),
                        "-extfile", str(ext), stdin=csr)
@@ -284,9 +292,9 @@ def _is_ip(name: str) -> bool:
     return True
 
 
-def cert_problem(ca_cert: Path, key_path: Path, cert_path: Path, ident: str) -> str | None:
+def cert_problem(ca_cert: Path, key_path: Path, cert_path: Path, cn: str) -> str | None:
     """Why an existing certificate cannot be reused (None if it can): missing, another CA,
-    another common name, not its key's, expiring within 30 days."""
+    another common name than ``cn``, not its key's, expiring within 30 days."""
     if not (key_path.exists() and cert_path.exists()):
         return "missing"
     try:
@@ -294,8 +302,8 @@ def cert_problem(ca_cert: Path, key_path: Path, cert_path: Path, ident: str) -> 
     except FleetError:
         return "not signed by this fleet's CA"
     subject = _openssl("x509", "-in", str(cert_path), "-noout", "-subject", "-nameopt", "RFC2253")
-    if f"CN={ident}," not in subject.decode() + ",":
-        return "issued for another id"
+    if f"CN={cn}," not in subject.decode() + ",":
+        return "issued for another id or before a rotation"
     pub_cert = _openssl("x509", "-in", str(cert_path), "-noout", "-pubkey")
     pub_key = _openssl("pkey", "-in", str(key_path), "-pubout")
     if pub_cert.strip() != pub_key.strip():
@@ -316,6 +324,8 @@ class InitReport:
     created: list[str] = field(default_factory=list)
     reused: list[str] = field(default_factory=list)
     stale: list[str] = field(default_factory=list)
+    rotated: str | None = None
+    nodes: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
         parts = [f"{len(self.created)} created", f"{len(self.reused)} reused"]
@@ -323,9 +333,18 @@ class InitReport:
             parts.append(f"no longer in the fleet (the ACL now refuses them): {', '.join(self.stale)}")
         return f"{self.out}: {self.auth} credentials, " + "; ".join(parts)
 
+    def rotation_steps(self) -> str:
+        """What to install where after ``rotate``: the old credential works until then."""
+        files = ", ".join(f"{self.out}/{n}/zenoh-{n}.json5"
+                          + (f" and zenoh-{n}.users" if self.auth == "password" else "")
+                          for n in self.nodes)
+        return (f"{self.rotated}: re-issued; install {self.out}/{self.rotated}/* on "
+                f"{self.rotated}, and on every node (the old credential is refused where the "
+                f"new file is installed, accepted where it is not yet): {files}")
+
 
 def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: bool = False,
-               install_dir: Path | None = None) -> InitReport:
+               install_dir: Path | None = None, rotate: str | None = None) -> InitReport:
     """Write the fleet's CA, per-process credentials and Zenoh base configs, and the ACL.
 
     Idempotent: a second run with the same fleet reuses the CA, keys, certificates and
@@ -333,6 +352,10 @@ def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: b
     directory holding something else, or another mission or auth mode, unless ``force``
     (which starts over with a new CA). ``install_dir``: where the per-process files will sit on
     the target (default: ``DIR/<id>``), for the one path a config holds (the user dictionary).
+
+    ``rotate``: re-issue that identity (a lifted buoy, a lost laptop): a new key and a
+    certificate of the next common name (``runtime.security.common_name``) or a new password,
+    and an ACL and user dictionaries that admit only those, in every node's config.
     """
     fleet.check_auth(auth)
     out = out.resolve()
@@ -350,7 +373,15 @@ def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: b
     elif out.exists() and any(out.iterdir()) and not force:
         raise FleetError(f"{out} is not empty and holds no fleet.json: refusing to write "
                          f"credentials into it (use an empty directory, or --force)")
-    report = InitReport(out, auth)
+    generations: dict[str, int] = dict(old.get("generations", {})) if old else {}
+    if rotate is not None:
+        if rotate not in {i for _, i in fleet.members()}:
+            raise FleetError(f"rotate {rotate}: not a member of the fleet file (its ids: "
+                             f"{', '.join(i for _, i in fleet.members())})")
+        if not old:
+            raise FleetError(f"rotate {rotate}: {out} holds no credentials yet: run init first")
+        generations[rotate] = generations.get(rotate, 0) + 1
+    report = InitReport(out, auth, rotated=rotate, nodes=[n.id for n in fleet.nodes])
     out.mkdir(parents=True, exist_ok=True)
     os.chmod(out, 0o700)
     (out / "ca").mkdir(exist_ok=True)
@@ -368,6 +399,9 @@ def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: b
     passwords: dict[str, str] = {}
     if auth == "password" and secrets_path.exists() and old:
         passwords = json.loads(secrets_path.read_text())
+    if rotate is not None:
+        passwords.pop(rotate, None)
+        (out / rotate / f"{rotate}.key").unlink(missing_ok=True)
 
     old_names = old.get("cert_names", {}) if old else {}
     cert_names: dict[str, list[str]] = {}
@@ -380,14 +414,15 @@ def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: b
         cert_names[ident] = names
         if auth == "mtls" or kind == "node":
             key, cert = d / f"{ident}.key", d / f"{ident}.pem"
-            problem = None if force else cert_problem(ca_cert, key, cert, ident)
+            cn = common_name(ident, generations.get(ident, 0))
+            problem = None if force else cert_problem(ca_cert, key, cert, cn)
             if problem is None and not force and old_names.get(ident) != names:
                 problem = "its names changed"
             if force or problem:
                 if force and key.exists():
                     key.unlink()
                 issue(ca_key, ca_cert, key, cert, mission=fleet.mission, ident=ident, names=names,
-                      server=(kind == "node"), days=fleet.cert_days)
+                      server=(kind == "node"), days=fleet.cert_days, cn=cn)
                 report.created.append(ident)
             else:
                 report.reused.append(ident)
@@ -405,7 +440,8 @@ def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: b
         passwords = {k: v for k, v in passwords.items() if k in members}
         _write(secrets_path, json.dumps(passwords, indent=2, sort_keys=True) + "\n", 0o600)
 
-    acl = fleet.acl(auth)
+    generations = {i: g for i, g in generations.items() if i in {m for _, m in fleet.members()}}
+    acl = fleet.acl(auth, generations)
     _write(out / "acl.json5", dumps_json5(acl, f"access_control of mission {fleet.mission} "
                                           f"({auth}); generated by swarm-fleet init"), 0o644)
     clients = [i for k, i in fleet.members() if k != "node"]
@@ -422,7 +458,10 @@ def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: b
         if auth == "password":
             dictionary = where / f"zenoh-{ident}.users" if kind == "node" else None
             frags.append(usrpwd_fragment(ident, passwords[ident], dictionary))
-            if kind == "node":  # who logs in here: every client, and the nodes linking to it
+            # Who logs in here: every client, and the nodes linking to it (Zenoh makes a
+            # router with a dictionary ask every link for a login; a node's login is the
+            # subject of no ACL policy: its certificate is what makes it a node).
+            if kind == "node":
                 users = [*clients, *fleet.linked_from(ident)]
                 _write(d / f"zenoh-{ident}.users",
                        "".join(f"{i}:{passwords[i]}\n" for i in users), 0o600)
@@ -437,9 +476,22 @@ def init_fleet(fleet: FleetFile, out: Path, *, auth: AuthMode = "mtls", force: b
     report.stale = sorted(p.name for p in out.iterdir() if p.is_dir() and p.name != "ca"
                           and p.name not in {i for _, i in fleet.members()})
     manifest = {"format": FORMAT, "mission": fleet.mission, "auth": auth,
-                "fleet": fleet.model_dump(mode="json"), "cert_names": cert_names}
+                "fleet": fleet.model_dump(mode="json"), "cert_names": cert_names,
+                "generations": generations}
     _write(manifest_path, json.dumps(manifest, indent=2) + "\n", 0o644)
     return report
+
+
+def credentials_auth(out: Path) -> AuthMode:
+    """The auth mode a credentials directory was generated with (its ``fleet.json``)."""
+    try:
+        auth = json.loads((out / "fleet.json").read_text()).get("auth")
+    except (OSError, ValueError):
+        raise FleetError(f"{out}: holds no readable fleet.json: not a directory of swarm-fleet "
+                         f"init") from None
+    if auth not in ("mtls", "password"):
+        raise FleetError(f"{out / 'fleet.json'}: auth {auth!r} is neither mtls nor password")
+    return auth  # type: ignore[no-any-return]
 
 
 def settings_snippet(fleet: FleetFile, kind: Kind, ident: str, auth: AuthMode, where: Path) -> str:

@@ -1,6 +1,8 @@
 """``swarm-fleet``: credentials and access control of a deployed fleet.
 
     swarm-fleet init FLEET.toml --out DIR [--auth mtls|password] [--install-dir /etc/pheronet] [--force]
+    swarm-fleet rotate FLEET.toml --out DIR ID [--install-dir /etc/pheronet]
+                                                            # re-issue one identity
     swarm-fleet acl FLEET.toml [--auth mtls|password]       # print the ACL (JSON) only
 
 Errors are one line on stderr with exit code 2.
@@ -14,7 +16,7 @@ import sys
 from pathlib import Path
 
 from protocol.config import ConfigError
-from runtime.fleet import init_fleet, load_fleet
+from runtime.fleet import credentials_auth, init_fleet, load_fleet
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -30,6 +32,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                            "(default: the generated DIR/<id>)")
     init.add_argument("--force", action="store_true",
                       help="replace existing credentials, starting over with a new CA")
+    rotate = sub.add_parser("rotate", help="re-issue one identity (new key and certificate, or "
+                                           "password) and refuse its old one at every node")
+    rotate.add_argument("fleet", type=Path, help="the fleet file init was run with")
+    rotate.add_argument("--out", type=Path, required=True, help="the credentials directory of init")
+    rotate.add_argument("id", help="the robot, node, runner or operator to re-issue")
+    rotate.add_argument("--install-dir", type=Path, help="as for init")
     acl = sub.add_parser("acl", help="print the access-control list of a fleet file")
     acl.add_argument("fleet", type=Path)
     acl.add_argument("--auth", choices=["mtls", "password"], default="mtls")
@@ -47,6 +55,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.install_dir is not None and not args.install_dir.is_absolute():
             raise ConfigError(f"--install-dir {args.install_dir}: give an absolute path")
+        if args.command == "rotate":
+            report = init_fleet(fleet, args.out, auth=credentials_auth(args.out),
+                                install_dir=args.install_dir, rotate=args.id)
+            print(report.rotation_steps())
+            return 0
         report = init_fleet(fleet, args.out, auth=args.auth, force=args.force,
                             install_dir=args.install_dir)
     except ConfigError as exc:

@@ -15,28 +15,21 @@ Key layout the ACL is written for (``B = pheronet/<mission>``)::
     B/clock                          stepped clock, put by an operator (the mission runner)
 
 Identities: in ``mtls`` mode every process presents a certificate of the fleet CA whose common
-name is its id; in ``password`` mode robots, runners and operators log in with a username
-(their id) and password over TLS: the node presents its certificate of the fleet CA, which
-the client verifies (name included), but asks none of the client (``enable_mtls=false`` on
-that endpoint). Nodes still link to each other over mutual TLS, because Zenoh's
-username/password authenticates only the side that connects: a node could not tell which node
-it connected to, and the default-deny ACL would drop that link (measured with 1.10); a node's
-own login is a second subject of its policy.
+name is its id (``<id>.<n>`` after ``n`` rotations: :func:`common_name`); in ``password`` mode
+robots, runners and operators log in with a username (their id) and password over TLS: the
+node presents its certificate of the fleet CA, which the client verifies (name included), but
+asks none of the client (``enable_mtls=false`` on that endpoint). Nodes link to each other over
+mutual TLS in both modes, and only a node's certificate gives node powers: Zenoh makes a router
+that links log in too, so a node has a login, but that login is the subject of no policy
+(on the robots' port it gets nothing).
 
-The ACL is enforced by each node's embedded router (default deny). Ingress rules say what a
-subject may send, egress rules what it may receive:
-
-- robot r: query ``node/*/exchange/r`` and ``node/*/status``; put, declare liveliness and
-  subscribe under ``robot/r/**`` (its TRN estimates, ``robot/r/trn``, come from a process of
-  the same vehicle and identity); subscribe to the clock; watch nodes' liveliness.
-- node n: everything on its own ``node/n/**``; subscribe, query and watch liveliness anywhere
-  in the mission (its router forwards its clients' interests); relay robots' puts and tokens
-  and the clock. It serves, replies and publishes node keys only under its own. Nodes receive
-  everything of the mission.
-- runner u (the mission runner): subscribe to and watch everything of the mission, query
-  status, put the clock.
-- operator o (the shore station, monitoring): subscribe to robot and node telemetry, watch
-  robots' and nodes' liveliness, query node status; nothing else (no exchange, no put).
+The ACL is enforced by each node's embedded router (default deny); :data:`ACCESS` is the one
+table of what each kind of identity may do (ingress rules: what it may send; egress: what it
+may receive). In short: a robot queries its own exchanges and any status and publishes under
+its own keys; a node serves and publishes under its own keys, asks others' sync and status,
+forwards its clients' subscriptions and relays robots' telemetry and liveliness, and never
+queries an exchange or puts the clock; the mission runner watches everything and puts the
+clock; an operator (the shore station) reads telemetry, liveliness and status.
 """
 
 from __future__ import annotations
@@ -66,8 +59,6 @@ MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_qu
             "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
 """Every message kind Zenoh 1.x access control filters."""
 
-_READ = ("declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query")
-
 
 class SecurityError(ConfigError):
     """Root of this module's errors: a secured session that cannot work, said in one sentence."""
@@ -85,7 +76,7 @@ class IdentityMismatch(SecurityError):
     """A request claims a robot id other than the one its key (and so its login) carries."""
 
 
-# ---------------------------------------------------------------- keys and identity checks
+# ---------------------------------------------------------------- keys and identity
 
 def exchange_key(mission: str, node: str, robot: str) -> str:
     """``pheronet/<mission>/node/<node>/exchange/<robot>``: the key layout this ACL is for
@@ -94,26 +85,109 @@ def exchange_key(mission: str, node: str, robot: str) -> str:
 
 
 def exchange_requester(key: str) -> str:
-    """The robot id of an exchange key (its last chunk); raises :class:`IdentityMismatch` for a
-    key that does not end in ``exchange/<robot>``."""
+    """The robot id of an exchange key (its last chunk): under the fleet ACL, the identity
+    that sent the query (only that robot may query it); raises :class:`IdentityMismatch` for
+    a key that does not end in ``exchange/<robot>``."""
     chunks = str(key).split("/")
     if len(chunks) < 2 or chunks[-2] != "exchange" or not chunks[-1] or "*" in chunks[-1]:
         raise IdentityMismatch(f"{key} is not an exchange key ending in exchange/<robot>")
     return chunks[-1]
 
 
-def check_requester(key: str, robot_id: str) -> None:
-    """The identity check of the node server: the robot id inside an exchange request must be
-    the robot chunk of the key it was queried on, which the fleet ACL only lets that robot's
-    login query. Raises :class:`IdentityMismatch` naming both ids."""
-    on_key = exchange_requester(key)
-    if robot_id != on_key:
-        raise IdentityMismatch(
-            f"an exchange on {key} claims to come from robot {robot_id!r}, but the fleet ACL "
-            f"admits only robot {on_key!r} on that key: refusing to act as {robot_id!r}")
+def common_name(ident: str, generation: int = 0) -> str:
+    """The certificate common name of ``ident`` after ``generation`` rotations: the id itself,
+    then ``<id>.<generation>`` (ids hold no dot), so that the ACL of a rotated identity no
+    longer matches its older certificates, which stay valid until they expire."""
+    return ident if generation == 0 else f"{ident}.{generation}"
 
 
-# ---------------------------------------------------------------- the access-control list
+# ---------------------------------------------------------------- the access table
+
+SELF = "<self>"
+"""In :data:`ACCESS`: the identity's own id (its robot or node chunk)."""
+ANY = keys.ANY
+
+KeyRef = tuple[Any, ...]
+"""A ``protocol.keys`` function and its arguments after the mission (:data:`SELF`, ``ANY``)."""
+
+
+@dataclass(frozen=True)
+class Grant:
+    """One allow rule of :data:`ACCESS`: ``messages`` of ``flow`` on ``keys``, and why."""
+
+    flow: Flow
+    messages: tuple[str, ...]
+    keys: tuple[KeyRef, ...]
+    why: str
+
+    def key_exprs(self, mission: str, ident: str) -> list[str]:
+        return [fn(mission, *(ident if a == SELF else a for a in args))
+                for fn, *args in self.keys]
+
+
+def _g(flow: Flow, messages: Iterable[str], refs: Iterable[KeyRef], why: str) -> Grant:
+    return Grant(flow, tuple(messages), tuple(refs), why)
+
+
+_MINE_AS_ROBOT: tuple[KeyRef, ...] = ((keys.exchange, ANY, SELF), (keys.status, ANY))
+_ROBOT_OWN: tuple[KeyRef, ...] = ((keys.robot_all, SELF),)
+_MISSION: tuple[KeyRef, ...] = ((keys.mission_all,),)
+_WATCH = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
+
+ACCESS: dict[Kind, tuple[Grant, ...]] = {
+    "robot": (
+        _g("ingress", ["query"], _MINE_AS_ROBOT, "its own exchanges; any node's status"),
+        _g("ingress", ["put", "liveliness_token"], _ROBOT_OWN,
+           "its step, position, telemetry, liveliness; its TRN and payload processes share "
+           "the identity"),
+        _g("ingress", ["declare_subscriber"], [(keys.clock,), *_ROBOT_OWN],
+           "the stepped clock; its own TRN fixes and detections"),
+        _g("ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+           [(keys.node_alive, ANY)], "which nodes are in reach"),
+        _g("egress", ["reply", "declare_queryable"], _MINE_AS_ROBOT, "the answers it asked for"),
+        _g("egress", ["put"], [(keys.clock,), *_ROBOT_OWN], "what it subscribed to"),
+        _g("egress", ["liveliness_token"], [(keys.node_alive, ANY)], "nodes' liveliness"),
+        _g("egress", ["declare_subscriber"], _ROBOT_OWN, "who listens to its own keys"),
+    ),
+    "node": (
+        _g("ingress", MESSAGES, [(keys.node_all, SELF)],
+           "serves, replies and publishes under its own keys (exchange, status, sync, "
+           "replica, alive, telemetry)"),
+        _g("ingress", ["query"], [(keys.sync, ANY), (keys.status, ANY)],
+           "anti-entropy; the status queries of clients attached to it"),
+        _g("ingress", _WATCH, _MISSION,
+           "its router forwards its clients' subscriptions and liveliness interest"),
+        _g("ingress", ["put"], [(keys.robot_telemetry, ANY)],
+           "relays robots' telemetry to a shore station attached elsewhere"),
+        _g("ingress", ["liveliness_token"], [(keys.robot_alive, ANY)],
+           "relays robots' liveliness"),
+        _g("egress", MESSAGES, _MISSION, "a router receives what it routes"),
+    ),
+    "runner": (
+        _g("ingress", _WATCH, _MISSION, "watches the whole mission"),
+        _g("ingress", ["query"], [(keys.status, ANY)], "nodes' status"),
+        _g("ingress", ["put"], [(keys.clock,)], "the stepped clock"),
+        _g("egress", MESSAGES, _MISSION, "what it watches"),
+    ),
+    "operator": (
+        _g("ingress", ["declare_subscriber"],
+           [(keys.robot_telemetry, ANY), (keys.node_telemetry, ANY)], "live telemetry"),
+        _g("ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+           [(keys.robot_alive, ANY), (keys.node_alive, ANY)], "who is up"),
+        _g("ingress", ["query"], [(keys.status, ANY)], "nodes' status"),
+        _g("egress", ["put"], [(keys.robot_telemetry, ANY), (keys.node_telemetry, ANY)],
+           "the telemetry it subscribed to"),
+        _g("egress", ["liveliness_token"], [(keys.robot_alive, ANY), (keys.node_alive, ANY)],
+           "liveliness"),
+        _g("egress", ["reply", "declare_queryable"], [(keys.status, ANY)], "status replies"),
+    ),
+}
+"""What each kind of identity may do (default deny: nothing else), the one table from which
+:func:`rules_for` builds the fleet ACL. What a node may NOT do is the point: query an
+exchange (act as a robot), put the clock, or put anything under another node's keys
+(a replica, a sync answer) or a robot's keys other than telemetry; a robot attached to one
+node's router therefore exchanges with that node only (at sea, the node in reach)."""
+
 
 def _rule(rule_id: str, flow: Flow, messages: Iterable[str], keys: Iterable[str]) -> dict[str, Any]:
     return {"id": rule_id, "permission": "allow", "flows": [flow], "messages": list(messages),
@@ -121,72 +195,28 @@ def _rule(rule_id: str, flow: Flow, messages: Iterable[str], keys: Iterable[str]
 
 
 def rules_for(kind: Kind, mission: str, ident: str) -> list[dict[str, Any]]:
-    """The ACL rules of one identity (see the module docstring), built from the keys of
+    """The ACL rules of one identity, rendered from :data:`ACCESS` with the keys of
     :mod:`protocol.keys`; pure, so a process can check its own permissions without the
     fleet's ACL file."""
-    m, p, ANY = mission, f"{kind}-{ident}", keys.ANY
-    if kind == "robot":
-        mine = [keys.exchange(m, ANY, ident), keys.status(m, ANY)]
-        own = [keys.robot_all(m, ident)]
-        return [
-            _rule(f"{p}-query", "ingress", ["query"], mine),
-            _rule(f"{p}-publish", "ingress", ["put", "liveliness_token"], own),
-            _rule(f"{p}-subscribe", "ingress", ["declare_subscriber"], [keys.clock(m), *own]),
-            _rule(f"{p}-watch-nodes", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
-                  [keys.node_alive(m, ANY)]),
-            _rule(f"{p}-replies", "egress", ["reply", "declare_queryable"], mine),
-            _rule(f"{p}-receive", "egress", ["put"], [keys.clock(m), *own]),
-            _rule(f"{p}-receive-nodes", "egress", ["liveliness_token"], [keys.node_alive(m, ANY)]),
-            _rule(f"{p}-its-subscribers", "egress", ["declare_subscriber"], own),
-        ]
-    if kind == "node":
-        return [
-            _rule(f"{p}-own", "ingress", MESSAGES, [keys.node_all(m, ident)]),
-            _rule(f"{p}-read", "ingress", _READ, [keys.mission_all(m)]),
-            _rule(f"{p}-relay", "ingress", ["put", "liveliness_token"],
-                  [keys.robot_all(m, ANY), keys.clock(m)]),
-            _rule(f"{p}-receive", "egress", MESSAGES, [keys.mission_all(m)]),
-        ]
-    if kind == "runner":
-        return [
-            _rule(f"{p}-watch", "ingress",
-                  ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-                  [keys.mission_all(m)]),
-            _rule(f"{p}-status", "ingress", ["query"], [keys.status(m, ANY)]),
-            _rule(f"{p}-clock", "ingress", ["put"], [keys.clock(m)]),
-            _rule(f"{p}-receive", "egress", MESSAGES, [keys.mission_all(m)]),
-        ]
-    if kind == "operator":
-        telemetry = [keys.robot_telemetry(m, ANY), keys.node_telemetry(m, ANY)]
-        alive = [keys.robot_alive(m, ANY), keys.node_alive(m, ANY)]
-        status = [keys.status(m, ANY)]
-        return [
-            _rule(f"{p}-telemetry", "ingress", ["declare_subscriber"], telemetry),
-            _rule(f"{p}-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
-                  alive),
-            _rule(f"{p}-status", "ingress", ["query"], status),
-            _rule(f"{p}-receive", "egress", ["put"], telemetry),
-            _rule(f"{p}-receive-alive", "egress", ["liveliness_token"], alive),
-            _rule(f"{p}-replies", "egress", ["reply", "declare_queryable"], status),
-        ]
-    raise ValueError(f"unknown identity kind {kind!r}")
+    if kind not in ACCESS:
+        raise ValueError(f"unknown identity kind {kind!r}")
+    return [_rule(f"{kind}-{ident}-{i}", g.flow, g.messages, g.key_exprs(mission, ident))
+            for i, g in enumerate(ACCESS[kind])]
 
 
-def subject_for(kind: Kind, ident: str, auth: AuthMode) -> dict[str, Any]:
-    """How a router recognises the identity: its certificate's common name, or (robots,
-    runners and operators in password mode) its username."""
-    by = "usernames" if auth == "password" and kind != "node" else "cert_common_names"
-    return {"id": f"{kind}-{ident}", by: [ident]}
-
-
-def subjects_for(kind: Kind, ident: str, auth: AuthMode) -> list[dict[str, Any]]:
-    """Every subject of one identity: :func:`subject_for`, and in password mode a node's own
-    password login too (a node presents both its certificate and its login when it links to
-    another node; the one it links to knows it by either)."""
-    subjects = [subject_for(kind, ident, auth)]
-    if auth == "password" and kind == "node":
-        subjects.append({"id": f"{kind}-{ident}-login", "usernames": [ident]})
-    return subjects
+def subject_for(kind: Kind, ident: str, auth: AuthMode, generation: int = 0,
+                interfaces: Sequence[str] = ()) -> dict[str, Any]:
+    """How a router recognises the identity: its certificate's common name (nodes always:
+    a node's powers need its certificate, on the node-link ``interfaces`` when given), or,
+    robots, runners and operators in password mode, their username. A node's password
+    login (Zenoh makes a router that links log in too) is the subject of no policy."""
+    if auth == "password" and kind != "node":
+        return {"id": f"{kind}-{ident}", "usernames": [ident]}
+    subject: dict[str, Any] = {"id": f"{kind}-{ident}",
+                               "cert_common_names": [common_name(ident, generation)]}
+    if kind == "node" and interfaces:
+        subject["interfaces"] = list(interfaces)
+    return subject
 
 
 def robot_listener(endpoint: str) -> str:
@@ -213,9 +243,12 @@ def tls_client_fragment(ca_pem: bytes) -> dict[str, Any]:
 
 
 def fleet_acl(mission: str, robots: Sequence[str], nodes: Sequence[str], operators: Sequence[str] = (),
-              auth: AuthMode = "mtls", runners: Sequence[str] = ()) -> dict[str, Any]:
+              auth: AuthMode = "mtls", runners: Sequence[str] = (), *,
+              generations: dict[str, int] | None = None,
+              node_interfaces: Sequence[str] = ()) -> dict[str, Any]:
     """The ``access_control`` section every node router of the fleet loads: default deny, one
-    policy per identity."""
+    policy per identity (:data:`ACCESS`). ``generations``: how often each id was rotated
+    (:func:`common_name`); ``node_interfaces``: where node links arrive (empty: anywhere)."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -225,10 +258,11 @@ def fleet_acl(mission: str, robots: Sequence[str], nodes: Sequence[str], operato
     for kind, ident in members:
         mine = rules_for(kind, mission, ident)
         rules += mine
-        theirs = subjects_for(kind, ident, auth)
-        subjects += theirs
+        subject = subject_for(kind, ident, auth, (generations or {}).get(ident, 0),
+                              node_interfaces)
+        subjects.append(subject)
         policies.append({"id": f"{kind}-{ident}", "rules": [r["id"] for r in mine],
-                         "subjects": [t["id"] for t in theirs]})
+                         "subjects": [subject["id"]]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 

@@ -20,10 +20,8 @@ from protocol import keys
 from runtime.fleet import FleetFile, FleetNode, init_fleet
 from runtime.security import (
     AccessDenied,
-    IdentityMismatch,
     LoginRefused,
     Permissions,
-    check_requester,
     checked_get,
     checked_put,
     exchange_key,
@@ -288,14 +286,14 @@ def test_nodes_link_and_serve_only_their_own_keys(mtls):
             assert got == [f"n1:{B}/node/n1/exchange/r1"]
         finally:
             r1.close()
-        # The operator (the mission runner) at n2 hears a robot at n1 and clocks it, through
-        # the two routers.
-        op = client(out / "runner" / "zenoh-runner.json5", f"tls/127.0.0.1:{ports['n2']}", "runner")
+        # The mission runner at n1 hears a robot at n1 and clocks it (a node relays neither a
+        # robot's steps nor the clock: the runner links to every node, sim.mission_fleet).
+        op = client(out / "runner" / "zenoh-runner.json5", f"tls/127.0.0.1:{ports['n1']}", "runner")
         r1 = client(out / "r1" / "zenoh-r1.json5", f"tls/127.0.0.1:{ports['n1']}", "robot r1")
         try:
             heard: list[str] = []
             ticks: list[str] = []
-            op.declare_subscriber(f"{B}/**", lambda s: heard.append(str(s.key_expr)))
+            op.declare_subscriber(f"{B}/robot/r1/step", lambda s: heard.append(str(s.key_expr)))
             r1.declare_subscriber(f"{B}/clock", lambda s: ticks.append(s.payload.to_string()))
             wait_for(lambda: f"{B}/robot/r1/step" in heard, "r1's step at the operator",
                      poke=lambda: r1.put(f"{B}/robot/r1/step", b"1"))
@@ -364,19 +362,13 @@ def test_password_mode_is_a_password_over_tls_and_admits_the_right_password_only
         assert users("n2") == ["r1", "r2", "runner", "shore"]
         acl = _json5(out / "n1" / "zenoh-n1.json5")["access_control"]
         policy = next(p for p in acl["policies"] if p["id"] == "node-n2")
-        assert policy["subjects"] == ["node-n2", "node-n2-login"]
-        assert {"id": "node-n2-login", "usernames": ["n2"]} in acl["subjects"]
+        # a node's login (Zenoh makes n2 log in to link) is in no policy: its certificate is
+        assert policy["subjects"] == ["node-n2"]
+        assert {"id": "node-n2", "cert_common_names": ["n2"]} in acl["subjects"]
+        assert not any("n2" in s.get("usernames", []) for s in acl["subjects"])
     finally:
         n2.close()
         n1.close()
-
-
-def test_node_checks_the_request_robot_id_against_the_key():
-    check_requester(exchange_key(M, "n1", "r1"), "r1")
-    with pytest.raises(IdentityMismatch, match=r"claims to come from robot 'r2'.*only robot 'r1'"):
-        check_requester(exchange_key(M, "n1", "r1"), "r2")
-    with pytest.raises(IdentityMismatch, match="not an exchange key"):
-        check_requester(f"{B}/node/n1/exchange", "r1")
 
 
 def test_permissions_mirror_the_key_layout():
