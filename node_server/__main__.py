@@ -13,6 +13,7 @@ from pathlib import Path
 import zenoh
 
 from node_server.config import NodeConfig
+from node_server.refusals import watch_refusals
 from node_server.server import NodeServer
 from node_server.state import NodeState
 from node_server.store import Store, StoreError, mission_fingerprint
@@ -90,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, StoreError, ValueError) as exc:
         print(f"node-server: {exc}", file=sys.stderr)
         return 2
+    watch_refusals(config.node_id, conf)  # before the session opens: Zenoh's log of refusals
     recorder = config.open_recorder(mission.mission)
     try:
         recorder.record(topic("node", config.node_id, "mission"), MissionRecord(

@@ -41,6 +41,7 @@ import zenoh
 from node_server import memory
 from node_server.admission import Admission, AdmittedExchange, AdmittedReplica, Refusal
 from node_server.config import NodeConfig
+from node_server.refusals import refusal_log, refused_by_node
 from node_server.state import NodeState
 from node_server.telemetry import NodeTelemetryPublisher, attach_telemetry
 from protocol import keys
@@ -303,6 +304,7 @@ class NodeServer:
         self._trimmed_at_bytes = 0
         self._trimmed_s = 0.0
         self._trim_again_s: float | None = None
+        self.refusals = refusal_log(self.node_id)  # who was refused what, by identity
         # live health for the shore station (issue 13); ``telemetry``: the same node's, before
         # it reopened its session
         self.telemetry = attach_telemetry(self, telemetry)
@@ -419,6 +421,8 @@ class NodeServer:
         return self.admission.replica(p.key, raw, time.time())
 
     def _refuse(self, p: Pending, r: Refusal) -> None:
+        if r.code == Code.IDENTITY:
+            refused_by_node(self.refusals, p.kind, p.key, r.reason)
         try:
             if p.query is None:
                 log.warning("node %s: ignored a %s on %s: %s: %s", self.node_id, p.kind, p.key,
@@ -457,7 +461,7 @@ class NodeServer:
                 status = self.state.status(decided).model_copy(update={
                     **{k: counts[k] for k in ("oversized", "busy", "dropped", "superseded")},
                     "sync_asked": sum(self.sync_queries.values()),
-                    "sync_answered": self.sync_answered})
+                    "sync_answered": self.sync_answered, "refused": self.refusals.counts()})
                 self._reply(p, encode(status))
             elif p.kind == "sync":
                 assert isinstance(decided, SyncRequest)

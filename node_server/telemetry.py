@@ -28,6 +28,7 @@ from protocol.records import (
 from runtime.recording import Entry, Recorder
 
 if TYPE_CHECKING:
+    from node_server.refusals import RefusalLog
     from node_server.server import NodeServer
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,8 @@ class NodeTelemetryPublisher:
         self.sent_bytes = 0
         self.recorder: Recorder | None = None
         """Whose MCAP file's health the telemetry reports (set by ``attach_telemetry``)."""
+        self.refusals: RefusalLog | None = None
+        """Whose refusals by identity it reports (set by ``attach_telemetry``)."""
 
     def _declare(self, session: zenoh.Session) -> zenoh.Publisher:
         return session.declare_publisher(self._key, congestion_control=zenoh.CongestionControl.DROP,
@@ -88,9 +91,12 @@ class NodeTelemetryPublisher:
                 now["replicas_sent"] = now.get("replicas_sent", 0) + 1
 
     def tick(self) -> None:
+        refused = self.refusals.counts() if self.refusals else {}
         msg = NodeTelemetry(time_unix_s=time.time(), last_seen=list(self._seen.values()),
-                            **self._now, **(self.recorder.file_health() if self.recorder else {}))
-        payload = msg.model_dump_json().encode()
+                            refused=refused, **self._now,
+                            **(self.recorder.file_health() if self.recorder else {}))
+        # left off while empty: a station of an earlier version reads it
+        payload = msg.model_dump_json(exclude=set() if refused else {"refused"}).encode()
         try:
             self._pub.put(payload)
         except zenoh.ZError as exc:  # best effort: a closed session at shutdown
@@ -122,6 +128,7 @@ def attach_telemetry(server: NodeServer, previous: NodeTelemetryPublisher | None
                                        map_version=st.version.count(),
                                        deltas_applied=len(st.deltas))
     publisher.recorder = server.recorder
+    publisher.refusals = server.refusals
     server.recorder.add_sink(publisher, max_items=1000, max_bytes=4 * 2**20)
     return publisher
 

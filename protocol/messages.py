@@ -94,7 +94,7 @@ class Message(BaseModel):
     unknown keys, reads the message as long as the sender has nothing new to say."""
 
     def wire_exclude(self) -> set[str]:
-        return {f for f in self.LATER_FIELDS if getattr(self, f) in (None, [])}
+        return {f for f in self.LATER_FIELDS if getattr(self, f) in (None, [], {})}
 
 
 class WireDelta(Message):
@@ -273,6 +273,8 @@ class TargetEntry(Message):
 
 
 class StatusReply(Message):
+    LATER_FIELDS = frozenset({"refused"})
+
     kind: Literal["status_reply"] = "status_reply"
     node_id: str
     mission: str
@@ -308,6 +310,10 @@ class StatusReply(Message):
     """Anti-entropy queries this node sent (one per peer per round or ``more`` follow-up)."""
     sync_answered: int = 0
     """Anti-entropy queries this node answered."""
+    refused: dict[str, int] = {}
+    """Refusals by identity (``node_server.refusals``): what its router's access-control list
+    denied (an ACL subject id such as ``robot-r1``, or the credentials of a session in no
+    policy, or ``tls-handshake``) and the node's own identity checks."""
     map: Download | None = None
 
 

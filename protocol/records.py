@@ -462,6 +462,8 @@ class NodeTelemetry(Record):
     recording_ok: bool = True
     """The node's MCAP file takes its records (False: disk full or failing)."""
     recording_dropped: int = 0
+    refused: dict[str, int] = {}
+    """Refusals by identity, as in the node's status (``protocol.messages.StatusReply``)."""
 
 
 class StatusRow(Record):
