@@ -46,6 +46,7 @@ from runtime.security import IdentityMismatch, exchange_requester
 log = logging.getLogger(__name__)
 
 ACL_TARGET = "zenoh::net::routing::interceptor::access_control"
+"""Its decisions are at trace level; a session in no policy is said at info, once."""
 TLS_TARGET = "zenoh_link_tls::unicast"
 WARN_EVERY_S = 60.0
 """At most one warning per identity, message kind and key in this time; the count of those not
@@ -101,7 +102,9 @@ _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _DECISION = re.compile(r"(?P<cached>Using cached result: )?(?P<zid>[0-9a-f]+)(?: on (?P<subject>\S+))? "
                        r"is (?P<verdict>un)?authorized to (?P<action>[A-Za-z/ ]+?) "
                        r"\((?P<flow>ingress|egress)\) on (?P<key>\S+)")
+_NO_SUBJECT = re.compile(r"(?P<zid>[0-9a-f]+) did not match any configured ACL subject")
 _CACHING = re.compile(r"ACL \((?:ingress|egress)\): caching permissions for `(?P<key>[^`]+)`")
+_THREAD = re.compile(r"ThreadId\((\d+)\)")
 _ATTR = re.compile(r"(Interface|CertCommonName|Username)\(([^)]*)\)")
 _TLS = re.compile(re.escape(TLS_TARGET) + r": (?P<why>.*?)(?:\. Hint: .*)?$")
 
@@ -138,19 +141,24 @@ def subject_name(acl: dict[str, Any], cred: Credentials) -> str:
 
 
 class AclLogReader:
-    """Turns Zenoh's ACL and TLS log lines into :meth:`RefusalLog.refused` calls."""
+    """Turns Zenoh's ACL and TLS log lines into :meth:`RefusalLog.refused` calls.
 
-    CACHE_BURST_S = 1.0
-    """How long after a "caching permissions" line that key's decision lines are the cache's."""
+    A key's cache is computed on one thread, from its "caching permissions" line to its
+    "cached result" line, with nothing else between on that thread: the decision lines of
+    that thread and key in between are the cache's, not messages."""
 
-    def __init__(self, refusals: RefusalLog, acl: dict[str, Any],
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    RESOLVE_AFTER_S = 0.5
+    """A session in no policy is named once its link is up (the line comes in its handshake)."""
+
+    def __init__(self, refusals: RefusalLog, acl: dict[str, Any]) -> None:
         self.refusals = refusals
         self.acl = acl
-        self._clock = clock
+        self.links: Callable[[], list[zenoh.Link]] | None = None
+        """The node session's links (``refusal_log`` sets it), to name such a session."""
         self._names: dict[str, str] = {}
         """zid -> subject id, learnt from the lines that name the subject."""
-        self._caching: dict[str, float] = {}
+        self._caching: dict[str, str] = {}
+        """thread -> the key whose permissions it is caching."""
 
     def line(self, text: str) -> None:
         text = _ANSI.sub("", text).rstrip()
@@ -159,8 +167,17 @@ class AclLogReader:
             if m and " WARN " in text:
                 self.refusals.refused(TLS_REFUSED, "session", "", m["why"])
             return
+        if (n := _NO_SUBJECT.search(text)) is not None:
+            # Zenoh denies all its messages without a line each: one refusal per session
+            self._names[n["zid"]] = f"session {n['zid']} (in no ACL policy)"
+            timer = threading.Timer(self.RESOLVE_AFTER_S, self._no_policy, args=(n["zid"],))
+            timer.daemon = True
+            timer.start()
+            return
+        t = _THREAD.search(text)
+        thread = t[1] if t else ""
         if (c := _CACHING.search(text)) is not None:
-            self._caching[c["key"]] = self._clock()
+            self._caching[thread] = c["key"]
             return
         m = _DECISION.search(text)
         if m is None:
@@ -168,9 +185,9 @@ class AclLogReader:
         zid, key = m["zid"], m["key"]
         if m["subject"]:
             self._names[zid] = subject_name(self.acl, Credentials.parse(m["subject"]))
-        if m["cached"]:
-            self._caching.pop(key, None)
-        elif self._clock() - self._caching.get(key, -1e9) < self.CACHE_BURST_S:
+        caching = self._caching.pop(thread, None)
+        if not m["cached"] and caching == key:
+            self._caching[thread] = key
             return  # computed for the cache: not what was asked
         if not m["verdict"] or m["flow"] != "ingress":
             return
@@ -179,6 +196,17 @@ class AclLogReader:
         if what in ROUTED and who.startswith(("node-", "runner-")):
             return
         self.refusals.refused(who, what, key)
+
+
+    def _no_policy(self, zid: str) -> None:
+        """Name the session by its certificate if its link says (a password login it does
+        not: then by its Zenoh id) and count it once."""
+        with contextlib.suppress(zenoh.ZError, AttributeError):
+            for link in (self.links() if self.links else []):
+                if str(link.zid) == zid and link.auth_identifier:
+                    self._names[zid] = f"certificate {link.auth_identifier} (in no ACL policy)"
+        self.refusals.refused(self._names[zid], "session", "",
+                              "its credentials are valid but the ACL grants them nothing")
 
 
 # ---------------------------------------------------------------- the process's stdout
@@ -224,6 +252,7 @@ class ZenohLogTap:
 
 
 _PROCESS: RefusalLog | None = None
+_READER: AclLogReader | None = None
 
 
 def log_filter(user: str | None) -> str:
@@ -235,7 +264,7 @@ def log_filter(user: str | None) -> str:
 def watch_refusals(node_id: str, conf: zenoh.Config) -> RefusalLog:
     """The process's refusal log (one per process: Zenoh's log is), reading Zenoh's log when
     ``conf`` enables access control. Call before the node's session opens."""
-    global _PROCESS
+    global _PROCESS, _READER
     if _PROCESS is not None:
         return _PROCESS
     _PROCESS = RefusalLog(node_id)
@@ -246,7 +275,7 @@ def watch_refusals(node_id: str, conf: zenoh.Config) -> RefusalLog:
     if not acl.get("enabled"):
         return _PROCESS
     user = os.environ.get("RUST_LOG")
-    reader = AclLogReader(_PROCESS, acl)
+    reader = _READER = AclLogReader(_PROCESS, acl)
 
     def asked_by_user(text: str) -> bool:
         # the ACL's trace lines are this tap's; the rest were asked for by RUST_LOG
@@ -258,9 +287,12 @@ def watch_refusals(node_id: str, conf: zenoh.Config) -> RefusalLog:
     return _PROCESS
 
 
-def refusal_log(node_id: str) -> RefusalLog:
-    """The process's refusal log if :func:`watch_refusals` made one, else a new one (a node
-    server run inside another process: tests, the batch tools)."""
+def refusal_log(node_id: str, session: zenoh.Session) -> RefusalLog:
+    """The process's refusal log if :func:`watch_refusals` made one (naming the sessions it
+    refuses by the links of ``session``, the node's), else a new one (a node server run
+    inside another process: tests, the batch tools)."""
+    if _READER is not None:
+        _READER.links = session.info.links
     return _PROCESS if _PROCESS is not None else RefusalLog(node_id)
 
 

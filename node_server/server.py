@@ -304,7 +304,7 @@ class NodeServer:
         self._trimmed_at_bytes = 0
         self._trimmed_s = 0.0
         self._trim_again_s: float | None = None
-        self.refusals = refusal_log(self.node_id)  # who was refused what, by identity
+        self.refusals = refusal_log(self.node_id, session)  # who was refused what, by identity
         # live health for the shore station (issue 13); ``telemetry``: the same node's, before
         # it reopened its session
         self.telemetry = attach_telemetry(self, telemetry)
