@@ -220,3 +220,95 @@ def test_acl_subcommand_and_the_example_fleet(tmp_path):
                "--install-dir", "/etc/pheronet")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "ex" / "n3" / "settings-n3.toml").read_text().count("zenoh-n3.json5") == 1
+
+
+def _router_and_probe(out: Path, port_ep: list[str], node: str, client_ep: str):
+    """A router with ``node``'s generated config answering its exchange keys, and a function
+    telling whether a client with a given base config gets an exchange answered there."""
+    import zenoh  # noqa: PLC0415 - only these tests open sessions
+
+    from runtime.security import LoginRefused, open_session_or_explain  # noqa: PLC0415
+
+    router = open_session_or_explain(zenoh_config("router", port_ep, [], out / node / f"zenoh-{node}.json5"),
+                                     f"node {node}")
+    router.declare_queryable(f"pheronet/tfleet/node/{node}/exchange/*",
+                             lambda q: (q.reply(q.key_expr, b"ok"), q.drop()))
+
+    def answered(base: Path, robot: str = "r1") -> bool:
+        try:
+            s = open_session_or_explain(zenoh_config("client", [], [client_ep], base), "probe",
+                                        connect_timeout_s=2)
+        except LoginRefused:
+            return False
+        try:
+            return bool(list(s.get(f"pheronet/tfleet/node/{node}/exchange/{robot}", timeout=2)))
+        finally:
+            s.close()
+    return router, answered, zenoh
+
+
+@pytest.mark.parametrize("auth", ["mtls", "password"])
+def test_rotate_reissues_one_identity_and_every_node_refuses_the_old(tmp_path, auth):
+    from sim.mission_procs import free_port  # noqa: PLC0415
+
+    p1, p2, link = free_port(), free_port(), free_port()
+    if auth == "mtls":
+        n1, n2 = f'["tls/127.0.0.1:{p1}"]', f'["tls/127.0.0.1:{p2}"]'
+        connect = f"tls/127.0.0.1:{p1}"
+    else:
+        n1 = f'["tcp/127.0.0.1:{p1}", "tls/127.0.0.1:{link}"]'
+        n2, connect = f'["tcp/127.0.0.1:{p2}"]', f"tls/127.0.0.1:{link}"
+    text = (FLEET.replace('listen = ["tls/127.0.0.1:17447"]', f"listen = {n1}")
+            .replace('listen = ["tls/127.0.0.1:17448"]', f"listen = {n2}")
+            .replace('connect = ["tls/127.0.0.1:17447"]', f'connect = ["{connect}"]'))
+    (tmp_path / "fleet.toml").write_text(text)
+    out = tmp_path / "out"
+    assert cli("init", str(tmp_path / "fleet.toml"), "--out", str(out), "--auth", auth).returncode == 0
+    old = tmp_path / "old-r1"
+    old.mkdir()
+    (old / "zenoh-r1.json5").write_bytes((out / "r1" / "zenoh-r1.json5").read_bytes())
+    before = files(out)
+
+    done = cli("rotate", str(tmp_path / "fleet.toml"), "--out", str(out), "r1")
+    assert done.returncode == 0, done.stderr
+    assert "r1: re-issued" in done.stdout and "zenoh-n1.json5" in done.stdout
+    assert "zenoh-n2.json5" in done.stdout
+    after = files(out)
+    changed = {k for k in after if after[k] != before.get(k)}
+    # r1's credential and what every node checks it by (mtls: the ACL in its config;
+    # password: its user dictionary) change; no other identity's key, certificate or config.
+    node_file = "json5" if auth == "mtls" else "users"
+    assert {"r1/zenoh-r1.json5", f"n1/zenoh-n1.{node_file}", f"n2/zenoh-n2.{node_file}"} <= changed
+    assert not {k for k in changed if k.startswith(("r2/", "ops/", "ca/ca."))}
+    if auth == "mtls":
+        assert openssl("x509", "-in", str(out / "r1" / "r1.pem"), "-noout", "-subject", "-nameopt",
+                       "RFC2253").startswith("subject=CN=r1.1,")
+        assert after["r1/r1.key"] != before["r1/r1.key"]
+    else:
+        assert after["n1/zenoh-n1.users"] != before["n1/zenoh-n1.users"]
+    assert json.loads(after["fleet.json"])["generations"] == {"r1": 1}
+
+    # At both nodes, with their new configs: the new r1 is answered, the old one refused.
+    client_ep = {"mtls": "tls/127.0.0.1:{}", "password": "tls/127.0.0.1:{}"}[auth]
+    listen = {"n1": [f"tls/127.0.0.1:{p1}"] if auth == "mtls" else
+              [f"tls/127.0.0.1:{p1}#enable_mtls=false", f"tls/127.0.0.1:{link}"],
+              "n2": [f"tls/127.0.0.1:{p2}"] if auth == "mtls" else
+              [f"tls/127.0.0.1:{p2}#enable_mtls=false"]}
+    for node, port in (("n1", p1), ("n2", p2)):
+        router, answered, _ = _router_and_probe(out, listen[node], node, client_ep.format(port))
+        try:
+            assert answered(out / "r1" / "zenoh-r1.json5")
+            assert not answered(old / "zenoh-r1.json5")
+            assert answered(out / "r2" / "zenoh-r2.json5", "r2")  # the others keep working
+        finally:
+            router.close()
+    again = cli("init", str(tmp_path / "fleet.toml"), "--out", str(out), "--auth", auth)
+    assert again.returncode == 0 and files(out) == after  # init keeps the rotation
+
+
+def test_rotate_refuses_what_it_cannot_do_in_one_line(generated, tmp_path):
+    done = cli("rotate", str(generated / "fleet.toml"), "--out", str(generated / "out"), "r9")
+    assert done.returncode == 2 and done.stderr.count("\n") == 1
+    assert "rotate r9: not a member of the fleet file" in done.stderr
+    done = cli("rotate", str(generated / "fleet.toml"), "--out", str(tmp_path / "none"), "r1")
+    assert done.returncode == 2 and "holds no readable fleet.json" in done.stderr
