@@ -192,10 +192,17 @@ class Fleet:
         """What the network did, for the summary (the loopback: nothing to say)."""
         return {}
 
+    def runner_mode(self) -> str:
+        """How the runner's sessions reach the nodes: as a client of one router; secured, as a
+        router linked to every node (the fleet ACL lets no node relay the clock or a robot's
+        steps, docs/DEPLOY.md)."""
+        return "client" if self.scenario.secure == "off" else "router"
+
     def client(self, connect: list[str] | None = None) -> SwarmClient:
-        """A Zenoh client of the node routers (opening it waits until one accepts it)."""
+        """A Zenoh session of the runner with the node routers (``runner_mode``; opening it
+        waits until one accepts it)."""
         swarm = SwarmClient(self.scenario.mission, connect or self.endpoints,
-                            self.zenoh_base("runner"))
+                            self.zenoh_base("runner"), mode=self.runner_mode())
         self._clients.append(swarm)
         return swarm
 

@@ -529,6 +529,9 @@ class NetnsFleet(Fleet):
     def netns_of(self, ident: str) -> Path | None:
         return NETNS_DIR / self.topo.ns(ident)
 
+    def runner_mode(self) -> str:
+        return "client"  # of its relay, which links to every node (see the class)
+
     def control(self) -> SwarmClient:
         """The runner's control router (Unix socket) for the robots' second session."""
         if self._control is None:

@@ -280,7 +280,9 @@ def node_status(node: SecuredNode) -> StatusReply:
     try:
         replies = list(runner.get(keys.status(M, "n1"), payload=encode(StatusRequest(mission=M)),
                                   timeout=5))
-        return decode(replies[0].ok.payload.to_bytes(), StatusReply)
+        ok = replies[0].ok
+        assert ok is not None, replies[0].err
+        return decode(ok.payload.to_bytes(), StatusReply)
     finally:
         runner.close()
 
