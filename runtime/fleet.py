@@ -8,6 +8,7 @@ Example fleet file::
     robots = ["r1", "r2"]
     runners = ["runner"]              # optional: the mission runner (stepped clock, watches all)
     operators = ["shore"]             # optional: the shore station (telemetry, status; read-only)
+    node_interfaces = ["eth1"]        # optional: node powers only on links arriving there
     [[nodes]]
     id = "n1"
     listen = ["tls/10.42.0.11:7447"]

@@ -16,13 +16,14 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
 import zenoh
+from test_deploy_security import wait_for
 
 from protocol import keys
 from protocol.messages import StatusReply, StatusRequest, decode, encode
@@ -84,17 +85,6 @@ KIND_ID = {"robot r1": ("robot", "r1"), "robot r2": ("robot", "r2"), "node n2": 
            "runner": ("runner", "runner"), "operator shore": ("operator", "shore")}
 CREDS = {"robot r1": "r1", "robot r2": "r2", "node n2": "n2", "runner": "runner",
          "operator shore": "shore"}
-
-
-def wait_for(cond: Callable[[], bool], what: str, timeout_s: float = 10.0,
-             poke: Callable[[], None] | None = None) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        if poke:
-            poke()
-        time.sleep(0.05)
 
 
 def read_json5(path: Path) -> dict:
