@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -54,6 +55,11 @@ said is in the next one (and every refusal is in the counts)."""
 TLS_REFUSED = "tls-handshake"
 """The identity a refused TLS handshake is counted under: it has none (no certificate, one of
 another CA, an expired one)."""
+MARKERS = (b"unauthorized", b"caching permissions", b"Using cached result", b"did not match",
+           TLS_TARGET.encode())
+"""What the lines :class:`AclLogReader` reads hold (the allowed decisions are skipped: a cached
+result names its session by the zid of the cache's lines, which hold "unauthorized" when
+any of its kinds is denied, and a denial of a session is all that is counted)."""
 ROUTED = frozenset({"declare_subscriber", "declare_queryable", "liveliness_token",
                     "declare_liveliness_subscriber"})
 """Declarations a router propagates for others (not counted for routers: see the module)."""
@@ -212,12 +218,23 @@ class AclLogReader:
 # ---------------------------------------------------------------- the process's stdout
 
 class ZenohLogTap:
-    """Zenoh's log (written to fd 1) read through a pipe: each line goes to ``on_line`` and on
-    to the real stdout unless ``keep`` says it is one of the lines only this tap asked for."""
+    """Zenoh's log (written to fd 1) read through a pipe: the lines holding one of ``markers``
+    go to ``on_line``, and every line on to the real stdout if ``passes`` says so.
 
-    def __init__(self, on_line: Callable[[str], None], keep: Callable[[str], bool]) -> None:
+    Zenoh's ACL logs every decision, allowed ones too (two lines a query). Waking a Python
+    thread for each cost a node several times its CPU and its latency (bench/
+    bench_refusal_log.py), so the tap reads at most every :data:`READ_EVERY_S` into a large
+    pipe, and looks at a line only if it holds a marker (a test in C)."""
+
+    READ_EVERY_S = 0.05
+    PIPE_BYTES = 1 << 20
+    """A full pipe would block Zenoh's threads: 1 MiB holds about 4,000 lines, 80,000 a second."""
+
+    def __init__(self, on_line: Callable[[str], None], markers: tuple[bytes, ...],
+                 passes: Callable[[bytes], bool]) -> None:
         self.on_line = on_line
-        self.keep = keep
+        self.markers = markers
+        self.passes = passes
         self._stdout = -1
         self._thread: threading.Thread | None = None
         self._failed = False
@@ -227,6 +244,8 @@ class ZenohLogTap:
             sys.stdout.flush()
         self._stdout = os.dup(1)
         r, w = os.pipe()
+        with contextlib.suppress(OSError, AttributeError):
+            fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, self.PIPE_BYTES)
         os.dup2(w, 1)
         os.close(w)
         self._thread = threading.Thread(target=self._run, args=(r,), daemon=True,
@@ -235,20 +254,20 @@ class ZenohLogTap:
 
     def _run(self, fd: int) -> None:
         # Never stop reading: Zenoh's threads would block on a full pipe.
-        with open(fd, "rb", buffering=65536) as pipe:
-            for raw in pipe:
-                text = raw.decode(errors="replace")
+        rest = b""
+        while chunk := os.read(fd, self.PIPE_BYTES):
+            *lines, rest = (rest + chunk).split(b"\n")
+            for raw in lines:
                 try:
-                    self.on_line(text)
-                    passes = self.keep(text)
+                    if any(m in raw for m in self.markers):
+                        self.on_line(raw.decode(errors="replace"))
+                    if self.passes(raw):
+                        os.write(self._stdout, raw + b"\n")
                 except Exception:  # a bug here must not stop the reading
                     if not self._failed:
                         self._failed = True
-                        log.exception("reading Zenoh's log failed on %r", text[:200])
-                    passes = True
-                if passes:
-                    with contextlib.suppress(OSError):
-                        os.write(self._stdout, raw)
+                        log.exception("reading Zenoh's log failed on %r", raw[:200])
+            time.sleep(self.READ_EVERY_S)
 
 
 _PROCESS: RefusalLog | None = None
@@ -276,12 +295,13 @@ def watch_refusals(node_id: str, conf: zenoh.Config) -> RefusalLog:
         return _PROCESS
     user = os.environ.get("RUST_LOG")
     reader = _READER = AclLogReader(_PROCESS, acl)
+    acl_target = ACL_TARGET.encode()
 
-    def asked_by_user(text: str) -> bool:
+    def asked_by_user(raw: bytes) -> bool:
         # the ACL's trace lines are this tap's; the rest were asked for by RUST_LOG
-        return bool(user) and ACL_TARGET not in text
+        return bool(user) and acl_target not in raw
 
-    ZenohLogTap(reader.line, asked_by_user).start()
+    ZenohLogTap(reader.line, MARKERS, asked_by_user).start()
     os.environ["RUST_LOG"] = log_filter(user)
     zenoh.try_init_log_from_env()
     return _PROCESS
