@@ -426,3 +426,26 @@ def test_the_file_path_templates_work_with_the_generated_certificates(mtls, tmp_
             r1.close()
     finally:
         node.close()
+
+
+@pytest.mark.parametrize("interfaces, links", [(["lo"], True), (["pheronet-no0"], False)])
+def test_node_powers_only_on_the_node_link_interfaces(tmp_path, interfaces, links):
+    p1, p2 = free_port(), free_port()
+    fleet = FleetFile(mission=M, robots=["r1"], node_interfaces=interfaces, nodes=[
+        FleetNode(id="n1", listen=[f"tls/127.0.0.1:{p1}"]),
+        FleetNode(id="n2", listen=[f"tls/127.0.0.1:{p2}"], connect=[f"tls/127.0.0.1:{p1}"])])
+    init_fleet(fleet, tmp_path, auth="mtls")
+    assert {"id": "node-n2", "cert_common_names": ["n2"], "interfaces": interfaces} in _json5(
+        tmp_path / "acl.json5")["subjects"]
+    n1 = Router("n1", [f"tls/127.0.0.1:{p1}"], [], tmp_path / "n1" / "zenoh-n1.json5")
+    n2 = Router("n2", [f"tls/127.0.0.1:{p2}"], [f"tls/127.0.0.1:{p1}"], tmp_path / "n2" / "zenoh-n2.json5")
+    try:
+        key = f"{B}/node/n2/replica"
+        deadline = time.monotonic() + (10 if links else 2)
+        while key not in n1.samples and time.monotonic() < deadline:
+            n2.session.put(key, b"r")
+            time.sleep(0.05)
+        assert (key in n1.samples) == links
+    finally:
+        n2.close()
+        n1.close()
