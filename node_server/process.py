@@ -24,6 +24,7 @@ from typing import Any
 import zenoh
 
 from node_server.config import NodeConfig
+from node_server.refusals import name_links, watch_refusals
 from node_server.server import NodeServer
 from node_server.state import NodeState
 from node_server.store import Store
@@ -90,11 +91,14 @@ class NodeProcess(Lifecycle):
         recorder.record(topic("node", cfg.node_id, "mission"), MissionRecord(
             process="node", process_id=cfg.node_id, mission=self.mission.mission,
             mission_config=self.document, started_unix_s=time.time()))
-        self.server = NodeServer(cfg, state, recorder, self.session)
+        # before the session opens: Zenoh's log of what its access control refused
+        refusals = watch_refusals(cfg.node_id, self._conf)
+        self.server = NodeServer(cfg, state, recorder, self.session, refusals)
         if cfg.telemetry_period_s is not None:
             self.telemetry = NodeTelemetryPublisher(
                 self.mission.mission, cfg.node_id, cfg.telemetry_period_s, recorder=recorder,
-                map_version=state.version.count(), deltas_applied=len(state.deltas))
+                refusals=refusals, map_version=state.version.count(),
+                deltas_applied=len(state.deltas))
             worker = recorder.add_sink(self.telemetry, max_items=1000, max_bytes=4 * 2**20)
             parts.callback(recorder.remove_sink, worker)
         parts.callback(self._close_wire)
@@ -130,6 +134,7 @@ class NodeProcess(Lifecycle):
         links = len(cfg.fleet) + len(cfg.connect)
         self._session = wire.enter_context(
             session_closed_quietly(self._conf, f"node {cfg.node_id}", links=links))
+        name_links(self._session)  # the refusal log names refused sessions by their links
         if self.telemetry is not None:
             self.telemetry.bind(self._session)
             wire.callback(self.telemetry.unbind)

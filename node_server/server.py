@@ -35,6 +35,7 @@ from node_server.admission import Admission, AdmittedExchange, AdmittedReplica, 
 from node_server.config import NodeConfig
 from node_server.egress import Egress, OnceLog
 from node_server.ingress import Ingress, Pending
+from node_server.refusals import RefusalLog, refused_by_node
 from node_server.replication import Replication
 from node_server.state import NodeState, refusal_reply
 from protocol import keys
@@ -67,8 +68,10 @@ class NodeServer:
     ``egress.run`` as its stages."""
 
     def __init__(self, config: NodeConfig, state: NodeState, recorder: Recorder,
-                 session: Callable[[], zenoh.Session]) -> None:
+                 session: Callable[[], zenoh.Session], refusals: RefusalLog) -> None:
         self.config = config
+        self.refusals = refusals
+        """Who was refused what, by identity (``node_server.refusals``)."""
         self.state = state
         self.recorder = recorder
         self.mission = state.mission.mission
@@ -139,7 +142,8 @@ class NodeServer:
         return self.admission.replica(p.key, raw, time.time())
 
     def _refuse(self, p: Pending, r: Refusal) -> None:
-        """Answer ``p`` with ``r`` (on either stage: it reads no state but published values)."""
+        if r.code == Code.IDENTITY:
+            refused_by_node(self.refusals, p.kind, p.key, r.reason)
         try:
             if p.query is None:
                 log.warning("node %s: ignored a %s on %s: %s: %s", self.node_id, p.kind, p.key,
@@ -196,7 +200,7 @@ class NodeServer:
                 counts = self.ingress.stats()
                 status = self.state.status(decided).model_copy(update={
                     **{k: counts[k] for k in ("oversized", "busy", "dropped", "superseded")},
-                    **self.replication.stats()})
+                    **self.replication.stats(), "refused": self.refusals.counts()})
                 self._reply(p, encode(status))
             elif p.kind == "sync":
                 assert isinstance(decided, SyncRequest)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -27,6 +27,9 @@ from protocol.records import (
 )
 from runtime.recording import Entry, Recorder
 
+if TYPE_CHECKING:
+    from node_server.refusals import RefusalLog
+
 log = logging.getLogger(__name__)
 
 
@@ -35,13 +38,14 @@ class NodeTelemetryPublisher:
     on the session it is bound to (:meth:`bind`; none: it only counts).
 
     :param recorder: whose MCAP file's health the telemetry reports (None: not reported).
+    :param refusals: whose refusals by identity it reports (None: not reported).
     """
 
     name = "telemetry"
 
     def __init__(self, mission: str, node_id: str, period_s: float, *,
-                 recorder: Recorder | None = None, map_version: int = 0,
-                 deltas_applied: int = 0) -> None:
+                 recorder: Recorder | None = None, refusals: RefusalLog | None = None,
+                 map_version: int = 0, deltas_applied: int = 0) -> None:
         self.tick_s: float | None = period_s
         self._key = keys.node_telemetry(mission, node_id)
         self._pub: zenoh.Publisher | None = None
@@ -51,6 +55,7 @@ class NodeTelemetryPublisher:
         self.sent = 0
         self.sent_bytes = 0
         self.recorder = recorder
+        self.refusals = refusals
 
     def bind(self, session: zenoh.Session) -> None:
         """Publish on ``session`` from now on (the node opened or reopened it), keeping the
@@ -95,9 +100,12 @@ class NodeTelemetryPublisher:
         pub = self._pub
         if pub is None:
             return
+        refused = self.refusals.counts() if self.refusals else {}
         msg = NodeTelemetry(time_unix_s=time.time(), last_seen=list(self._seen.values()),
-                            **self._now, **(self.recorder.file_health() if self.recorder else {}))
-        payload = msg.model_dump_json().encode()
+                            refused=refused, **self._now,
+                            **(self.recorder.file_health() if self.recorder else {}))
+        # left off while empty: a station of an earlier version reads it
+        payload = msg.model_dump_json(exclude=set() if refused else {"refused"}).encode()
         try:
             pub.put(payload)
         except zenoh.ZError as exc:  # best effort: a closed session at shutdown
