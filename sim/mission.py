@@ -8,6 +8,11 @@ semantics; with the realtime clock the vehicles drive at ``speed_m_s`` times ``t
 and the runner waits until each has taken ``steps`` steps. Then SIGTERM to all, and a summary
 computed from the recordings.
 
+``--mission FILE`` rehearses a mission file unchanged: its AOI and islands, its nodes at their
+positions, its law, t_back, limits, origin and roster; the robots start where the file or
+``--start`` says (docs/MISSIONS.md). Each process's settings are written as a deployment's
+(``config/robot-<id>.toml``, ``node-<id>.toml``, ``fleet.toml``).
+
 ``--secure mtls`` (or ``password``) runs the mission's Zenoh as a deployed fleet's
 (docs/DEPLOY.md): credentials for every robot, node and the runner in OUT/credentials, mutual
 TLS or logins, and the fleet ACL enforced by every node's router.

@@ -317,3 +317,18 @@ def test_robots_behind_an_island_report_at_every_t_back(tmp_path, t_back) -> Non
     reported = {e.robot_id for e in log.exchanges if e.outcome == "ok"}
     assert reported == set(scenario.robot_ids), (reported, format_summary(s))
     assert_exactly_once(runner.final_status, runner.grid, log, must_hold=log.acked())
+
+
+def test_the_bay_with_mavlink_vehicles_on_the_clock_they_need(tmp_path, capsys) -> None:
+    """``--vehicle mavlink`` without ``--clock``: the realtime clock, chosen for it; each
+    agent's settings name the MAVLink adapter, and its vehicle stays in the bay."""
+    assert main(["--mission", str(BAY), "--vehicle", "mavlink", "--robots", "2", "--steps", "6",
+                 "--targets", "0", "--no-decisions", "--out", str(tmp_path)]) == 0
+    assert "realtime clock" in capsys.readouterr().out
+    (run,) = tmp_path.iterdir()
+    robot = tomllib.loads((run / "config" / "robot-r01.toml").read_text())
+    assert robot["adapter"] == "mavlink" and "sim" not in robot
+    mission = load_mission(load_document(BAY))
+    fixes = [(rec["x_m"], rec["y_m"]) for path in sorted(run.glob("robots/*/*.mcap"))
+             for _, rec, _ in robot_records(path, {"fix"})]
+    assert len(fixes) >= 12 and all(mission.aoi_polygon.contains(Point(p)) for p in fixes)
