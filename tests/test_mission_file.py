@@ -218,7 +218,7 @@ def _one_line(capsys, argv: list[str]) -> str:
 @pytest.mark.parametrize(("flags", "says"), [
     (["--law", "local"], "--law: the mission file"),
     (["--nodes", "4"], "sets its nodes"),
-    (["--start", "250,250"], "start=(250.0, 250.0): outside the area of interest"),
+    (["--start", "250,250"], "start=(250.0, 250.0): inside hole 0 of the area of interest"),
     (["--start", "east"], "start='east': expected X,Y"),
     (["--paper-scale"], "--paper-scale"),
     (["--vehicle", "mavlink", "--clock", "stepped"], "a MAVLink vehicle runs on the realtime"),
@@ -287,7 +287,7 @@ def test_the_batch_simulator_starts_where_the_file_says(tmp_path, capsys) -> Non
     assert world.start == file_scenario(path, {}).start_cell()
     path.write_text(path.read_text().replace("[1100, 100]", "[250, 250]"))  # on the island
     assert swarm_sim(["run", "--mission", str(path), "--robots", "2", "--steps", "5"]) == 2
-    assert "start_m=(250.0, 250.0): outside the area of interest" in capsys.readouterr().err
+    assert "start_m=(250.0, 250.0): inside hole 0" in capsys.readouterr().err
 
 
 # -- an island between the robots and the only node ---------------------------------------
