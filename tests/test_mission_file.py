@@ -301,8 +301,6 @@ ISLAND_BETWEEN = "\n".join([
 straight line from the start to the node is land."""
 
 
-@pytest.mark.xfail(strict=True, reason="needs paths by water (the VISIT step around islands, "
-                   "branch water): robots stop at the island's west shore and never report")
 @pytest.mark.parametrize("t_back", [10, 40])
 def test_robots_behind_an_island_report_at_every_t_back(tmp_path, t_back) -> None:
     """Every robot reports: it finds its way round the island to the node, and back."""
