@@ -12,8 +12,13 @@ and a headland: no open water, so the field is built) and prints:
     waypoint) and compiled by numba (the batch kernel), median per decision;
   - the open rectangle of the same size: no field at all.
 
+With ``--kernel`` it times batch worlds on the paper's rectangle instead (20 robots,
+200 x 200, 2000 steps, median of 5 worlds after one to compile), where the field is never
+read: run it from this tree and from a base tree (``PYTHONPATH=BASE``) in turn.
+
     .venv/bin/python bench/bench_waterpaths.py                 # 2000 x 2000, 16 nodes
     .venv/bin/python bench/bench_waterpaths.py --size 200 --repeat 5
+    .venv/bin/python bench/bench_waterpaths.py --kernel
 """
 
 from __future__ import annotations
@@ -63,6 +68,24 @@ def decide(i, j, nodes, acc, open_water, dist, label):
     return visit_step(i, j, t, nodes, acc, open_water, dist, label)
 
 
+def kernel_worlds() -> str:
+    """Median ms a world of three rectangle settings in the batch simulator."""
+    from sim.batch import Setting, simulate
+
+    out = []
+    for law, t_back, name in (("local", 250, "normative"), ("global", "dynamic", "normative"),
+                              ("local", 100, "t_back-cycle")):
+        setting = Setting(law=law, robots=20, t_back=t_back, steps=2000, reading=name)
+        simulate(setting, reps=1, seed=0)  # compiles
+        times = []
+        for rep in range(5):
+            t0 = time.perf_counter()
+            simulate(setting, reps=1, seed=rep)
+            times.append(time.perf_counter() - t0)
+        out.append(f"{law}/t_back={t_back}/{name} {statistics.median(times) * 1e3:.1f} ms")
+    return "; ".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--size", type=int, default=2000, help="interior cells per side")
@@ -70,7 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--decisions", type=int, default=200)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--kernel", action="store_true", help="time rectangle worlds instead")
     args = p.parse_args(argv)
+    if args.kernel:
+        print(kernel_worlds())
+        return 0
     nodes = lattice_nodes(args.size, args.size, args.nodes)
     acc = island_grid(args.size, nodes, args.seed)
     m = acc.shape[0]

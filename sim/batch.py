@@ -139,6 +139,8 @@ class World:
     start: tuple[int, int]
     interior: int | None = None
     """The AOI's cell count where the builder knows it (W x H for a rectangle), else None."""
+    nodes_water: WaterPaths | None = field(default=None, repr=False)
+    """The nodes' water field where the builder has it (``MissionConfig.water``), else None."""
 
     @cached_property
     def interior_cells(self) -> int:
@@ -152,9 +154,9 @@ class World:
 
     @cached_property
     def water(self) -> WaterPaths:
-        """The nodes' water field (``pheromone.waterpaths``), built once per world; none on
-        a rectangle."""
-        return water_paths(self.grid.accessible, self.node_cells)
+        """The nodes' water field (``pheromone.waterpaths``), built once per world (or given);
+        none on a rectangle."""
+        return self.nodes_water or water_paths(self.grid.accessible, self.node_cells)
 
     def __post_init__(self) -> None:
         if not self.grid.accessible[self.start]:

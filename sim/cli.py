@@ -128,7 +128,8 @@ def _mission_world(path: str, start: str | None):
         except ValueError:
             raise ConfigError(f"start={start!r}: expected X,Y in metres") from None
         start_cell = mission.start_cell("start", x, y)
-    return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell)
+    return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell,
+                 nodes_water=mission.water)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
