@@ -70,11 +70,14 @@ def decide(i, j, nodes, acc, open_water, dist, label):
 
 def kernel_worlds() -> str:
     """Median ms a world of three rectangle settings in the batch simulator."""
+    from pheromone.tback import AdaptiveKind
     from sim.batch import Setting, simulate
 
     out = []
-    for law, t_back, name in (("local", 250, "normative"), ("global", "dynamic", "normative"),
-                              ("local", 100, "t_back-cycle")):
+    cases: tuple[tuple[str, float | AdaptiveKind, str], ...] = (
+        ("local", 250.0, "normative"), ("global", "dynamic", "normative"),
+        ("local", 100.0, "t_back-cycle"))
+    for law, t_back, name in cases:
         setting = Setting(law=law, robots=20, t_back=t_back, steps=2000, reading=name)
         simulate(setting, reps=1, seed=0)  # compiles
         times = []
