@@ -324,8 +324,8 @@ class MissionConfig(Frozen):
         return mask
 
     def check(self) -> MissionConfig:
-        """Build the grid, place the nodes and join them by water now, so that errors surface
-        at load time."""
+        """Build the grid, place the nodes and join them by water, and place a rehearsal's
+        starts and targets, now, so that errors surface at load time."""
         self._check_water()
         if self.start_m is not None:
             self.start_cell("start_m", *self.start_m)

@@ -122,7 +122,8 @@ def _mission_world(path: str, start: str | None):
     mission = load_mission(load_document(Path(path)))
     x, y = mission.rehearsal_start_m() if start is None else parse_xy("start", start)
     start_cell = mission.start_cell("start", x, y)
-    return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell)
+    return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell,
+                 nodes_water=mission.water)
 
 
 def parse_xy(name: str, text: str) -> tuple[float, float]:

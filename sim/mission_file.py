@@ -63,7 +63,7 @@ class FileScenario(Scenario):
         return float(x), float(y)
 
     def start_cell(self) -> tuple[int, int]:
-        return self.config.grid.require_accessible("start", *self.start_xy_m())
+        return self.config.start_cell("start", *self.start_xy_m())
 
     def mission_document(self) -> dict:
         return self.document
@@ -106,7 +106,7 @@ def file_scenario(path: Path, fields: dict[str, Any], start: tuple[float, float]
                           f"([[targets]], {len(config.targets)} of them)")
     if start is not None:
         try:
-            config.grid.require_accessible("start", *start)
+            config.start_cell("start", *start)
         except InvalidGrid as exc:
             raise ConfigError(str(exc)) from None
     if fields.get("vehicle") == "mavlink" and config.frame is None:

@@ -218,7 +218,7 @@ def _one_line(capsys, argv: list[str]) -> str:
 @pytest.mark.parametrize(("flags", "says"), [
     (["--law", "local"], "--law: the mission file"),
     (["--nodes", "4"], "sets its nodes"),
-    (["--start", "250,250"], "start=(250.0, 250.0): outside the area of interest"),
+    (["--start", "250,250"], "start=(250.0, 250.0): inside hole 0 of the area of interest"),
     (["--start", "east"], "start='east': expected X,Y"),
     (["--paper-scale"], "--paper-scale"),
     (["--vehicle", "mavlink", "--clock", "stepped"], "a MAVLink vehicle runs on the realtime"),
@@ -287,7 +287,7 @@ def test_the_batch_simulator_starts_where_the_file_says(tmp_path, capsys) -> Non
     assert world.start == file_scenario(path, {}).start_cell()
     path.write_text(path.read_text().replace("[1100, 100]", "[250, 250]"))  # on the island
     assert swarm_sim(["run", "--mission", str(path), "--robots", "2", "--steps", "5"]) == 2
-    assert "start_m=(250.0, 250.0): outside the area of interest" in capsys.readouterr().err
+    assert "start_m=(250.0, 250.0): inside hole 0" in capsys.readouterr().err
 
 
 # -- an island between the robots and the only node ---------------------------------------
@@ -301,8 +301,6 @@ ISLAND_BETWEEN = "\n".join([
 straight line from the start to the node is land."""
 
 
-@pytest.mark.xfail(strict=True, reason="needs paths by water (the VISIT step around islands, "
-                   "branch water): robots stop at the island's west shore and never report")
 @pytest.mark.parametrize("t_back", [10, 40])
 def test_robots_behind_an_island_report_at_every_t_back(tmp_path, t_back) -> None:
     """Every robot reports: it finds its way round the island to the node, and back."""
@@ -317,3 +315,18 @@ def test_robots_behind_an_island_report_at_every_t_back(tmp_path, t_back) -> Non
     reported = {e.robot_id for e in log.exchanges if e.outcome == "ok"}
     assert reported == set(scenario.robot_ids), (reported, format_summary(s))
     assert_exactly_once(runner.final_status, runner.grid, log, must_hold=log.acked())
+
+
+def test_the_bay_with_mavlink_vehicles_on_the_clock_they_need(tmp_path, capsys) -> None:
+    """``--vehicle mavlink`` without ``--clock``: the realtime clock, chosen for it; each
+    agent's settings name the MAVLink adapter, and its vehicle stays in the bay."""
+    assert main(["--mission", str(BAY), "--vehicle", "mavlink", "--robots", "2", "--steps", "6",
+                 "--targets", "0", "--no-decisions", "--out", str(tmp_path)]) == 0
+    assert "realtime clock" in capsys.readouterr().out
+    (run,) = tmp_path.iterdir()
+    robot = tomllib.loads((run / "config" / "robot-r01.toml").read_text())
+    assert robot["adapter"] == "mavlink" and "sim" not in robot
+    mission = load_mission(load_document(BAY))
+    fixes = [(rec["x_m"], rec["y_m"]) for path in sorted(run.glob("robots/*/*.mcap"))
+             for _, rec, _ in robot_records(path, {"fix"})]
+    assert len(fixes) >= 12 and all(mission.aoi_polygon.contains(Point(p)) for p in fixes)
