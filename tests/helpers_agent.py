@@ -4,6 +4,7 @@ of three deposits (cells (3, 3) once and (3, 4) twice: a map total of 3 once app
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 from adapters.sim import SimVehicle
 from protocol.config import MissionConfig
@@ -23,3 +24,13 @@ def agent_with_one_delta(config: AgentConfig, mission: MissionConfig, link: Link
         agent.deposit(cell)
     agent.ledger.seal(1.0)
     return agent
+
+
+def sim_agent_toml(path: Path, fleet, robot_id: str, x_m: float, y_m: float, state_dir: Path,
+                   time_scale: float = 50.0) -> Path:
+    """An agent settings file for a sim vehicle at (``x_m``, ``y_m``) on ``fleet``'s nodes."""
+    path.write_text(f'robot_id = "{robot_id}"\nmission_file = "{fleet.mission_file}"\n'
+                    f'connect = {fleet.endpoints!r}\nstate_dir = "{state_dir}"\n'
+                    f'[sim]\nstart_x_m = {x_m}\nstart_y_m = {y_m}\ntime_scale = {time_scale}\n'
+                    .replace("'", '"'))
+    return path

@@ -204,3 +204,44 @@ class UdpRouter:
         self._thread.join(timeout=2)
         self._vehicle.close()
         self._server.close()
+
+
+def run_agent(config, mission: MissionConfig, make_adapter: Callable[[object], MavlinkAdapter],
+              timeout_s: float):
+    """The agent's FSM (robot_agent.agent.Agent, in a thread) on a real Zenoh session to the
+    config's nodes, driving ``make_adapter(session)`` until it took ``config.max_steps``
+    steps; raises what the agent raised. Returns the agent; its recording is closed."""
+    from robot_agent.agent import Agent
+    from robot_agent.link import Link, RealTimeClock
+    from runtime.settings import open_session, zenoh_config
+
+    steps = config.max_steps
+    stop = threading.Event()
+    recorder = config.open_recorder(mission.mission)
+    failure: list[Exception] = []
+    try:
+        with open_session(zenoh_config("client", [], config.connect), "test") as session:
+            adapter = make_adapter(session)
+            link = Link(session, mission.mission, config.robot_id)
+            agent = Agent(config, mission, adapter, link, RealTimeClock(link, 0.02, stop),
+                          recorder)
+
+            def run() -> None:
+                try:
+                    agent.run(stop)
+                except Exception as exc:  # handed to the test thread below
+                    failure.append(exc)
+
+            runner = threading.Thread(target=run)
+            runner.start()
+            try:
+                wait_until(lambda: agent.step >= steps or failure, timeout_s, f"{steps} steps")
+            finally:
+                stop.set()
+                runner.join(timeout=10)
+                adapter.close()
+                link.close()
+    finally:
+        recorder.close()
+    assert not failure, failure
+    return agent

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from helpers_agent import sim_agent_toml
 
 from sim.mission_scenario import Scenario
 
@@ -38,11 +39,7 @@ def test_agent_from_toml_runs_and_stops_on_sigterm(make_fleet, tmp_path):
     swarm = fleet.client()
     swarm.wait_alive("node", ["n01"], timeout_s=30, procs=fleet.procs)
     x, y = sc.start_xy_m()
-    toml = tmp_path / "agent.toml"
-    toml.write_text(f'robot_id = "r01"\nmission_file = "{fleet.mission_file}"\n'
-                    f'connect = {fleet.endpoints!r}\nstate_dir = "{tmp_path / "r01"}"\n'
-                    f'[sim]\nstart_x_m = {x}\nstart_y_m = {y}\ntime_scale = 50.0\n'
-                    .replace("'", '"'))
+    toml = sim_agent_toml(tmp_path / "agent.toml", fleet, "r01", x, y, tmp_path / "r01")
     child = fleet.procs.start("r01", "robot_agent", ["--config", str(toml), "--max-steps", "30"])
     swarm.wait_alive("robot", ["r01"], timeout_s=30, procs=fleet.procs)
     child.popen.send_signal(signal.SIGTERM)

@@ -4,17 +4,13 @@ MAVLink vehicle simulator as a process, the agent's FSM driving it over UDP."""
 from __future__ import annotations
 
 import json
-import threading
 
-from helpers_mavlink import FAST_SIM, ORIGIN, adapter_config, vehicles, wait_until
+from helpers_mavlink import FAST_SIM, ORIGIN, adapter_config, run_agent, vehicles
 from mcap.reader import make_reader
 
 from adapters.mavlink import MavlinkAdapter
 from protocol.config import load_mission
-from robot_agent.agent import Agent
 from robot_agent.config import AgentConfig
-from robot_agent.link import Link, RealTimeClock
-from runtime.settings import open_session, zenoh_config
 from sim.mission import MissionRunner
 from sim.mission_scenario import Scenario
 
@@ -34,38 +30,11 @@ def test_agent_completes_a_mission_through_the_mavlink_adapter(make_fleet, vehic
     mission = load_mission(SCENARIO.mission_document() | {"origin": ORIGIN})
     lon, lat = mission.frame.to_wgs84(*SCENARIO.start_xy_m())
     vehicle = vehicles("--lat", str(lat), "--lon", str(lon), *FAST_SIM, "--speedup", "40")
-    adapter = MavlinkAdapter(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"), mission,
-                             robot_id="r01")
     config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file, connect=fleet.endpoints,
                          state_dir=tmp_path / "r01", record=tmp_path / "r01.mcap", max_steps=STEPS,
                          exchange_timeout_s=2.0)
-    stop = threading.Event()
-    recorder = config.open_recorder(mission.mission)
-    failure: list[Exception] = []
-    try:
-        with open_session(zenoh_config("client", [], config.connect), "test") as session:
-            link = Link(session, mission.mission, "r01")
-            agent = Agent(config, mission, adapter, link, RealTimeClock(link, 0.02, stop),
-                          recorder)
-
-            def run() -> None:
-                try:
-                    agent.run(stop)
-                except Exception as exc:  # handed to the test thread below
-                    failure.append(exc)
-
-            runner = threading.Thread(target=run)
-            runner.start()
-            try:
-                wait_until(lambda: agent.step >= STEPS or failure, 60.0, f"{STEPS} steps")
-            finally:
-                stop.set()
-                runner.join(timeout=10)
-                adapter.close()
-                link.close()
-    finally:
-        recorder.close()
-    assert not failure, failure
+    agent = run_agent(config, mission, lambda _session: MavlinkAdapter(
+        adapter_config(f"udpout:127.0.0.1:{vehicle.port}"), mission, robot_id="r01"), 60.0)
     assert agent.step == STEPS
     status = swarm.status("n01")
     assert "r01" in status.version  # the node applied the robot's deltas

@@ -5,12 +5,19 @@ from __future__ import annotations
 import json
 import logging
 import math
-import threading
 import time
 
 import pytest
 import zenoh
-from helpers_mavlink import FAST_SIM, ORIGIN, adapter_config, adapters, vehicles, wait_until
+from helpers_mavlink import (
+    FAST_SIM,
+    ORIGIN,
+    adapter_config,
+    adapters,
+    run_agent,
+    vehicles,
+    wait_until,
+)
 from mcap.reader import make_reader
 
 from adapters.base import AdapterError, Waypoint
@@ -19,10 +26,8 @@ from adapters.mavlink_nav import gps_week_time
 from adapters.trn import TrnSource
 from protocol.config import load_mission
 from protocol.keys import robot_trn
-from robot_agent.agent import Agent
 from robot_agent.config import AgentConfig
-from robot_agent.link import Link, RealTimeClock
-from runtime.settings import open_session, zenoh_config
+from runtime.settings import zenoh_config
 from sim.mission_procs import free_port
 from sim.mission_scenario import Scenario
 
@@ -177,37 +182,9 @@ def test_an_auv_on_trn_alone_completes_a_mission(make_fleet, vehicles, tmp_path)
     config = AgentConfig(robot_id="r01", mission_file=fleet.mission_file, connect=fleet.endpoints,
                          state_dir=tmp_path / "r01", record=tmp_path / "r01.mcap",
                          max_steps=steps, exchange_timeout_s=2.0)
-    stop = threading.Event()
-    recorder = config.open_recorder(mission.mission)
-    failure: list[Exception] = []
-    try:
-        with open_session(zenoh_config("client", [], config.connect), "test") as session:
-            adapter = MavlinkAdapter(adapter_config(
-                f"udpout:127.0.0.1:{vehicle.port}", profile="auv", depth_m=3.0,
-                position_source="trn", trn_to_autopilot=True), mission, robot_id="r01",
-                zenoh_session=session)
-            link = Link(session, mission.mission, "r01")
-            agent = Agent(config, mission, adapter, link, RealTimeClock(link, 0.02, stop),
-                          recorder)
-
-            def run() -> None:
-                try:
-                    agent.run(stop)
-                except Exception as exc:  # handed to the test thread below
-                    failure.append(exc)
-
-            runner = threading.Thread(target=run)
-            runner.start()
-            try:
-                wait_until(lambda: agent.step >= steps or failure, 90.0, f"{steps} steps")
-            finally:
-                stop.set()
-                runner.join(timeout=10)
-                adapter.close()
-                link.close()
-    finally:
-        recorder.close()
-    assert not failure, failure
+    agent = run_agent(config, mission, lambda session: MavlinkAdapter(adapter_config(
+        f"udpout:127.0.0.1:{vehicle.port}", profile="auv", depth_m=3.0, position_source="trn",
+        trn_to_autopilot=True), mission, robot_id="r01", zenoh_session=session), 90.0)
     assert agent.step == steps
     assert "r01" in swarm.status("n01").version  # the node applied the robot's deltas
     with open(config.record, "rb") as f:

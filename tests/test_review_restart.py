@@ -9,6 +9,7 @@ import signal
 import time
 from typing import Literal
 
+from helpers_agent import sim_agent_toml
 from helpers_review import run_review
 from helpers_synthetic import EPOCH_NS, mission_doc
 from mcap.reader import make_reader
@@ -35,20 +36,13 @@ def _deposit_steps(recording) -> list[int]:
                 if c.topic.endswith("/deposit")]
 
 
-def test_a_restarted_agent_carries_on_its_steps(make_fleet, tmp_path):
+def test_a_restarted_agent_carries_on_its_steps(one_node, tmp_path):
     sc = Scenario(mission="t-restart", width_cells=8, height_cells=8, nodes=1, robots=1,
                   targets=0)
-    fleet = make_fleet(sc)
-    fleet.start_node("n01")
-    swarm = fleet.client()
-    swarm.wait_alive("node", ["n01"], timeout_s=30, procs=fleet.procs)
+    fleet, _swarm, _node = one_node(sc)
     x, y = sc.start_xy_m()
     state = tmp_path / "r01"
-    toml = tmp_path / "agent.toml"
-    toml.write_text(f'robot_id = "r01"\nmission_file = "{fleet.mission_file}"\n'
-                    f'connect = {fleet.endpoints!r}\nstate_dir = "{state}"\n'
-                    f'[sim]\nstart_x_m = {x}\nstart_y_m = {y}\ntime_scale = 50.0\n'
-                    .replace("'", '"'))
+    toml = sim_agent_toml(tmp_path / "agent.toml", fleet, "r01", x, y, state)
     for session, steps in enumerate((4, 9)):
         child = fleet.procs.start(f"r01-{session}", "robot_agent",
                                   ["--config", str(toml), "--max-steps", str(steps)])
