@@ -1,5 +1,6 @@
 """The :class:`VehicleAdapter` for ArduPilot vehicles over MAVLink 2: Rover in boat frame (USV)
-and ArduSub (AUV), positioned by the autopilot (GPS) or by an external TRN estimator.
+and ArduSub (AUV), positioned by the autopilot (GPS) or by an external TRN estimator, whose
+estimates can also go to the autopilot as its GPS (:mod:`adapters.mavlink_nav`).
 
 ``start()`` connects, waits for the vehicle's HEARTBEAT and the end of its boot, requests
 message rates, reads the parameters that decide how it will behave (WP_RADIUS against the
