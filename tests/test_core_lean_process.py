@@ -48,8 +48,8 @@ def test_agent_and_node_import_neither_numba_nor_what_their_mission_may_not_need
                          timeout=60, check=True).stdout
     loaded = set(json.loads(out.replace("'", '"')))
     assert {"robot_agent", "node_server", "numpy", "zenoh", "hashlib"} <= loaded  # the probe saw them
-    # numba + LLVM (~65 MB), PROJ (never: protocol.geo), pymavlink (only for the
-    # MAVLink adapter), foxglove-sdk and protobuf (~12 MB, never: protocol.foxglove_schemas),
+    # numba + LLVM (~65 MB), PROJ (only with a geographic origin), pymavlink (only for the
+    # MAVLink adapter), foxglove-sdk and protobuf (~12 MB, only for a foxglove.* record),
     # CPython's OpenSSL binding (libcrypto, 3.4 MB: runtime.lean), subprocess (ctypes.util's
     # find_library ran ldconfig at the node's start).
     assert not loaded & {"numba", "llvmlite", "pyproj", "pymavlink", "foxglove", "google",
@@ -157,9 +157,8 @@ def test_field_sessions_map_no_zenoh_shared_memory(which):
 
 def test_a_field_process_records_foxglove_messages_without_the_sdk(tmp_path):
     """A robot's fixes in a georeferenced mission are recorded with foxglove.LocationFix
-    beside them (WGS84 through the mission's local frame); the schema is derived by a child
-    process, so neither foxglove-sdk nor protobuf (about 12 MB resident) is mapped by the
-    recording process, nor PROJ for the frame."""
+    beside them; the schema is derived by a child process, so neither foxglove-sdk nor
+    protobuf (about 12 MB resident) is mapped by the recording process."""
     code = textwrap.dedent(f"""
         import json, sys
         from helpers_review import one_of_each
@@ -173,7 +172,7 @@ def test_a_field_process_records_foxglove_messages_without_the_sdk(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, check=True, cwd=ROOT / "tests").stdout
     loaded = set(json.loads(out))
-    assert "runtime" in loaded and not loaded & {"foxglove", "google", "pyproj"}
+    assert "runtime" in loaded and not loaded & {"foxglove", "google"}
     from mcap.reader import make_reader
 
     with open(tmp_path / "r1.mcap", "rb") as f:
