@@ -648,7 +648,7 @@ class Recorder:
         self._mission = message
         if not self._foxglove:
             return
-        try:  # imported here: protocol.config pulls in shapely
+        try:  # imported here: protocol.config pulls in shapely and pyproj
             from protocol.config import ConfigError, load_mission
 
             mission = load_mission(message.mission_config)

@@ -314,7 +314,7 @@ def test_explicit_origin_sets_the_frame():
     assert config_error(mission(origin={"lat_deg": 95.0, "lon_deg": 0.0})).startswith("origin.")
 
 
-@settings(max_examples=40, deadline=None, derandomize=True)
+@settings(max_examples=40, deadline=None, derandomize=True)  # a LocalFrame takes ~40 ms
 @given(
     lat=st.floats(-80, 80),
     lon=st.floats(-180, 180),
@@ -327,25 +327,6 @@ def test_local_frame_round_trips_below_a_millimetre(lat, lon, east, north):
     assert math.hypot(x0, y0) < 1e-3
     back = frame.to_local(*frame.to_wgs84(east, north))
     assert math.hypot(back[0] - east, back[1] - north) < 1e-3
-
-
-@pytest.mark.parametrize(("lat0", "lon0"), [(LAKE_LAT, LAKE_LON), (0.0, 0.0), (-60.0, -170.0),
-                                           (78.0, 15.0)])
-def test_local_frame_is_projs_transverse_mercator(lat0, lon0):
-    """The frame computes what PROJ does for +proj=tmerc about the origin (to nanometres)."""
-    from pyproj import CRS, Transformer
-
-    tmerc = CRS.from_proj4(f"+proj=tmerc +lat_0={lat0} +lon_0={lon0} +k=1 +x_0=0 +y_0=0 "
-                           "+ellps=WGS84 +units=m +no_defs")
-    proj = Transformer.from_crs("EPSG:4326", tmerc, always_xy=True)
-    rng = np.random.default_rng(7)
-    east, north = rng.uniform(-50_000, 50_000, 500), rng.uniform(-50_000, 50_000, 500)
-    lon, lat = proj.transform(east, north, direction="INVERSE")
-    frame = LocalFrame(lat0, lon0)
-    x, y = frame.to_local(lon, lat)
-    assert np.max(np.hypot(x - east, y - north)) < 1e-6
-    back_lon, back_lat = frame.to_wgs84(east, north)
-    assert np.max(np.abs(back_lon - lon)) < 1e-11 and np.max(np.abs(back_lat - lat)) < 1e-11
 
 
 def test_local_frame_axes_and_scale_near_the_lake():
