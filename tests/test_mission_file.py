@@ -33,17 +33,28 @@ from sim.mission_file import file_scenario
 from sim.mission_procs import free_port
 from sim.mission_summary import robot_records
 
-BAY = Path(__file__).parents[1] / "deploy" / "missions" / "bay.toml"
+SHIPPED_BAY = Path(__file__).parents[1] / "deploy" / "missions" / "bay.toml"
+
+
+@pytest.fixture(scope="module")
+def bay_file(tmp_path_factory) -> Path:
+    """The shipped bay without its rehearsal targets (these tests place their own)."""
+    path = tmp_path_factory.mktemp("bay-file") / "bay.toml"
+    text = SHIPPED_BAY.read_text()
+    cut = text.find("\n# Known targets")
+    path.write_text(text if cut < 0 else text[:cut + 1])
+    assert "targets" not in load_document(path)
+    return path
 STEPS = 120
 """Enough for each robot's first report (dynamic t_back starts at 50 steps) and a target or
 two in a registry, few enough for a short test."""
 
 
 @pytest.fixture(scope="module")
-def bay(tmp_path_factory):
+def bay(tmp_path_factory, bay_file):
     """The bay mission run once: 4 robots (``--robots 4``: the file names none), 40 targets
     at random accessible cells, the station on; its summary, runner and station client."""
-    scenario = file_scenario(BAY, {"robots": 4, "steps": STEPS, "targets": 40, "seed": 2,
+    scenario = file_scenario(bay_file, {"robots": 4, "steps": STEPS, "targets": 40, "seed": 2,
                                    "record_decisions": False})
     port = free_port()
     parts: dict = {}
@@ -63,7 +74,7 @@ def bay(tmp_path_factory):
     finally:
         if "client" in parts:
             parts["client"].close()
-    mission = load_mission(load_document(BAY))
+    mission = load_mission(load_document(bay_file))
     return SimpleNamespace(summary=summary, runner=runner, client=parts["client"],
                            topics=parts["topics"],
                            mission=mission, scenario=scenario,
@@ -75,9 +86,9 @@ def _in_bay(bay, latitude: float, longitude: float) -> bool:
     return bay.mission.aoi_polygon.contains(Point(x, y))
 
 
-def test_the_file_runs_unchanged_and_every_delta_arrives_exactly_once(bay) -> None:
+def test_the_file_runs_unchanged_and_every_delta_arrives_exactly_once(bay, bay_file) -> None:
     s, fleet = bay.summary, bay.runner.fleet
-    assert fleet.mission_file.read_bytes() == BAY.read_bytes()
+    assert fleet.mission_file.read_bytes() == bay_file.read_bytes()
     assert s["steps"] == STEPS - 1 or s["steps"] == STEPS, s["steps"]
     assert s["converged"] and s["errors"] == 0 and s["refusals"] == 0
     assert all(code == 0 for code in s["exit_codes"].values()), s["exit_codes"]
@@ -189,7 +200,7 @@ def test_the_settings_it_wrote_are_a_deployments(bay) -> None:
             bay.runner.fleet.mission_file)
     robot = tomllib.loads((config / "robot-r01.toml").read_text())
     assert robot["adapter"] == "sim" and "clock" not in robot  # stepped: on its command line
-    example = tomllib.loads((BAY.parents[1] / "examples" / "robot-r1.toml").read_text())
+    example = tomllib.loads((SHIPPED_BAY.parents[1] / "examples" / "robot-r1.toml").read_text())
     del robot["sim"]
     robot.update(adapter="mavlink", mavlink=example["mavlink"])
     vehicle = config.parent / "vehicle-r01.toml"
@@ -223,8 +234,8 @@ def _one_line(capsys, argv: list[str]) -> str:
     (["--paper-scale"], "--paper-scale"),
     (["--vehicle", "mavlink", "--clock", "stepped"], "a MAVLink vehicle runs on the realtime"),
 ])
-def test_bad_options_with_a_mission_file_are_one_line_and_exit_2(capsys, tmp_path, flags, says):
-    err = _one_line(capsys, ["--mission", str(BAY), "--out", str(tmp_path), *flags])
+def test_bad_options_with_a_mission_file_are_one_line_and_exit_2(capsys, tmp_path, flags, says, bay_file):
+    err = _one_line(capsys, ["--mission", str(bay_file), "--out", str(tmp_path), *flags])
     assert says in err, err
 
 
@@ -258,28 +269,28 @@ def _edited(path: Path, old: str, new: str) -> Path:
     return out
 
 
-def test_random_targets_are_on_water_and_seeded() -> None:
-    scenario = file_scenario(BAY, {"targets": 30, "seed": 5})
+def test_random_targets_are_on_water_and_seeded(bay_file) -> None:
+    scenario = file_scenario(bay_file, {"targets": 30, "seed": 5})
     targets = scenario.target_positions()
     grid = scenario.grid()
     assert len({(t["x_m"], t["y_m"]) for t in targets}) == 30
     assert all(grid.accessible[grid.cell_of(t["x_m"], t["y_m"])] for t in targets)
-    assert targets == file_scenario(BAY, {"targets": 30, "seed": 5}).target_positions()
-    assert targets != file_scenario(BAY, {"targets": 30, "seed": 6}).target_positions()
+    assert targets == file_scenario(bay_file, {"targets": 30, "seed": 5}).target_positions()
+    assert targets != file_scenario(bay_file, {"targets": 30, "seed": 6}).target_positions()
 
 
-def test_a_mavlink_vehicle_takes_the_realtime_clock_by_itself() -> None:
+def test_a_mavlink_vehicle_takes_the_realtime_clock_by_itself(bay_file) -> None:
     p = argparse.ArgumentParser()
     _arguments(p)
-    scenario = scenario_from_args(p.parse_args(["--mission", str(BAY), "--vehicle", "mavlink"]))
+    scenario = scenario_from_args(p.parse_args(["--mission", str(bay_file), "--vehicle", "mavlink"]))
     assert scenario.clock == "realtime" and scenario.origin_lat_deg == 41.934899
     assert scenario_from_args(p.parse_args(["--vehicle", "mavlink"])).clock == "realtime"
 
 
-def test_the_batch_simulator_starts_where_the_file_says(tmp_path, capsys) -> None:
+def test_the_batch_simulator_starts_where_the_file_says(tmp_path, capsys, bay_file) -> None:
     """``swarm-sim run --mission`` and the rehearsal share the start rule (``start_m``)."""
     path = tmp_path / "bay-start.toml"
-    shutil.copyfile(BAY, path)
+    shutil.copyfile(bay_file, path)
     with path.open("a") as f:
         f.write("start_m = [1100, 100]\n")
     world = _mission_world(str(path), None)
@@ -317,16 +328,16 @@ def test_robots_behind_an_island_report_at_every_t_back(tmp_path, t_back) -> Non
     assert_exactly_once(runner.final_status, runner.grid, log, must_hold=log.acked())
 
 
-def test_the_bay_with_mavlink_vehicles_on_the_clock_they_need(tmp_path, capsys) -> None:
+def test_the_bay_with_mavlink_vehicles_on_the_clock_they_need(tmp_path, capsys, bay_file) -> None:
     """``--vehicle mavlink`` without ``--clock``: the realtime clock, chosen for it; each
     agent's settings name the MAVLink adapter, and its vehicle stays in the bay."""
-    assert main(["--mission", str(BAY), "--vehicle", "mavlink", "--robots", "2", "--steps", "6",
+    assert main(["--mission", str(bay_file), "--vehicle", "mavlink", "--robots", "2", "--steps", "6",
                  "--targets", "0", "--no-decisions", "--out", str(tmp_path)]) == 0
     assert "realtime clock" in capsys.readouterr().out
     (run,) = tmp_path.iterdir()
     robot = tomllib.loads((run / "config" / "robot-r01.toml").read_text())
     assert robot["adapter"] == "mavlink" and "sim" not in robot
-    mission = load_mission(load_document(BAY))
+    mission = load_mission(load_document(bay_file))
     fixes = [(rec["x_m"], rec["y_m"]) for path in sorted(run.glob("robots/*/*.mcap"))
              for _, rec, _ in robot_records(path, {"fix"})]
     assert len(fixes) >= 12 and all(mission.aoi_polygon.contains(Point(p)) for p in fixes)
