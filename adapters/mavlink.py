@@ -227,6 +227,7 @@ class MavlinkAdapter:
                 self._install_fence()
                 startup.check("reading the fence status")
                 self._read_fence_status()
+            self._report_health()
             self._reboots_handled = len(self._session.reboots)
             if cfg.position_source == "trn":
                 self._trn = TrnSource(self._zenoh, robot_trn(self.mission.mission, self.robot_id),
@@ -590,6 +591,23 @@ class MavlinkAdapter:
         """The latest FENCE_STATUS (sent while the fence is enabled), or None."""
         latest = self._require_session().latest("FENCE_STATUS")
         return latest[1] if latest is not None else None
+
+    def _report_health(self) -> None:
+        """Warn about the sensors the vehicle's SYS_STATUS says are enabled but unhealthy."""
+        latest = self._require_session().latest("SYS_STATUS")
+        if latest is None:
+            log.info("%s sent no SYS_STATUS yet: its sensors' health is not known", self._name)
+            return
+        m = latest[1]
+        bad = m.onboard_control_sensors_present & m.onboard_control_sensors_enabled \
+            & ~m.onboard_control_sensors_health
+        names = [enum_name("MAV_SYS_STATUS_SENSOR", 1 << bit).removeprefix("MAV_SYS_STATUS_")
+                 .removeprefix("SENSOR_")
+                 for bit in range(32) if bad >> bit & 1]
+        if names:
+            log.warning("%s reports unhealthy sensors: %s", self._name, ", ".join(names))
+        else:
+            log.info("%s reports its enabled sensors healthy", self._name)
 
     def _read_fence_status(self) -> None:
         """Wait briefly for the enabled fence's first FENCE_STATUS: without it a breach that

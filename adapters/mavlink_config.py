@@ -23,11 +23,12 @@ DEFAULT_RATES_HZ = {
     "POSITION_TARGET_GLOBAL_INT": 2.0,
     "SYSTEM_TIME": 1.0,
     "FENCE_STATUS": 1.0,
+    "SYS_STATUS": 1.0,
 }
 """Message rates the adapter requests (MAV_CMD_SET_MESSAGE_INTERVAL), again after a reboot; 0
 leaves a rate alone. SYSTEM_TIME shows reboots (its time since boot goes backwards);
 FENCE_STATUS (sent while the fence is enabled) shows a breach, which Rover reports neither in
-its system status nor in a text."""
+its system status nor in a text; SYS_STATUS the health of the vehicle's sensors."""
 
 
 class MavlinkConfig(BaseModel):

@@ -68,6 +68,7 @@ Control channel: one command per line on stdin, answered with ``OK <command>`` o
     reboot [quiet]       reboot the autopilot; quiet: SYSTEM_TIME and GLOBAL_POSITION_INT stay
                          off until a GCS requests them (MAVn_* rates that leave them out)
     param NAME VALUE     set a parameter as from another GCS
+    sensor NAME ok|bad   a sensor's health in SYS_STATUS (MAV_SYS_STATUS_SENSOR_..., e.g. GPS)
     drift E N            set the wind drift to (E, N) m/s
     quit                 exit
 """
@@ -111,7 +112,7 @@ _EKF_GOOD = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_VEL
 _EKF_CONVERGING = mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_VERT | mavlink.EKF_CONST_POS_MODE
 _UPLOAD_TIMEOUT_S = 8.0
 _STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "EKF_STATUS_REPORT", "POSITION_TARGET_GLOBAL_INT",
-            "SYSTEM_TIME", "FENCE_STATUS")
+            "SYSTEM_TIME", "FENCE_STATUS", "SYS_STATUS")
 _DEFAULT_INTERVAL_S = 1.0
 """Every stream's interval after boot (the MAVn_* rates), wall seconds."""
 _FIRMWARE = "V4.7.0-dev (9c2b1e4f)"
@@ -198,6 +199,7 @@ class Simulator:
         self.heartbeat_on = self.link_on = True
         self.ekf_lost = False
         self.denied = {self._command_id(c) for c in args.deny}
+        self.unhealthy = 0  # SYS_STATUS sensor bits reported unhealthy
         self.drop_out: Counter[str] = Counter()
         self.drop_in: Counter[str] = Counter()
         for spec, counter in [(s, self.drop_out) for s in args.drop_out] + \
@@ -731,6 +733,14 @@ class Simulator:
         flags = _EKF_GOOD if self.ekf_ready() else _EKF_CONVERGING
         return self.mav.ekf_status_report_encode(flags, 0.1, 0.1, 0.1, 0.1, 0.0)
 
+    def sys_status(self):
+        sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+                   | mavlink.MAV_SYS_STATUS_AHRS)
+        health = sensors & ~self.unhealthy
+        return self.mav.sys_status_encode(sensors, sensors, health, 0, 12000, -1, -1, 0, 0, 0,
+                                          0, 0, 0)
+
     def fence_status(self):
         if not self.fence_enabled or self.booting:
             return None  # ArduPilot sends FENCE_STATUS only while the fence is enabled
@@ -779,6 +789,9 @@ class Simulator:
             self.ekf_lost = not on
         elif verb == "garbage":
             self.garbage(int(rest[0]) if rest else 64)
+        elif verb == "sensor":  # sensor NAME ok|bad: its health in SYS_STATUS
+            bit = enum_value("MAV_SYS_STATUS_SENSOR", rest[0].upper())
+            self.unhealthy = self.unhealthy & ~bit if rest[1] == "ok" else self.unhealthy | bit
         elif verb in ("deny", "allow"):
             (self.denied.add if verb == "deny" else self.denied.discard)(self._command_id(rest[0]))
         elif verb in ("drop-out", "drop-in"):

@@ -43,7 +43,8 @@ def adapter_config(connection: str, **overrides) -> MavlinkConfig:
            "ekf_timeout_s": 10.0, "rates_hz": {"GLOBAL_POSITION_INT": 10.0, "GPS_RAW_INT": 2.0,
                                                "EKF_STATUS_REPORT": 5.0,
                                                "POSITION_TARGET_GLOBAL_INT": 5.0,
-                                               "SYSTEM_TIME": 2.0, "FENCE_STATUS": 5.0}}
+                                               "SYSTEM_TIME": 2.0, "FENCE_STATUS": 5.0,
+                                               "SYS_STATUS": 5.0}}
     return MavlinkConfig.model_validate(doc | overrides)
 
 

@@ -355,3 +355,11 @@ def test_each_tcp_port_serves_one_client_at_a_time(vehicles):
         second.settimeout(1.5)
         with pytest.raises(TimeoutError):
             second.recv(4096)
+
+
+def test_unhealthy_sensors_are_named_at_start(vehicles, adapters, caplog):
+    vehicle = vehicles()
+    vehicle.control("sensor GPS bad")
+    adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
+    adapter.start()
+    assert "vehicle 1 reports unhealthy sensors: GPS" in caplog.text
