@@ -364,8 +364,8 @@ class MavlinkAdapter:
         selects GUIDED again."""
         mode = self.profile.mode_number(_HOLD_MODE[self.profile.name])
         log.warning("%s: holding it (%s): %s", self._name, self.profile.mode_name(mode), reason)
-        self._held = reason or "held by the agent"
         self._set_mode(mode)
+        self._held = reason or "held by the agent"  # once HOLD shows: the next status sees it
 
     def cruise_speed_m_s(self) -> float:
         if self.config.cruise_speed_m_s is not None:

@@ -168,9 +168,9 @@ class Agent:
         self._start_cell(fix)
         startup.check("taking control")
         status = self.adapter.take_control()
+        waiting = status.hold.waits_for if status.hold is not None else ""
         log.info("%s: started at (%.1f, %.1f) m%s", self.robot_id, fix.x_m, fix.y_m,
-                 f"; waiting for {w}" if (w := status.hold.waits_for if status.hold else "")
-                 else "")
+                 f"; waiting for {waiting}" if waiting else "")
         if not status.commandable:
             self._vehicle_held(status)
         self.link.announce()
