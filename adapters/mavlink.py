@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import threading
 import time
 from dataclasses import dataclass
 
@@ -71,6 +72,8 @@ _LOITER_SLACK_M = 0.5
 _FAILSAFE_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 """ArduPilot's HEARTBEAT system status while a failsafe (GCS, fence breach, battery) lasts."""
 _HOLD_MODE = {"usv": "HOLD", "auv": "POSHOLD"}
+_WAIT_SLICE_S = 0.1
+"""A blocking wait of ``goto()`` looks at the stop event and the reader this often."""
 _FENCE_STATUS_WAIT_S = 2.0
 """At start, how long to wait for the first FENCE_STATUS of an enabled fence (wall seconds)."""
 
@@ -163,6 +166,7 @@ class MavlinkAdapter:
         except ValueError as exc:
             raise AdapterError(f"rates_hz: {exc}") from None
         self._session: Session | None = None
+        self._stop = threading.Event()  # the agent's, from start()
         self._trn: TrnSource | None = None
         self._fence_area: Polygon | None = None
         self._fix: PositionFix | None = None
@@ -204,6 +208,7 @@ class MavlinkAdapter:
 
     def start(self, startup: Startup | None = None) -> None:
         startup = startup or Startup()
+        self._stop = startup.stop
         cfg = self.config
         startup.check(f"connecting to {cfg.connection}")
         link = open_link(parse_endpoint(cfg.connection, cfg.baud), cfg.connect_timeout_s)
@@ -404,14 +409,13 @@ class MavlinkAdapter:
         session, timeout_s = self._require_session(), self.config.command_timeout_s
         while True:
             wait_s = max(0.0, target.last_sent + timeout_s - time.monotonic()) if block else 0.0
-            try:
-                session.wait_for({"POSITION_TARGET_GLOBAL_INT"}, target.first_sent, wait_s,
-                                 lambda m: self._shows(m, target))
+            if self._echo_within(target, wait_s):
                 target.confirmed = True
                 return
-            except ReplyTimeout:
-                if time.monotonic() - target.last_sent < timeout_s:
-                    return  # not due yet (only when not blocking)
+            if self._stop.is_set() or not session.alive:
+                return  # stopping, or blind: status() says so
+            if time.monotonic() - target.last_sent < timeout_s:
+                return  # not due yet (only when not blocking)
             wp = target.waypoint
             if target.tries > self.config.retries:
                 said = session.recent_text(target.first_sent)
@@ -425,6 +429,20 @@ class MavlinkAdapter:
             self._send(target)
             if not block:
                 return
+
+    def _echo_within(self, target: _Target, wait_s: float) -> bool:
+        """Whether POSITION_TARGET_GLOBAL_INT shows ``target`` within ``wait_s``; waits in
+        short slices, so that the agent's stop event and a dead reader end the wait."""
+        session, deadline = self._require_session(), time.monotonic() + wait_s
+        while True:
+            try:
+                session.wait_for({"POSITION_TARGET_GLOBAL_INT"}, target.first_sent,
+                                 max(0.0, min(_WAIT_SLICE_S, deadline - time.monotonic())),
+                                 lambda m: self._shows(m, target))
+                return True
+            except ReplyTimeout:
+                if time.monotonic() >= deadline or self._stop.is_set() or not session.alive:
+                    return False
 
     def _shows(self, echo: mavlink.MAVLink_message, target: _Target) -> bool:
         """Whether POSITION_TARGET_GLOBAL_INT shows ``target``: the same point, or, once Rover

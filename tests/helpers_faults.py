@@ -4,7 +4,7 @@
 
 Once a thread named ``agent`` (the mission loop) runs, and a thread whose name starts with the
 prefix, it waits half a second and raises :class:`InjectedFault` in that thread (CPython's
-``PyThreadState_SetAsyncExc``: the thread ends as a bug would end it), after printing
+``PyThreadState_SetAsyncExc``: the thread ends, whatever it was doing), after printing
 ``FAULT <thread name> <CLOCK_MONOTONIC s>`` on stderr.
 """
 
@@ -21,8 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from robot_agent.__main__ import main  # noqa: E402
 
 
-class InjectedFault(Exception):
-    """Raised in the victim thread."""
+class InjectedFault(BaseException):
+    """Raised in the victim thread: a BaseException, so that no ``except Exception`` of the
+    thread's own (a sink's guarded write, the reader's last-words log) keeps it alive."""
 
 
 def _kill_when_up(prefix: str) -> None:

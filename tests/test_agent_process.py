@@ -23,7 +23,9 @@ from sim.mission_procs import endpoint, free_port
 
 __all__ = ["vehicles"]  # fixtures
 
-WATCHDOG_S = 4.0
+WATCHDOG_S = 10.0
+"""The watchdog period the agents are given (WATCHDOG_USEC): a dead stage ends the process
+within it (1.3-5 s measured at load average 65-90 on two cores)."""
 
 
 @pytest.fixture
@@ -87,7 +89,7 @@ def agent_config(tmp_path: Path, router_at: str, vehicle_port: int, mission_doc=
 
 
 def start_agent(toml: Path, tmp_path: Path, notify: Notify | None = None,
-                fault: str | None = None) -> subprocess.Popen:
+                fault: str | None = None, verbose: bool = False) -> subprocess.Popen:
     env = os.environ | {"PYTHONUNBUFFERED": "1", "WATCHDOG_USEC": str(int(WATCHDOG_S * 1e6))}
     env.pop("WATCHDOG_PID", None)
     if notify is not None:
@@ -96,6 +98,8 @@ def start_agent(toml: Path, tmp_path: Path, notify: Notify | None = None,
     if fault is not None:
         command = [sys.executable, str(REPO / "tests" / "helpers_faults.py"), fault, "--",
                    "--config", str(toml)]
+    if verbose:
+        command.append("-v")
     return subprocess.Popen(command, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL,
                             stderr=open(tmp_path / "agent.err", "w"),  # noqa: SIM115
