@@ -270,8 +270,8 @@ def test_full_disk_is_a_health_flag_not_an_exception(tmp_path: Path) -> None:
     assert log.mission.process_id == "r1"
     kept = sum(1 for m in log.messages() if m.schema == "ExchangeRecord")
     assert kept > 0
-    # Every record is on disk or counted as dropped: a full disk loses none unaccounted (a
-    # record of the chunk whose write failed may be both: counted, and on disk).
+    # Every record is on disk or counted as dropped: a full disk loses none unaccounted (the
+    # records of the chunk whose write failed are counted, though some may reach the disk).
     assert kept + int(words[3]) >= EXCHANGES, (kept, proc.stdout)
 
 
