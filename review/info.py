@@ -14,7 +14,10 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from review.reader import MAGIC, LogFile, open_log
+from review.reader import LogFile, open_log
+
+MAGIC = b"\x89MCAP0\r\n"
+"""The MCAP format's magic bytes: a closed file ends with them, after its summary."""
 
 
 @dataclass

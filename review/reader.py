@@ -12,17 +12,15 @@ import heapq
 import io
 import json
 import logging
-import struct
-import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import IO, Any, TypeVar, overload
 
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Header, Schema
+from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
+from mcap.records import Channel, DataEnd, Header, Message, Schema
+from mcap.stream_reader import StreamReader
 from pydantic import BaseModel, ValidationError
 
 from protocol.config import ConfigError, MissionConfig, load_mission
@@ -32,9 +30,6 @@ from runtime.recording import PROFILE
 
 log = logging.getLogger(__name__)
 
-MAGIC = b"\x89MCAP0\r\n"
-_RECORD_HEAD = struct.Struct("<BQ")
-_MESSAGE_HEAD = struct.Struct("<HIQQ")
 #: A record longer than this is corruption, not data (our chunks are ~256 KiB).
 MAX_RECORD_BYTES = 1 << 30
 #: Messages of one file may be recorded slightly out of log-time order (several threads);
@@ -154,54 +149,41 @@ def open_log(path: Path) -> LogFile:
 
 
 def _iter_messages(f: IO[bytes], file: LogFile, quiet: bool = False) -> Iterator[LogMessage]:
-    """The messages of an open MCAP stream, tolerating a truncated tail."""
-    magic = f.read(len(MAGIC))
-    if magic != MAGIC:
-        raise ReviewError(f"{file.path}: not an MCAP file (bad magic bytes)")
+    """The messages of an open MCAP stream (mcap's :class:`StreamReader`, chunks decompressed
+    and their CRCs checked), tolerating a truncated or corrupt tail."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
     count = 0
-    offset = len(MAGIC)
     ended = False
     problem = ""
-    while True:
-        head = f.read(_RECORD_HEAD.size)
-        if len(head) < _RECORD_HEAD.size:
-            problem = "ends without a summary" if not head else "ends inside a record"
-            break
-        opcode, length = _RECORD_HEAD.unpack(head)
-        if length > MAX_RECORD_BYTES:
-            problem = f"has a corrupt record at byte {offset}"
-            break
-        body = f.read(length)
-        if len(body) < length:
-            problem = "ends inside a record"
-            break
-        offset += _RECORD_HEAD.size + length
-        if opcode == Opcode.HEADER:
-            header = Header.read(ReadDataStream(io.BytesIO(body)))
-            if header.profile != PROFILE:
-                raise ReviewError(
-                    f"{file.path}: not a pheronet log (MCAP profile {header.profile!r}, expected {PROFILE!r})"
-                )
-        elif opcode == Opcode.CHUNK:
-            try:
-                inner = _chunk_data(body)
-            except (ValueError, zlib.error, struct.error, RuntimeError) as exc:
-                problem = f"has a corrupt chunk at byte {offset} ({exc})"
-                break
-            for msg in _inner_records(inner, schemas, channels, file):
+    reader = StreamReader(f, validate_crcs=True, record_size_limit=MAX_RECORD_BYTES)
+    try:
+        for record in reader.records:
+            if isinstance(record, Message):
+                topic, schema = channels.get(record.channel_id,
+                                             (f"<channel {record.channel_id}>", ""))
                 count += 1
-                yield msg
-        elif opcode == Opcode.MESSAGE:
-            msg = _message(memoryview(body), 0, length, channels, file)
-            count += 1
-            yield msg
-        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-            _register(opcode, body, schemas, channels)
-        elif opcode == Opcode.DATA_END:
-            ended = True
-            break
+                yield LogMessage(record.log_time, topic, schema, record.data, file)
+            elif isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
+            elif isinstance(record, Header) and record.profile != PROFILE:
+                raise ReviewError(f"{file.path}: not a pheronet log (MCAP profile "
+                                  f"{record.profile!r}, expected {PROFILE!r})")
+            elif isinstance(record, DataEnd):
+                ended = True
+                break
+    except InvalidMagic:
+        raise ReviewError(f"{file.path}: not an MCAP file (bad magic bytes)") from None
+    except EndOfFile:
+        problem = "ends before its summary"
+    except RecordLengthLimitExceeded:
+        problem = f"has a corrupt record before byte {f.tell()}"
+    except ReviewError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - mcap's, zstandard's, lz4's, struct's on bad bytes
+        problem = f"has a corrupt chunk before byte {f.tell()} ({type(exc).__name__}: {exc})"
     if not ended and not quiet and not file.truncated:  # say it once per file
         file.truncated = True
         file.truncation = (
@@ -209,62 +191,6 @@ def _iter_messages(f: IO[bytes], file: LogFile, quiet: bool = False) -> Iterator
             f"recording): read {count} messages up to its last complete chunk"
         )
         log.warning("%s", file.truncation)
-
-
-def _chunk_data(body: bytes) -> bytes:
-    chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-    if chunk.compression == "zstd":
-        import zstandard
-
-        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        data = chunk.data
-    else:
-        raise ValueError(f"unsupported compression {chunk.compression!r}")
-    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-        raise ValueError("CRC mismatch")
-    return data
-
-
-def _inner_records(
-    data: bytes, schemas: dict[int, str], channels: dict[int, tuple[str, str]], file: LogFile
-) -> Iterator[LogMessage]:
-    view = memoryview(data)
-    pos, end = 0, len(data)
-    head = _RECORD_HEAD.size
-    while pos + head <= end:
-        opcode, length = _RECORD_HEAD.unpack_from(view, pos)
-        start = pos + head
-        pos = start + length
-        if opcode == Opcode.MESSAGE:
-            yield _message(view, start, length, channels, file)
-        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
-            _register(opcode, bytes(view[start:pos]), schemas, channels)
-
-
-def _message(
-    view: memoryview, start: int, length: int, channels: dict[int, tuple[str, str]], file: LogFile
-) -> LogMessage:
-    channel_id, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(view, start)
-    topic, schema = channels.get(channel_id, (f"<channel {channel_id}>", ""))
-    data = bytes(view[start + _MESSAGE_HEAD.size : start + length])
-    return LogMessage(log_time, topic, schema, data, file)
-
-
-def _register(
-    opcode: int, body: bytes, schemas: dict[int, str], channels: dict[int, tuple[str, str]]
-) -> None:
-    stream = ReadDataStream(io.BytesIO(body))
-    if opcode == Opcode.SCHEMA:
-        schema = Schema.read(stream)
-        schemas[schema.id] = schema.name
-    else:
-        channel = Channel.read(stream)
-        channels[channel.id] = (channel.topic, schemas.get(channel.schema_id, ""))
 
 
 def _reordered(
