@@ -55,7 +55,7 @@ from robot_agent.config import AgentConfig
 from robot_agent.fsm import REPORT, SEARCH, Brain, Plan
 from robot_agent.ledger import Ledger
 from robot_agent.link import Link
-from robot_agent.supervision import Leg, Limits
+from robot_agent.supervision import Leg, LegSlack
 from robot_agent.telemetry import attach_telemetry
 from runtime.recording import Recorder
 from runtime.systemd import Watchdog, notify_extend_timeout, notify_ready
@@ -126,7 +126,7 @@ class Agent:
         self.watchdog = Watchdog.from_env()
         self._last_startup_notify = -math.inf
         sup = config.supervision
-        self.limits = Limits(min_speed_fraction=sup.min_speed_fraction, window_s=sup.window_s,
+        self.limits = LegSlack(min_speed_fraction=sup.min_speed_fraction, window_s=sup.window_s,
                              deadline_factor=sup.deadline_factor, grace_s=sup.grace_s,
                              aoi_slack_m=sup.aoi_slack_m)
         self.alerts: list[str] = []

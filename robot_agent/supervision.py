@@ -23,7 +23,7 @@ from shapely.geometry.base import BaseGeometry
 
 
 @dataclass(frozen=True)
-class Limits:
+class LegSlack:
     """How much slack the supervision gives; seconds on the adapter's clock."""
 
     min_speed_fraction: float = 0.2
@@ -38,7 +38,7 @@ class Leg:
     is commanded again (re-command, operator's hand-back)."""
 
     def __init__(self, goal_xy_m: tuple[float, float], accept_radius_m: float,
-                 cruise_m_s: float, aoi: BaseGeometry, limits: Limits) -> None:
+                 cruise_m_s: float, aoi: BaseGeometry, limits: LegSlack) -> None:
         self.goal = goal_xy_m
         self.accept_radius_m = accept_radius_m
         self.cruise_m_s = cruise_m_s

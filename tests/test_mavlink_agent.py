@@ -18,7 +18,7 @@ from adapters.base import StartCancelled, Startup, Waypoint
 from robot_agent.agent import Agent
 from robot_agent.config import AgentConfig
 from robot_agent.link import Link, RealTimeClock
-from robot_agent.supervision import Leg, Limits
+from robot_agent.supervision import Leg, LegSlack
 
 __all__ = ["adapters", "vehicles"]  # fixtures
 
@@ -26,13 +26,13 @@ AOI = box(-75, -75, 75, 75)
 
 
 def test_leg_passes_a_vehicle_on_its_way():
-    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, Limits(window_s=10, grace_s=5))
+    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, LegSlack(window_s=10, grace_s=5))
     for t in range(0, 20):
         assert leg.check(float(t), 1.5 * t, 0.0) is None
 
 
 def test_leg_names_no_progress():
-    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, Limits(window_s=10, grace_s=100))
+    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, LegSlack(window_s=10, grace_s=100))
     assert leg.check(0.0, 0.0, 0.0) is None
     assert leg.check(5.0, 0.5, 0.0) is None
     why = leg.check(10.0, 1.0, 0.0)
@@ -41,7 +41,7 @@ def test_leg_names_no_progress():
 
 
 def test_leg_names_a_missed_deadline_and_leaving_the_aoi():
-    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, Limits(window_s=1000, grace_s=5))
+    leg = Leg((30.0, 0.0), 2.5, 1.5, AOI, LegSlack(window_s=1000, grace_s=5))
     assert leg.check(0.0, 0.0, 0.0) is None
     why = leg.check(46.0, 20.0, 0.0)  # deadline 2 * 30 / 1.5 + 5 = 45 s
     assert why is not None and why.startswith("not at the waypoint (30.0, 0.0) after 46 s")
