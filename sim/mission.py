@@ -46,8 +46,8 @@ from protocol import keys
 from protocol.config import ConfigError, describe_validation_error, load_mission
 from protocol.messages import StatusReply, StepDone, Tick, WireError, decode, encode
 from runtime.lifecycle import Lifecycle
-from sim.mission_fleet import Fleet, make_fleet
-from sim.mission_procs import MissionError, SwarmClient
+from sim.mission_fleet import Fleet
+from sim.mission_procs import MissionError, SwarmClient, mission_host
 from sim.mission_scenario import Scenario
 from sim.mission_summary import summarize
 from sim.progress import progress as progress_bar
@@ -150,6 +150,18 @@ def stop_signals() -> Iterator[None]:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def make_fleet(scenario: Scenario, root: Path) -> Fleet:
+    """The fleet of a mission runner: on its own loopback address, or (``network`` "netns")
+    in network namespaces."""
+    if scenario.network == "netns":
+        from sim.netns import NetnsFleet, available  # Linux only
+
+        if (why := available()) is not None:
+            raise ConfigError(f"--network netns: {why}")
+        return NetnsFleet(scenario, root)
+    return Fleet(scenario, root, host=mission_host())
 
 
 class MissionRunner:

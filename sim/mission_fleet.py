@@ -8,7 +8,6 @@ import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocol.config import ConfigError
 from protocol.geo import LocalFrame
 from runtime.fleet import FleetFile, FleetNode, init_fleet
 from runtime.security import robot_connector, robot_listener
@@ -18,7 +17,6 @@ from sim.mission_procs import (
     SwarmClient,
     endpoint,
     free_port,
-    mission_host,
     write_json,
 )
 from sim.mission_scenario import Scenario
@@ -212,15 +210,3 @@ class Fleet:
 
     def recordings(self) -> list[Path]:
         return sorted(self.root.glob("**/*.mcap"))
-
-
-def make_fleet(scenario: Scenario, root: Path) -> Fleet:
-    """The fleet of a mission runner: on its own loopback address, or (``network`` "netns")
-    in network namespaces."""
-    if scenario.network == "netns":
-        from sim.netns import NetnsFleet, available  # Linux only
-
-        if (why := available()) is not None:
-            raise ConfigError(f"--network netns: {why}")
-        return NetnsFleet(scenario, root)
-    return Fleet(scenario, root, host=mission_host())
