@@ -261,7 +261,8 @@ def _sweep(args: argparse.Namespace, study: Study, client: Client | None) -> int
     """Run ``study`` (on ``client``'s cluster if given) into ``--out`` or ``--resume``."""
     from sim import report
     from sim.progress import progress
-    from sim.sweep import ResultLog, plan, run_sweep
+    from sim.sweep import ResultLog, run_sweep
+    from sim.tasks import plan
 
     out = Path(args.resume or args.out)
     out.mkdir(parents=True, exist_ok=True)

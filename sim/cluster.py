@@ -1,6 +1,6 @@
 """Sweeps on a Dask distributed cluster (``swarm-sim sweep --cluster``).
 
-Each world is one Dask task calling :func:`sim.sweep.run_task`; its seed travels with it, so a
+Each world is one Dask task calling :func:`sim.tasks.run_task`; its seed travels with it, so a
 world gives the same result on any worker. Dask reruns the tasks of a worker that dies (up to
 ``distributed.scheduler.allowed-failures`` times per task), so a lost worker loses no world.
 Workers need this package importable (the same install as the client).
@@ -17,11 +17,11 @@ from typing import TYPE_CHECKING
 
 from protocol.config import ConfigError
 from sim.batch import RunResult, World
+from sim.tasks import Task, cost, run_task
 
 if TYPE_CHECKING:
     from distributed import Client
 
-    from sim.sweep import Task
 
 #: How long to wait for a scheduler to answer before giving up (seconds).
 CONNECT_TIMEOUT_S = 10.0
@@ -64,7 +64,6 @@ def run_on_cluster(client: Client, tasks: Sequence[Task], world: World | None = 
     """Submit every task (the costliest first) and yield results as they complete."""
     from distributed import as_completed
 
-    from sim.sweep import cost, run_task
 
     if not tasks:
         return

@@ -15,12 +15,12 @@ import math
 import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TextIO
 
 from protocol.config import ConfigError
-from sim.batch import RunResult, Setting, World, run_one, world_seed
+from sim.batch import RunResult, Setting, World
+from sim.tasks import Task, cost, plan, run_task
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -51,37 +51,8 @@ def paper_settings(
     return out
 
 
-@dataclass(frozen=True)
-class Task:
-    """One world: a setting, a repetition and the world's seed."""
-
-    setting: Setting
-    rep: int
-    seed: int
-
-    @property
-    def id(self) -> tuple[str, int]:
-        return self.setting.key(), self.rep
-
-
-def plan(settings: Iterable[Setting], reps: int, seed: int) -> list[Task]:
-    """Every setting ``reps`` times, in (setting, rep) order."""
-    return [Task(s, r, world_seed(seed, s.key(), r)) for s in settings for r in range(reps)]
-
-
-def run_task(task: Task, world: World | None = None) -> RunResult:
-    """Run one world (module level, so that process pools and Dask workers can call it)."""
-    return run_one(task.setting, world or task.setting.world(), task.rep, task.seed)
-
-
 def _pool_task(args: tuple[Task, World | None]) -> RunResult:
     return run_task(*args)
-
-
-def cost(setting: Setting) -> float:
-    """Rough relative cost of a world, to start the slowest first."""
-    per_step = 3.0 if setting.law == "global" else 1.0
-    return setting.robots * setting.steps * per_step * (1 + setting.robots / 25)
 
 
 def iter_results(tasks: Sequence[Task], workers: int | None = None, cluster: str | Client | None = None,

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from sim.cli import main
 from sim.study import PAPER_STUDY, apply_overrides, load_study, parse_study
-from sim.sweep import ResultLog, plan, run_sweep
+from sim.sweep import ResultLog, run_sweep
+from sim.tasks import plan
 
 SWEEP = ["--robots", "3,6", "--t-backs", "20,60,inf", "--reps", "10", "--width", "40", "--height", "40",
          "--nodes", "4", "--steps", "1000", "--no-progress", "--json"]
