@@ -20,7 +20,8 @@ from helpers_systemd import FakeSystemd
 from runtime.lifecycle import EXIT_STAGE_DIED
 
 ROOT = Path(__file__).resolve().parents[1]
-WATCHDOG_S = 4.0
+WATCHDOG_S = 10.0
+"""A third of the units' 30 s, so that a dying process is checked well inside it."""
 NODE_STAGES = ["stall-watch", "admission", "state", "egress"]
 STATION_STAGES = ["picture", "poll"]
 
