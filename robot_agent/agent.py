@@ -63,7 +63,7 @@ from robot_agent.config import AgentConfig
 from robot_agent.fsm import REPORT, SEARCH, Brain, Plan
 from robot_agent.ledger import Ledger
 from robot_agent.link import Link
-from robot_agent.supervision import Leg, Limits
+from robot_agent.supervision import Leg, LegSlack
 from runtime.recording import Recorder
 
 log = logging.getLogger(__name__)
@@ -131,7 +131,7 @@ class Agent:
         self.beat_s = time.monotonic()
         """When the mission loop last went round (the process's health)."""
         sup = config.supervision
-        self.limits = Limits(min_speed_fraction=sup.min_speed_fraction, window_s=sup.window_s,
+        self.limits = LegSlack(min_speed_fraction=sup.min_speed_fraction, window_s=sup.window_s,
                              deadline_factor=sup.deadline_factor, grace_s=sup.grace_s,
                              aoi_slack_m=sup.aoi_slack_m)
         self.alerts: list[AlertRecord] = []
