@@ -312,11 +312,13 @@ class SearchResult:
 _MOVES = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
-ACCEPT_SE = 2.0
+ACCEPT_SE = 1.0
 """A move is taken only if it beats the placement by this many standard errors of the
-per-world differences on the search's seeds: the best of 8 noisy moves beats the placement
-by chance more often than not, and a search that takes such moves drifts (measured: sector on
-the bay by idleness, a placement 3.3 SE worse than the file's on held-out seeds)."""
+per-world differences on the search's seeds: the best of 8 noisy moves beats the placement by
+chance more often than not, and a search that takes such moves drifts (measured: taking every
+move that looked better, sector on the bay by idleness ended 3.3 SE worse than the file's
+nodes on held-out seeds); at 2 SE, f_global on the bay took no move at all with 8 or 16
+worlds."""
 
 
 def search(runner: Runner, start: np.ndarray, allowed: np.ndarray, n_fixed: int, *,

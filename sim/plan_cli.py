@@ -45,6 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objective", choices=["coverage", "idleness"], default="coverage",
                    help="what the search maximises: coverage, or (where every placement covers "
                    "the whole area) the least mean idleness at the last step")
+    p.add_argument("--accept-se", type=float, default=None, metavar="Z",
+                   help="take a move only if it beats the placement by Z standard errors of the "
+                   "per-world differences (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", help="start X,Y in local metres (default: the file's "
                    "sector_centre_m, else its first node)")
@@ -130,6 +133,7 @@ def mission_text(source: Path, doc: dict[str, Any], nodes: list[NodeSpec]) -> st
 def cmd_plan(args: argparse.Namespace) -> int:
     from sim.batch import Setting, World
     from sim.plan import (
+        ACCEPT_SE,
         HELD_OUT_SEED_OFFSET,
         Runner,
         Scorer,
@@ -173,6 +177,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
             bar.set_postfix(step=event["step"], score=f"{event['score']:.4f}")
 
         found = search(runner, geo, allowed, len(fixed), max_evaluations=args.max_evaluations,
+                       accept_se=ACCEPT_SE if args.accept_se is None else args.accept_se,
                        on_round=tick)
         search_s = time.monotonic() - t0 - geo_s
         held = Scorer(setting, world, args.seed + HELD_OUT_SEED_OFFSET, args.eval_reps,
