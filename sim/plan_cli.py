@@ -307,8 +307,7 @@ def _plot(mission: MissionConfig, start: tuple[int, int], allowed: np.ndarray, e
         res = run_placement(scorer, e.placement, 0, r0.seed, keep_maps=True)
         assert res.visits is not None  # keep_maps
         visits = np.where(grid.accessible, np.maximum(res.visits, 0.5), np.nan)
-        cmap = plt.get_cmap("viridis").copy()
-        cmap.set_under("tab:red")  # cells no robot visited
+        cmap = plt.get_cmap("viridis").with_extremes(under="tab:red")  # never visited
         im = ax.imshow(visits.T, origin="lower", extent=extent, cmap=cmap,
                        norm=LogNorm(vmin=1, vmax=max(float(np.nanmax(visits)), 2.0)))
         ax.set_title(f"{name}: visits in a held-out world, red never (coverage "
