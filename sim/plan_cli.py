@@ -176,7 +176,17 @@ def cmd_plan(args: argparse.Namespace) -> int:
             last[0] = event["evaluations"]
             bar.set_postfix(step=event["step"], score=f"{event['score']:.4f}")
 
-        found = search(runner, geo, allowed, len(fixed), max_evaluations=args.max_evaluations,
+        start_from, first = "geometric", geo
+        if len(mission.nodes) == args.nodes and all(allowed[tuple(c)] or n.fixed for n, c in
+                                                    zip(mission.nodes, mission.node_cells,
+                                                        strict=True)):
+            # the file's own placement, fixed nodes first, where it is one the search may take
+            order = sorted(range(args.nodes), key=lambda k: not mission.nodes[k].fixed)
+            theirs = mission.node_cells[order]
+            both = runner.scores([geo, theirs]).mean(axis=1)
+            if both[1] > both[0]:
+                start_from, first = "file", theirs
+        found = search(runner, first, allowed, len(fixed), max_evaluations=args.max_evaluations,
                        accept_se=ACCEPT_SE if args.accept_se is None else args.accept_se,
                        on_round=tick)
         search_s = time.monotonic() - t0 - geo_s
@@ -198,7 +208,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         "search_reps": args.reps,
         "eval_reps": args.eval_reps, "seed": args.seed,
         "held_out_seed": args.seed + HELD_OUT_SEED_OFFSET,
-        "evaluations": found.evaluations, "search_score": found.score,
+        "search_start": start_from, "evaluations": found.evaluations,
+        "search_score": found.score,
         "start_score": found.start_score,
         "wall_s": {"geometric": round(geo_s, 2), "search": round(search_s, 2),
                    "total": round(time.monotonic() - t0, 2)},
@@ -257,7 +268,8 @@ def _report_md(report: dict[str, Any]) -> str:
     return "\n".join([
         f"# Node plan for {report['mission']}", "",
         f"{report['nodes']} nodes; {report['setting']}, {report['steps']} steps. The search "
-        f"maximised {objective} and scored "
+        f"maximised {objective} from the {report['search_start']} placement (the better of "
+        "the geometric start and the file's nodes on its worlds) and scored "
         f"{report['evaluations']} placements on {report['search_reps']} worlds each (seed "
         f"{report['seed']}, common random numbers); the table is on {report['eval_reps']} other "
         f"worlds (seed {report['held_out_seed']}), the same worlds for each row, so the last "
