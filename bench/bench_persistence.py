@@ -90,7 +90,7 @@ def main() -> int:
             seed = world_seed(args.seed, setting.key(), rep)
             log = np.zeros(args.steps * args.robots, dtype=np.int32)
             t0 = time.perf_counter()
-            _, _, counts, _, _ = run_world(*kernel_args(setting, world, seed, visit_log=log))
+            _, _, counts, _, _ = run_world(kernel_args(setting, world, seed, visit_log=log))
             walls.append(time.perf_counter() - t0)
             m = long_run_metrics(log, args.robots, args.steps, world.grid.accessible,
                                  args.targets, np.random.default_rng(seed))

@@ -3,15 +3,15 @@ the batch simulator (``sim.kernel``) and the robot agent (``robot_agent.fsm.Brai
 
 A robot's FSM is one row ``r`` of two arrays: ``ints[r]`` (:data:`STATE`, :data:`COUNT`,
 :data:`TARGET`, :data:`REPORTS`) and ``floats[r]`` (:data:`T_BACK`, :data:`K_DIR`,
-:data:`P_PREV`). States are ints (:data:`SEARCH`, :data:`VISIT`, :data:`REPORT`); their names
-(:data:`STATE_NAMES`) are for records only.
+:data:`P_PREV`). States are the ints of :class:`State` (:data:`SEARCH`, :data:`VISIT`, :data:`REPORT`);
+their labels (:data:`STATE_NAMES`) are for records and the agent.
 
 One step of one robot, docs/SPEC.md "Simulation semantics" 5-7:
 
 1. :func:`plan_step`: Table 1's transitions at the start of the step, (1) SEARCH -> VISIT
    after t_back steps of search (the nearest node becomes the target), (2) VISIT -> REPORT
    on reaching it; then the step's move: SEARCH builds ``P_local`` (eq. 36) and the law's
-   far view (Algorithm 3, or another view of :mod:`pheromone.laws`) and moves to the cell
+   far view (Algorithm 3, or another view of :mod:`pheromone.views`) and moves to the cell
    the law picks (eq. 21-24, Algorithm 4); VISIT moves one 8-connected step toward the node
    by water (:mod:`pheromone.waterpaths`);
    REPORT stays.
@@ -29,27 +29,36 @@ The robot's map is read as ``values[r, cell_id[c]]`` at flat cell ``c`` (0 where
 
 from __future__ import annotations
 
+from enum import IntEnum
+
 import numpy as np
 
-from pheromone._jit import kernel
+from pheromone._jit import kernel, kernel_no_alloc
 from pheromone.fenwick import fen_build
-from pheromone.laws import (
-    VIEW_FRONTIER,
-    VIEW_MEANS,
-    VIEW_SECTOR,
-    VIEW_STEER,
-    choose,
-    frontier_view,
-    global_means,
-    global_means_finite,
-    sector_view,
-    steer_view,
-)
-from pheromone.tback import evolve_one, p_back_from_counts
+from pheromone.laws import VIEW_FRONTIER, VIEW_MEANS, VIEW_SECTOR, VIEW_STEER, choose
+from pheromone.tback import evolve_one, evolve_swarm, p_back_from_counts, stale_t_back
+from pheromone.views import frontier_view, global_means, global_means_finite, sector_view, steer_view
 from pheromone.waterpaths import nearest_by_water, on_course, visit_step, way_steps
 
-SEARCH, VISIT, REPORT = 0, 1, 2
-STATE_NAMES = ("search", "visit", "report")
+
+class State(IntEnum):
+    """The FSM's states (Figure 4), the one definition: ``ints[r, STATE]`` holds their
+    values, records and the agent their :attr:`label`."""
+
+    SEARCH = 0
+    VISIT = 1
+    REPORT = 2
+
+    @property
+    def label(self) -> str:
+        """The state's name in records (``"search"``, ...)."""
+        return self.name.lower()
+
+
+SEARCH, VISIT, REPORT = (int(s) for s in State)
+"""The states as the plain ints the compiled kernels compare."""
+STATE_NAMES = tuple(s.label for s in State)
+"""The states' labels, indexed by value."""
 
 STATE, COUNT, TARGET, REPORTS = 0, 1, 2, 3
 """Columns of ``ints``: the state, search steps since the last report (or, when t_back counts
@@ -109,11 +118,12 @@ def transition(ints, floats, r, i, j, nodes, cycle, accessible, open_water, dist
     return ints[r, STATE]
 
 
-@kernel
+@kernel_no_alloc
 def local_block(accessible, cell_id, values, r, i, j, out):
     """``P_local`` of eq. 36 into ``out`` (9 values, row-major): +inf outside the AOI (the
     border guarantees (i, j) is never on the grid's edge). Returns True if a neighbour holds
-    no pheromone (Algorithm 4 then needs no ``P_global``)."""
+    no pheromone (Algorithm 4 then needs no ``P_global``). Without reference counts: it runs
+    at every search step of the batch kernel."""
     n = accessible.shape[1]
     has_zero = False
     for k in range(9):
@@ -153,8 +163,8 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, ope
 
     ``tree``, ``rows``, ``cols``, ``totals``: the robots' Fenwick trees of their maps (for a
     far view), rebuilt here first where ``stale[r]``; ``dense`` is their scratch; ``acc`` the
-    prefix counts of AOI cells (``pheromone.laws.accessible_prefix``); ``sector`` the fleet's
-    sector table (``pheromone.laws.sector_table``, any 2-d int array for other views) and
+    prefix counts of AOI cells (``pheromone.views.accessible_prefix``); ``sector`` the fleet's
+    sector table (``pheromone.views.sector_table``, any 2-d int array for other views) and
     ``own`` the robot's sector, its index in the fleet's roster; ``open_water``, ``dist``,
     ``label`` the nodes' water field (``pheromone.waterpaths.WaterPaths.kernel_args``).
     """
@@ -237,3 +247,26 @@ def reported(ints, floats, r, ok, dynamic, overlap, own, delta_t):
                 floats[r, T_BACK], floats[r, K_DIR], floats[r, P_PREV], p_now, delta_t)
             floats[r, P_PREV] = p_now
     return p_now
+
+
+@kernel
+def swarm_reported(floats, r, t_backs, gains, hist_len, window, gain, delta_t):
+    """Swarm t_back after an acknowledged report: eq. 33 on the swarm's history
+    (``pheromone.tback.evolve_swarm`` over the last ``window`` of the reports
+    ``t_backs[:hist_len]``, ``gains[:hist_len]``, this one last) moves t_back and k; the
+    report's ``gain`` becomes the robot's last (:data:`P_PREV`)."""
+    floats[r, T_BACK], floats[r, K_DIR] = evolve_swarm(
+        t_backs, gains, hist_len, window, floats[r, T_BACK], floats[r, K_DIR],
+        floats[r, P_PREV], gain, delta_t)
+    floats[r, P_PREV] = gain
+
+
+@kernel
+def stale_reported(floats, r, covered, steps, cells, share, delta_t, now):
+    """Stale t_back after an acknowledged report at mission step ``now``
+    (``pheromone.tback.stale_t_back``): ``covered`` of the AOI's ``cells`` hold pheromone in
+    the map just synced, ``steps`` after the last sync; t_back moves and ``covered`` becomes
+    the robot's last (:data:`P_PREV`)."""
+    floats[r, T_BACK] = stale_t_back(covered, floats[r, P_PREV], steps, cells, share, delta_t,
+                                     floats[r, T_BACK], now)
+    floats[r, P_PREV] = covered

@@ -80,8 +80,8 @@ def evolve_swarm(hist_t_back, hist_gain, hist_len, window, t_back, k, gain_prev,
     since its last sync: :func:`swarm_gain`). The robot then starts from the t_back with the
     best gain among the last ``window`` reports of the whole swarm (its own included) and
     steps by ``k * Delta_t``, ``k`` flipping sign when its own gain dropped (eq. 33 with the
-    gain for p_back); floor ``Delta_t``. Returns ``(t_back, k)``. The field calls it through
-    :func:`evolve_swarm_window` on the window its node returned."""
+    gain for p_back); floor ``Delta_t``. Returns ``(t_back, k)``. The field calls it on the
+    window its node returned (:func:`swarm_window`, ``pheromone.fsm.swarm_reported``)."""
     best_t, best_g = t_back, -1.0
     for x in range(max(0, hist_len - window), hist_len):
         if hist_gain[x] > best_g:
@@ -104,20 +104,16 @@ def swarm_gain(new_cells, steps):
     return min(new_cells, steps) / steps
 
 
-def evolve_swarm_window(t_backs, gains, t_back: float, k: float, gain_prev: float,
-                        gain_now: float, delta_t: float) -> tuple[float, float]:
-    """:func:`evolve_swarm` over a window the caller already cut (oldest first, the robot's
-    own report last): the robot agent's call with the window its node returned at the
-    exchange, the batch simulator's history seen from a node (README, "Swarm t_back in the
-    field"). Returns ``(t_back, k)``."""
+def swarm_window(t_backs, gains) -> tuple[np.ndarray, np.ndarray]:
+    """A window of the swarm's history as a node returns it (oldest first, the robot's own
+    report last) as the arrays :func:`evolve_swarm` reads; raises ``ValueError`` unless there
+    is one gain per t_back (README, "Swarm t_back in the field")."""
     ts = np.asarray(t_backs, dtype=np.float64)
     gs = np.asarray(gains, dtype=np.float64)
     if ts.shape != gs.shape or ts.ndim != 1:
         raise ValueError(f"window of {ts.shape} t_backs and {gs.shape} gains: one of each "
                          f"per report")
-    t, kk = evolve_swarm(ts, gs, ts.size, ts.size, float(t_back), float(k), float(gain_prev),
-                         float(gain_now), float(delta_t))
-    return float(t), float(kk)
+    return ts, gs
 
 
 @kernel

@@ -4,10 +4,10 @@ no I/O, no clock; randomness from the generator passed in.
 One step is one waypoint reached. The FSM is the batch simulator's, the same compiled
 functions (:mod:`pheromone.fsm`: ``plan_step`` for Table 1's transitions, ``P_local``, the
 far view and the law's choice; ``count_overlap`` and ``reported`` for the exchange's end and
-eq. 31-33; ``pheromone.tback.evolve_swarm`` for swarm t_back, on the window of the swarm's
-history its node returned; ``pheromone.tback.stale_t_back`` for stale t_back, on its map
-after the download): this class only keeps the robot's dense map, its Fenwick trees,
-its trace since the last sync, and turns int states into the names its records carry.
+eq. 31-33; ``swarm_reported`` for swarm t_back, on the window of the swarm's history its
+node returned; ``stale_reported`` for stale t_back, on its map after the download): this
+class only keeps the robot's dense map, its Fenwick trees, its trace since the last sync, and
+turns int states into the labels its records carry.
 """
 
 from __future__ import annotations
@@ -19,13 +19,15 @@ import numpy as np
 from pheromone import fsm
 from pheromone.fenwick import Fenwick2D
 from pheromone.grid import Grid
-from pheromone.laws import LAWS, NO_SECTORS, VIEW_SECTOR, accessible_prefix, sector_table
+from pheromone.laws import LAWS, VIEW_SECTOR
 from pheromone.readings import reading as named_reading
-from pheromone.tback import TBackParams, evolve_swarm_window, stale_t_back
+from pheromone.tback import TBackParams, swarm_window
+from pheromone.views import NO_SECTORS, accessible_prefix, sector_table
 from pheromone.waterpaths import WaterPaths, water_paths
 from protocol.messages import SwarmWindow
 
-SEARCH, VISIT, REPORT = fsm.STATE_NAMES
+SEARCH, VISIT, REPORT = (s.label for s in fsm.State)
+"""The FSM's states by the labels its records carry (``pheromone.fsm.State``)."""
 
 
 @dataclass(frozen=True)
@@ -202,19 +204,14 @@ class Brain:
                              self.delta_t)
         self.trace = []
         if self.swarm and swarm is not None and swarm.gain is not None:
-            f = self._floats[0]
-            f[fsm.T_BACK], f[fsm.K_DIR] = evolve_swarm_window(
-                swarm.t_backs, swarm.gains, f[fsm.T_BACK], f[fsm.K_DIR], f[fsm.P_PREV],
-                swarm.gain, self.delta_t)
-            f[fsm.P_PREV] = swarm.gain
+            t_backs, gains = swarm_window(swarm.t_backs, swarm.gains)
+            fsm.swarm_reported(self._floats, 0, t_backs, gains, t_backs.size, t_backs.size,
+                               float(swarm.gain), self.delta_t)
             p_now = swarm.gain
-        elif self.stale:  # P_PREV: the cells the map held at the last sync
-            f = self._floats[0]
+        elif self.stale:
             covered = int(np.count_nonzero(np.isfinite(self.map) & (self.map > 0)))
-            f[fsm.T_BACK] = stale_t_back(covered, f[fsm.P_PREV], steps, self._aoi_cells,
-                                         self.stale_share, self.delta_t, t_used,
-                                         self.planned_steps - 1)
-            f[fsm.P_PREV] = covered
+            fsm.stale_reported(self._floats, 0, covered, steps, self._aoi_cells,
+                               self.stale_share, self.delta_t, self.planned_steps - 1)
             p_now = 1.0 - covered / self._aoi_cells
         elif not self.dynamic:
             return None

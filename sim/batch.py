@@ -2,7 +2,7 @@
 
 Semantics are exactly docs/SPEC.md "Simulation semantics (normative)", stepped by the compiled
 kernel :func:`sim.kernel.run_world` through the same core kernels the robot agent calls
-(``pheromone.laws.choose`` and ``global_means`` for decisions and Algorithm 3,
+(``pheromone.laws.choose`` and ``pheromone.views.global_means`` for decisions and Algorithm 3,
 ``pheromone.fenwick`` for prefix sums, ``pheromone.tback`` for eq. 31-33).
 
 A *world* is one repetition of one setting: its own network map, robots and random stream,
@@ -23,21 +23,14 @@ import numpy as np
 
 from pheromone.errors import InvalidGrid
 from pheromone.grid import Grid, lattice_nodes, rectangle_grid
-from pheromone.laws import (
-    LAWS,
-    NO_SECTORS,
-    VIEW_FRONTIER,
-    VIEW_MEANS_FINITE,
-    VIEW_SECTOR,
-    VIEW_STEER,
-    accessible_prefix,
-    sector_table,
-)
+from pheromone.laws import LAWS, VIEW_FRONTIER, VIEW_MEANS_FINITE, VIEW_SECTOR, VIEW_STEER
 from pheromone.metrics import density_mse_from_sums, idleness_from_sums
 from pheromone.readings import reading
 from pheromone.tback import ADAPTIVE, STALE_SHARE, AdaptiveKind
+from pheromone.views import NO_SECTORS, accessible_prefix, sector_table
 from pheromone.waterpaths import WaterPaths, water_paths
 from sim.kernel import run_world
+from sim.world_args import WorldArgs
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -170,7 +163,7 @@ class World:
 
 @functools.lru_cache(maxsize=16)
 def world_sectors(world: World, robots: int) -> np.ndarray:
-    """The sector table of ``sector`` (``pheromone.laws.sector_table``) for a fleet of
+    """The sector table of ``sector`` (``pheromone.views.sector_table``) for a fleet of
     ``robots`` starting at the world's start: built once per (world, fleet size) and shared,
     as the rectangle world is (a sort of the AOI's cells, about 10 ms at 200 x 200: a world
     must not pay O(cells) for it)."""
@@ -258,7 +251,8 @@ caches (at 2000 x 2000 a download updates about 121 scattered nodes per cell in 
 
 
 def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float = 0.0,
-                grid_buffers: tuple | None = None, visit_log: np.ndarray | None = None) -> tuple:
+                grid_buffers: tuple | None = None, visit_log: np.ndarray | None = None
+                ) -> WorldArgs:
     """The arguments of :func:`sim.kernel.run_world` for one world. Every grid-sized buffer
     is numpy's zeros (calloc: pages no robot touches are never written), or the given
     ``(cell_id, visits, seen, network)`` (all -1, 0, 0, 0). ``report_fail_p``: the chance an
@@ -281,23 +275,30 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
            if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER, VIEW_SECTOR)
            else np.zeros((1, 1), dtype=np.int64))
     sectors = world_sectors(world, setting.robots) if law.view == VIEW_SECTOR else NO_SECTORS
-    return (
-        world.grid.accessible, world.node_cells, *world.water.kernel_args(),
-        world.start[0], world.start[1],
-        law.code, law.view, law.visits_nodes, setting.robots, setting.steps,
-        np.inf if dynamic or swarm or stale else float(setting.t_back), dynamic,
-        float(setting.t_back0), float(setting.delta_t), np.random.default_rng(seed),
-        np.zeros((setting.robots, *trees), dtype=dtype),
-        np.zeros((setting.robots, trees[0]), dtype=dtype),
-        np.zeros((setting.robots, trees[1]), dtype=dtype),
-        acc, sectors, rd.cycle, rd.deposit_left, rd.printed, float(report_fail_p),
-        np.zeros((setting.robots, id_cap), dtype=dtype),
-        np.zeros(net_trees, dtype=dtype), np.zeros(net_trees[0], dtype=dtype),
-        np.zeros(net_trees[1], dtype=dtype),
-        *(grid_buffers or (np.full(m * n, -1, dtype=np.int32), np.zeros(m * n, dtype=np.int32),
-                            np.zeros(m * n, dtype=np.int32), np.zeros(m * n, dtype=dtype))),
-        swarm, far_scan, np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
-        stale, float(setting.stale_share),
+    open_water, dist, label = world.water.kernel_args()
+    cell_id, visits, seen, network = grid_buffers or (
+        np.full(m * n, -1, dtype=np.int32), np.zeros(m * n, dtype=np.int32),
+        np.zeros(m * n, dtype=np.int32), np.zeros(m * n, dtype=dtype))
+    return WorldArgs(
+        accessible=world.grid.accessible, nodes=world.node_cells, open_water=open_water,
+        dist=dist, label=label, start_i=world.start[0], start_j=world.start[1],
+        law=law.code, far_view=law.view, visits_nodes=law.visits_nodes, n_robots=setting.robots,
+        steps=setting.steps,
+        t_back_fixed=np.inf if dynamic or swarm or stale else float(setting.t_back),
+        dynamic=dynamic, t_back0=float(setting.t_back0), delta_t=float(setting.delta_t),
+        rng=np.random.default_rng(seed),
+        tree=np.zeros((setting.robots, *trees), dtype=dtype),
+        rows=np.zeros((setting.robots, trees[0]), dtype=dtype),
+        cols=np.zeros((setting.robots, trees[1]), dtype=dtype),
+        acc=acc, sector=sectors, cycle=rd.cycle, deposit_left=rd.deposit_left,
+        printed=rd.printed, report_fail_p=float(report_fail_p),
+        maps=np.zeros((setting.robots, id_cap), dtype=dtype),
+        net_tree=np.zeros(net_trees, dtype=dtype), net_rows=np.zeros(net_trees[0], dtype=dtype),
+        net_cols=np.zeros(net_trees[1], dtype=dtype),
+        cell_id=cell_id, visits=visits, seen=seen, network=network, swarm=swarm,
+        far_scan=far_scan,
+        visit_log=np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
+        stale=stale, stale_share=float(setting.stale_share),
     )
 
 
@@ -312,7 +313,7 @@ def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool
     kinds = ((np.int32, -1), (np.int32, 0), (np.int32, 0), (np.float64 if printed else np.int32, 0))
     bufs = tuple(_buffers.take(name, m * n, dt, fill) for name, (dt, fill) in zip(names, kinds, strict=True))
     reports, t_back, counts, net_sums, covered = run_world(
-        *kernel_args(setting, world, seed, report_fail_p, bufs))
+        kernel_args(setting, world, seed, report_fail_p, bufs))
     _, visits, seen, network = bufs
     maps = (visits.reshape(m, n) * deposit_k, network.reshape(m, n) * deposit_k) if keep_maps else None
     for buf in bufs[1:]:

@@ -18,8 +18,6 @@ from pheromone._jit import compile_kernels, kernel, kernel_no_alloc
 from pheromone.fenwick import fen_add, fen_band_pair, fen_quad
 from pheromone.fsm import (
     COUNT,
-    K_DIR,
-    P_PREV,
     REPORT,
     REPORTS,
     SEARCH,
@@ -28,8 +26,11 @@ from pheromone.fsm import (
     TARGET,
     VISIT,
     count_overlap_marked,
+    local_block,
     new_robots,
     reported,
+    stale_reported,
+    swarm_reported,
     transition,
 )
 from pheromone.laws import (
@@ -38,6 +39,9 @@ from pheromone.laws import (
     VIEW_SECTOR,
     VIEW_STEER,
     choose,
+)
+from pheromone.tback import swarm_gain
+from pheromone.views import (
     finite_means_from_sums,
     frontier_view,
     global_sums,
@@ -46,64 +50,27 @@ from pheromone.laws import (
     steer_view,
     sums_from_prefixes,
 )
-from pheromone.tback import evolve_swarm, stale_t_back, swarm_gain
 from pheromone.waterpaths import visit_step
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
 
 
-def _run_world(accessible, nodes, open_water, dist, label, start_i, start_j, law, view,
-               visits_nodes, n_robots, steps, t_back_fixed, dynamic, t_back0, delta_t, rng, tree,
-               rows, cols, acc, sector, cycle, deposit_left, printed, report_fail_p, maps,
-               net_tree, net_rows, net_cols, cell_id, visits, seen, network, swarm, far_scan,
-               visit_log, stale, stale_share):
-    """Step one world; returns ``(reports, t_back, counts, network_sums, covered)``.
-
-    :param accessible: ``(m, n)`` bool, the AOI cells (Algorithm 1).
-    :param nodes: ``(K, 2)`` node cells; ``open_water``, ``dist``, ``label`` their water
-        field (``pheromone.waterpaths.WaterPaths.kernel_args``).
-    :param law: a law code of :mod:`pheromone.laws`; ``view`` the far view it reads.
-    :param t_back_fixed: re-visit time in steps (inf: never) unless ``dynamic``.
-    :param tree, rows, cols: zeroed Fenwick trees ``(N, m+1, n+1)``, ``(N, m+1)``, ``(N, n+1)``
-        for a far view (any shape otherwise); ``net_tree``, ``net_rows``, ``net_cols`` the
-        network map's, ``(m+1, n+1)``, ``(m+1,)``, ``(n+1,)``; ``acc`` the AOI's prefix
-        counts (``pheromone.laws.accessible_prefix``) for the views that need them;
-        ``sector`` the fleet's sector table (``pheromone.laws.sector_table``; robot r owns
-        sector r) for ``sector``'s view, any 2-d int32 array otherwise.
-    :param cycle, deposit_left, printed: the reading's switches (:mod:`pheromone.readings`):
-        t_back counts the whole re-visit cycle; the deposit falls on the cell left, not the
-        cell entered; Algorithm 2 as printed (``P_net + P_r .* M_trace``) instead of deltas.
-    :param report_fail_p: chance that an exchange fails (the report step's variate below it):
-        the robot searches again and keeps its trace for the next report (0: never).
-    :param maps: zeroed ``(N, id_cap)`` robots' maps over compact ids (see below), int32
-        counts, or float64 for ``printed`` (whose uploads are not counts).
-    :param cell_id: ``(m n,)`` int32 all -1; every entry set is -1 again on return.
-    :param visits, seen, network: zeroed ``(m n,)``, filled here: ground-truth deposits per
-        cell, the step of each cell's last visit plus one (0 never, 1 the start cell), the
-        network map (deposit counts, as ``maps``).
-    :param swarm: t_back evolves on the swarm's history (``pheromone.tback.evolve_swarm``),
-        from ``t_back0``; the history window is the number of robots.
-    :param far_scan: the robots keep no Fenwick trees (``tree``, ``rows``, ``cols`` may be any
-        shape): a far view reads the network's trees and corrects them by a scan of what
-        the robot has not downloaded and what it deposited since (:func:`_scan_sums`); for
-        grids where N trees outgrow the caches. Not with ``printed`` (its sums are floats).
-    :param visit_log: empty, or ``steps * N`` int32 filled with the flat cell each robot
-        entered at each step (index ``t * N + r``), for long-run metrics (idleness, detection).
-    :param stale, stale_share: t_back is the search until the robot's map is stale
-        (``pheromone.tback.stale_t_back`` with p* = ``stale_share``), from ``t_back0``.
-    :returns: reports per robot, final t_back per robot, ``counts`` (int64: covered cells,
-        sum of their last-visit steps, the least of those, deposits, sum of squared deposits
-        per cell, most deposits on one cell), ``network_sums`` (its sum and sum of squares)
-        and the covered cells (flat; every cell written in ``visits``, ``seen``, ``network``).
-
-    Every buffer as large as the grid comes from the caller: numpy's zeros come from calloc,
-    so pages no robot touches are never written, and the metrics are kept as cells are
-    first visited (coverage, idleness over the covered cells with the rest in closed form,
-    running sums for the MSE): a world's cost follows the cells visited, not the grid.
-
-    Robots' maps are stored over *compact ids*: a cell gets the next id when it is first
-    deposited on, by any robot; a cell without an id is 0 in every map.
-    """
+def _run_world(w):
+    """Step one world (:class:`sim.world_args.WorldArgs`); returns ``(reports, t_back, counts,
+    network_sums, covered)``: reports per robot, final t_back per robot, ``counts`` (int64:
+    covered cells, sum of their last-visit steps, the least of those, deposits, sum of
+    squared deposits per cell, most deposits on one cell), ``network_sums`` (its sum and sum
+    of squares) and the covered cells (flat; every cell written in ``visits``, ``seen``,
+    ``network``)."""
+    accessible, nodes, n_robots, steps = w.accessible, w.nodes, w.n_robots, w.steps
+    open_water, dist, label, start_i, start_j = w.open_water, w.dist, w.label, w.start_i, w.start_j
+    law, view, visits_nodes, rng = w.law, w.far_view, w.visits_nodes, w.rng
+    t_back_fixed, dynamic, t_back0, delta_t = w.t_back_fixed, w.dynamic, w.t_back0, w.delta_t
+    swarm, stale, stale_share, far_scan = w.swarm, w.stale, w.stale_share, w.far_scan
+    tree, rows, cols, acc, sector = w.tree, w.rows, w.cols, w.acc, w.sector
+    cycle, deposit_left, printed, report_fail_p = w.cycle, w.deposit_left, w.printed, w.report_fail_p
+    maps, net_tree, net_rows, net_cols = w.maps, w.net_tree, w.net_rows, w.net_cols
+    cell_id, visits, seen, network, visit_log = w.cell_id, w.visits, w.seen, w.network, w.visit_log
     m, n = accessible.shape
     needs_global = view != 0
     keeps_map = visits_nodes or needs_global
@@ -179,16 +146,8 @@ def _run_world(accessible, nodes, open_water, dist, label, start_i, start_j, law
                                    dist, label)
             ni, nj = i, j
             if state == SEARCH:
-                # P_local (eq. 36; pheromone.fsm.local_block, written out: it runs every step)
-                has_zero = False
-                for k in range(9):
-                    a, b = i + k // 3 - 1, j + k % 3 - 1
-                    if not accessible[a, b]:
-                        p_local[k] = np.inf
-                    else:
-                        cid = cell_id[a * n + b] if keeps_map else -1
-                        p_local[k] = maps[r, cid] if cid >= 0 else 0.0
-                    has_zero = has_zero or p_local[k] == 0.0
+                # P_local (eq. 36); a law that keeps no map has no cell ids: all 0
+                has_zero = local_block(accessible, cell_id, maps, r, i, j, p_local)
                 # Algorithm 4 needs a far view only then; steer and sector always
                 if view in (VIEW_STEER, VIEW_SECTOR) or (needs_global and not has_zero):
                     found = False
@@ -239,18 +198,14 @@ def _run_world(accessible, nodes, open_water, dist, label, start_i, start_j, law
                                                  own_mark, stamp), trace_len[r])
                     hist_t_back[hist_len], hist_gain[hist_len] = floats[r, T_BACK], gain
                     hist_len += 1
-                    floats[r, T_BACK], floats[r, K_DIR] = evolve_swarm(
-                        hist_t_back, hist_gain, hist_len, n_robots, floats[r, T_BACK],
-                        floats[r, K_DIR], floats[r, P_PREV], gain, delta_t)
-                    floats[r, P_PREV] = gain
+                    swarm_reported(floats, r, hist_t_back, hist_gain, hist_len, n_robots, gain,
+                                   delta_t)
                 if ok and stale:  # P_PREV: the network's covered cells at the last sync
                     stamp += 1
                     net_covered += _new_cells(trace[r], trace_len[r], id_cell, network,
                                               own_mark, stamp)
-                    floats[r, T_BACK] = stale_t_back(net_covered, floats[r, P_PREV],
-                                                     trace_len[r], aoi_cells, stale_share,
-                                                     delta_t, floats[r, T_BACK], t)
-                    floats[r, P_PREV] = net_covered
+                    stale_reported(floats, r, net_covered, trace_len[r], aoi_cells, stale_share,
+                                   delta_t, t)
                 if ok:
                     log_len = _exchange(r, maps, totals, trace, trace_len, log, log_val,
                                         cid_last, log_len, synced, net_ids, n_ids,
@@ -320,7 +275,7 @@ def _new_cells(trace, trace_len, id_cell, network, mark, stamp):
 @kernel_no_alloc
 def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_col, own_lo,
                own_len, total, i, j, out):
-    """Algorithm 3, step 2's numerators (:func:`pheromone.laws.sums_from_prefixes`) into
+    """Algorithm 3, step 2's numerators (:func:`pheromone.views.sums_from_prefixes`) into
     ``out`` from Fenwick trees corrected by two scans: each prefix sum at (i, j) is the
     trees', less the uploads ``log_row/col[since:log_len]``, plus the robot's own deposits
     ``own_row/col[own_lo:own_len]``: a robot that keeps no trees (``far_scan``) reads the
@@ -341,7 +296,7 @@ def _scan_sums(tree, rows, cols, log_row, log_col, since, log_len, own_row, own_
 @kernel_no_alloc
 def _count_prefixes(row, col, lo, hi, i, j):
     """How many of the cells ``(row[x], col[x])``, ``lo <= x < hi``, fall in each prefix
-    region of :func:`pheromone.laws.sums_from_prefixes` at (i, j)."""
+    region of :func:`pheromone.views.sums_from_prefixes` at (i, j)."""
     q11 = q10 = q01 = q00 = r1 = r0 = c1 = c0 = 0
     for x in range(lo, hi):
         up1, up0 = int(row[x] <= i), int(row[x] < i)

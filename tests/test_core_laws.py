@@ -5,37 +5,33 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers_laws import (
+    frontier_bruteforce,
+    global_bruteforce,
+    global_from_fenwick,
+    neighbourhood,
+    sector_bruteforce,
+    steer_bruteforce,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pheromone.errors import InvalidGrid
 from pheromone.fenwick import Fenwick2D
 from pheromone.grid import CENTRE
-from pheromone.laws import (
-    FRONTIER_RADIUS,
-    LAWS,
-    STEER_LATE,
-    accessible_prefix,
-    f_global,
-    f_local,
-    f_local_matlab,
-    f_random,
-    f_steer,
-    frontier_bruteforce,
-    frontier_view,
-    global_bruteforce,
-    global_from_fenwick,
-    global_means_finite,
-    neighbourhood,
-    pick_uniform,
-    sector_bruteforce,
-    sector_table,
-    sector_view,
-    steer_bruteforce,
-    steer_view,
-)
+from pheromone.laws import LAWS, f_global, f_local, f_local_matlab, f_random, f_steer, pick_uniform
 from pheromone.readings import READINGS, Reading, reading
 from pheromone.tback import evolve_swarm
+from pheromone.views import (
+    FRONTIER_RADIUS,
+    STEER_LATE,
+    accessible_prefix,
+    frontier_view,
+    global_means_finite,
+    sector_table,
+    sector_view,
+    steer_view,
+)
 
 PROPERTY = settings(max_examples=80, deadline=None, derandomize=True)
 #: For the laws' properties, each example of which makes 2520 decisions.

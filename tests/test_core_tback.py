@@ -12,10 +12,10 @@ from pheromone.tback import (
     TBackParams,
     evolve,
     evolve_swarm,
-    evolve_swarm_window,
     p_back,
     stale_t_back,
     swarm_gain,
+    swarm_window,
 )
 
 PROPERTY = settings(max_examples=150, deadline=None, derandomize=True)
@@ -133,20 +133,20 @@ def test_swarm_gain_counts_new_cells_per_step_capped_at_one_a_step():
 
 
 def test_the_field_window_gives_the_batch_history_result():
-    """``evolve_swarm_window`` on the last ``window`` reports (the node's cut) is the batch
-    kernel's ``evolve_swarm`` on the whole history."""
+    """``evolve_swarm`` on the last ``window`` reports as the node cuts them
+    (``swarm_window``) is the batch kernel's on the whole history."""
     rng = np.random.default_rng(3)
     hist_t = rng.choice([50.0, 100.0, 150.0, 200.0], 12)
     hist_g = rng.random(12)
     for n in range(1, 13):
         for window in (1, 3, 5):
             cut = slice(max(0, n - window), n)
-            got = evolve_swarm_window(hist_t[cut], hist_g[cut], 100.0, -1.0, 0.4, hist_g[n - 1],
-                                      50.0)
+            ts, gs = swarm_window(list(hist_t[cut]), list(hist_g[cut]))
+            got = evolve_swarm(ts, gs, ts.size, ts.size, 100.0, -1.0, 0.4, hist_g[n - 1], 50.0)
             assert got == evolve_swarm(hist_t, hist_g, n, window, 100.0, -1.0, 0.4,
                                        hist_g[n - 1], 50.0)
     with pytest.raises(ValueError, match="one of each per report"):
-        evolve_swarm_window([50.0], [0.1, 0.2], 50.0, 1.0, 0.0, 0.1, 50.0)
+        swarm_window([50.0], [0.1, 0.2])
 
 
 # --- stale t_back ------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ from __future__ import annotations
 import sqlite3
 from collections import defaultdict
 
-from pheromone.tback import evolve_swarm_window
+from pheromone.tback import evolve_swarm, swarm_window
 from sim.mission import MissionRunner
 from sim.mission_scenario import Scenario
 from sim.mission_summary import robot_records
@@ -74,8 +74,9 @@ def test_robots_t_back_follows_the_swarm_history_their_nodes_returned(tmp_path):
                       and len(got) == min(window, a + len(got))]
             assert starts, (robot, rec["exchange_id"], got)
             assert swarm["gain"] == rows[mine][3]
-            t_back, k = evolve_swarm_window(swarm["t_backs"], swarm["gains"], t_back, k,
-                                            gain_prev, swarm["gain"], DELTA_T)
+            ts, gs = swarm_window(swarm["t_backs"], swarm["gains"])
+            t_back, k = evolve_swarm(ts, gs, ts.size, ts.size, t_back, k, gain_prev,
+                                     swarm["gain"], DELTA_T)
             gain_prev = swarm["gain"]
             expected.append((t_back, int(k)))
             evolved += 1

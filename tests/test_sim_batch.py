@@ -3,12 +3,18 @@ its determinism, and the paper's orderings at a reduced size."""
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 
 import numpy as np
 import pytest
+from helpers_laws import (
+    frontier_bruteforce,
+    global_bruteforce,
+    neighbourhood,
+    sector_bruteforce,
+    steer_bruteforce,
+)
 from helpers_water import (
     ISLAND_BETWEEN,
     island_world,
@@ -18,27 +24,14 @@ from helpers_water import (
     reference_way,
 )
 
-from pheromone.laws import (
-    FRONTIER_RADIUS,
-    LAWS,
-    VIEW_FRONTIER,
-    VIEW_MEANS_FINITE,
-    VIEW_SECTOR,
-    VIEW_STEER,
-    frontier_bruteforce,
-    global_bruteforce,
-    neighbourhood,
-    sector_bruteforce,
-    sector_table,
-    steer_bruteforce,
-)
+from pheromone.laws import LAWS, VIEW_FRONTIER, VIEW_MEANS_FINITE, VIEW_SECTOR, VIEW_STEER
 from pheromone.maps import Delta, NetworkMap, delta_since_sync
 from pheromone.readings import READINGS, reading
 from pheromone.tback import RENDEZVOUS, evolve_one, p_back
+from pheromone.views import FRONTIER_RADIUS, sector_table
 from protocol.config import load_mission
-from sim import batch, kernel
+from sim import batch
 from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
-from sim.kernel import _run_world
 from sim.sweep import paper_settings, run_sweep
 
 
@@ -226,12 +219,8 @@ def test_robots_with_an_island_between_them_and_the_only_node_report_at_every_t_
     [res] = simulate(setting, reps=1, seed=2019, world=world, keep_maps=True)
     assert res.reports >= 5
     assert res.visits is not None and not res.visits[~world.grid.accessible].any()
-    assert kernel_args(setting, world, 1)[2:5] == world.water.kernel_args()  # built once
-
-
-def _far_scan(args: tuple) -> bool:
-    """The ``far_scan`` argument among :func:`sim.kernel.run_world`'s, found by its name."""
-    return args[list(inspect.signature(kernel._run_world).parameters).index("far_scan")]
+    args = kernel_args(setting, world, 1)
+    assert (args.open_water, args.dist, args.label) == world.water.kernel_args()  # built once
 
 
 @pytest.mark.parametrize(("law", "t_back", "fail_p"), [
@@ -246,7 +235,7 @@ def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, 
                       t_back0=10, delta_t=10)
     world = setting.world()
     seed = world_seed(7, setting.key(), 0)
-    assert _far_scan(kernel_args(setting, world, seed))
+    assert kernel_args(setting, world, seed).far_scan
     assert_matches_reference(setting, world, seed, fail_p)
 
 
@@ -257,7 +246,7 @@ def test_far_view_by_scan_gives_the_results_of_the_trees(monkeypatch, law):
                       steps=500, t_back0=20, delta_t=20)
     world = setting.world()
     seed = world_seed(3, setting.key(), 0)
-    assert not _far_scan(kernel_args(setting, world, seed))
+    assert not kernel_args(setting, world, seed).far_scan
     trees = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
     monkeypatch.setattr(batch, "FAR_SCAN_TREE_CELLS", 0)
     scan = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
@@ -407,14 +396,13 @@ def test_same_seed_gives_the_numbers_of_596c3f7(fields, expected):
 def test_a_fleet_s_sector_table_is_built_once_per_world_and_fleet_size():
     """Every world of every t_back of a (grid, robots) pair shares one table: no world pays
     the sort of the AOI's cells (issue 12)."""
-    at = list(inspect.signature(_run_world).parameters).index("sector")
     a = Setting(law="sector", robots=7, t_back=50, width=30, height=20, nodes=4)
     b = Setting(law="sector", robots=7, t_back="dynamic", width=30, height=20, nodes=4)
-    table = kernel_args(a, a.world(), 1)[at]
-    assert kernel_args(b, b.world(), 2)[at] is table is batch.world_sectors(a.world(), 7)
+    table = kernel_args(a, a.world(), 1).sector
+    assert kernel_args(b, b.world(), 2).sector is table is batch.world_sectors(a.world(), 7)
     assert not table.flags.writeable
     np.testing.assert_array_equal(table, sector_table(a.world().grid.accessible,
                                                       a.world().start, 7))
     assert set(np.unique(table[a.world().grid.accessible])) == set(range(7))
     other = Setting(law="global", robots=7, t_back=50, width=30, height=20, nodes=4)
-    assert kernel_args(other, other.world(), 1)[at].shape == (1, 1)  # no table without sector
+    assert kernel_args(other, other.world(), 1).sector.shape == (1, 1)  # no table without sector
