@@ -173,6 +173,9 @@ def fen_build(tree, rows, cols, finite_map):
                 tree[a, p] += tree[a, b]
 
 
+_INT = (int, np.integer)
+
+
 class Fenwick2D:
     """``batch`` independent maps' trees, for callers outside a compiled kernel (the agent).
 
@@ -189,6 +192,12 @@ class Fenwick2D:
 
     def add(self, b, i, j, v=1) -> None:
         """Add ``v`` at cells ``(i, j)`` of maps ``b`` (arrays of one length; repeats add up)."""
+        if isinstance(b, _INT) and isinstance(i, _INT) and isinstance(j, _INT):
+            # one cell (the agent's deposit, a step's): the arrays' wrapping costs more than it
+            vv = self.tree.dtype.type(v).item()
+            fen_add(self.tree[b], self.rows[b], self.cols[b], int(i), int(j), vv)
+            self.total[b] += vv
+            return
         b, i, j = np.atleast_1d(b), np.atleast_1d(i), np.atleast_1d(j)
         v = np.broadcast_to(np.asarray(v, dtype=self.tree.dtype), b.shape)
         for bb, ii, jj, vv in zip(b.tolist(), i.tolist(), j.tolist(), v.tolist(), strict=True):

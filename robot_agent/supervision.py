@@ -15,9 +15,11 @@ judges one waypoint's leg, from when it was commanded, on three counts:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import shapely
 from shapely.geometry import Point
 from shapely.geometry.base import BaseGeometry
 
@@ -33,6 +35,15 @@ class Limits:
     aoi_slack_m: float = 5.0
 
 
+@functools.lru_cache(maxsize=4)
+def supervised_area(aoi: BaseGeometry, slack_m: float) -> BaseGeometry:
+    """The AOI grown by ``slack_m``, prepared for point tests. Built once per mission, not
+    once per leg: a buffer costs ~70 us (far more under load), a leg is one stepped tick."""
+    area = aoi.buffer(slack_m) if slack_m > 0 else aoi
+    shapely.prepare(area)
+    return area
+
+
 class Leg:
     """One waypoint's leg: started at ``t_s`` from ``(x_m, y_m)``; restart it when the vehicle
     is commanded again (re-command, operator's hand-back)."""
@@ -43,7 +54,7 @@ class Leg:
         self.accept_radius_m = accept_radius_m
         self.cruise_m_s = cruise_m_s
         self.limits = limits
-        self.area = aoi.buffer(limits.aoi_slack_m) if limits.aoi_slack_m > 0 else aoi
+        self.area = supervised_area(aoi, limits.aoi_slack_m)
         self.near_m = 2 * accept_radius_m
         self.started_s: float | None = None
         self.deadline_s = math.inf

@@ -48,6 +48,10 @@ DEFAULT_FLUSH_BYTES = 64 * 1024
 DEFAULT_RETRY_S = 10.0
 DEFAULT_QUEUE_ITEMS = 50_000
 DEFAULT_QUEUE_BYTES = 64 * 2**20
+DEFAULT_LINGER_S = 0.05
+"""How long a writer thread, woken by a record, waits for the rest of the burst before it
+writes: a robot makes five or six records per step; one wake-up for them all, not one each
+(each is a switch of threads and of the GIL, on a machine that runs dozens of processes)."""
 MISSION_WAIT_S = 2.0
 """How long recording the first MissionRecord waits for it to reach the OS (process start)."""
 
@@ -138,11 +142,16 @@ _STOP = object()
 
 class SinkWorker:
     """A sink behind a bounded queue (``max_items`` records or ``max_bytes`` of JSON, whichever
-    is reached first) and its one writer thread. :meth:`offer` never blocks."""
+    is reached first) and its one writer thread. :meth:`offer` never blocks; the thread
+    takes records in bursts (``linger_s``, :data:`DEFAULT_LINGER_S`), a flush or a stop at
+    once."""
 
     def __init__(self, sink: Sink, *, max_items: int = DEFAULT_QUEUE_ITEMS,
-                 max_bytes: int = DEFAULT_QUEUE_BYTES) -> None:
+                 max_bytes: int = DEFAULT_QUEUE_BYTES, linger_s: float = DEFAULT_LINGER_S
+                 ) -> None:
         self.sink = sink
+        self._linger_s = linger_s
+        self._urgent = False  # a barrier or the stop is queued: no lingering
         self._max_items = max_items
         self._max_bytes = max_bytes
         self._queue: deque[Any] = deque()
@@ -166,7 +175,8 @@ class SinkWorker:
                 return False
             self._queue.append(entry)
             self._bytes += len(entry.data)
-            self._cond.notify()
+            if len(self._queue) == 1:  # else the thread is awake, or lingering for more
+                self._cond.notify()
             return True
 
     def barrier(self, timeout_s: float) -> bool:
@@ -176,6 +186,7 @@ class SinkWorker:
             if self._stopping:
                 return False
             self._queue.append(b)
+            self._urgent = True
             self._cond.notify()
         return b.done.wait(timeout_s)
 
@@ -185,6 +196,7 @@ class SinkWorker:
             if not self._stopping:
                 self._stopping = True
                 self._queue.append(_STOP)
+                self._urgent = True
                 self._cond.notify()
         if self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
@@ -211,9 +223,12 @@ class SinkWorker:
                     if left <= 0:
                         break
                     self._cond.wait(left)
+                if self._queue and not self._urgent and self._linger_s > 0:
+                    self._cond.wait(self._linger_s)  # woken early only by a flush or the stop
                 batch = list(self._queue)
                 self._queue.clear()
                 self._bytes = 0
+                self._urgent = False
             for item in batch:
                 if item is _STOP:
                     self._call(self.sink.close)
