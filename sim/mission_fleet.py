@@ -56,11 +56,13 @@ class Fleet:
         self.root.mkdir(parents=True, exist_ok=True)
         self.procs = ProcessGroup(self.root / "logs")
         self._clients: list[SwarmClient] = []
+        self._control: SwarmClient | None = None
         sc = self.scenario
         self.ports = {n: free_port(host=self.host) for n in sc.node_ids}
         self.node_ports = ({n: free_port(host=self.host) for n in sc.node_ids}
                            if sc.secure == "password" else dict(self.ports))
         self.link_ports = dict(self.node_ports)
+        self.control_port = free_port(host=self.host)
         self.mission_file = write_json(self.root / "mission.json", sc.mission_document())
         self.credentials = self.root / "credentials" if sc.secure != "off" else None
         if sc.secure != "off" and self.credentials is not None:
@@ -148,6 +150,7 @@ class Fleet:
             "seed": sc.seed * 1000 + sc.robot_ids.index(robot_id),
             "clock": sc.clock, "record_decisions": sc.record_decisions,
             "exchange_timeout_s": sc.exchange_timeout_s,
+            **({"sim_control": self.control_endpoints()} if self.control_endpoints() else {}),
             "sim": {
                 "start_x_m": x, "start_y_m": y, "speed_m_s": sc.speed_m_s,
                 "time_scale": sc.time_scale, "sensor_range_m": sc.sensor_range_m,
@@ -183,10 +186,25 @@ class Fleet:
     def open(self) -> None:
         """Set up what the processes need before they start (the loopback needs nothing)."""
 
+    def control_endpoints(self) -> list[str]:
+        """Where the robots' control sessions reach the runner (``AgentConfig.sim_control``):
+        its own router, unsecured missions only (a secured one goes through the nodes'
+        routers, under the fleet ACL)."""
+        if self.scenario.secure != "off":
+            return []
+        return [endpoint(self.control_port, "tcp", self.host)]
+
     def control(self) -> SwarmClient:
         """The runner's session for the stepped clock, the robots' step reports and their
-        readiness: on loopback, its client of the node routers."""
-        return self._clients[0] if self._clients else self.client()
+        readiness: a router of its own that every robot's control session connects to
+        (unsecured), else its client of the node routers."""
+        if not self.control_endpoints():
+            return self._clients[0] if self._clients else self.client()
+        if self._control is None:
+            self._control = SwarmClient(self.scenario.mission, [], mode="router",
+                                        listen=self.control_endpoints())
+            self._clients.append(self._control)
+        return self._control
 
     def link_summary(self) -> dict:
         """What the network did, for the summary (the loopback: nothing to say)."""

@@ -14,20 +14,24 @@ threads that outlive them, the main thread or the child's own supervisor."""
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import itertools
 import json
 import os
 import random
+import select
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+import weakref
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, Any
 
 import zenoh
 
@@ -42,6 +46,7 @@ class MissionError(RuntimeError):
 
 _LIBC = ctypes.CDLL(None, use_errno=True)
 PR_SET_PDEATHSIG = 1
+PR_SET_CHILD_SUBREAPER = 36
 CLONE_NEWNET = 0x40000000
 
 _hosts = itertools.count()
@@ -98,13 +103,110 @@ def _child_setup(runner_pid: int, netns: Path | None):
     return setup
 
 
+class ForkedProcess:
+    """A child forked by the warmed parent (:mod:`sim.prefork`) and adopted by this process
+    (a child subreaper): what :class:`ProcessGroup` uses of a :class:`subprocess.Popen`,
+    through a pidfd (no signal ever reaches a recycled pid)."""
+
+    def __init__(self, pid: int, args: list[str]) -> None:
+        self.pid, self.args = pid, args
+        self.returncode: Any = None  # typed as Popen's: None until reaped, then the code
+        self._lock = threading.Lock()
+        self._pidfd = os.pidfd_open(pid)
+        weakref.finalize(self, os.close, self._pidfd)
+
+    def poll(self) -> int | None:
+        with self._lock:
+            if self.returncode is None:
+                try:
+                    pid, status = os.waitpid(self.pid, os.WNOHANG)
+                except ChildProcessError:  # not ours (never adopted): gone, its code unknown
+                    pid, status = self.pid, 255 << 8
+                if pid:
+                    self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while (rc := self.poll()) is None:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
+            select.select([self._pidfd], [], [], left)  # readable once it exited
+        return rc
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            signal.pidfd_send_signal(self._pidfd, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+class Prefork:
+    """This process's warmed parent (:mod:`sim.prefork`), started at the first child: it
+    forks ``python -m MODULE ARGS`` children with their imports done (a second of CPU each,
+    otherwise). This process becomes a child subreaper, so that they are its own children."""
+
+    def __init__(self, log_path: Path) -> None:
+        _LIBC.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+        with open(log_path, "ab") as err:
+            self.popen = subprocess.Popen(
+                [sys.executable, "-m", "sim.prefork", str(os.getpid())], stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE, stderr=err, start_new_session=True,
+                preexec_fn=_child_setup(os.getpid(), None))
+        assert self.popen.stdin is not None and self.popen.stdout is not None
+        self._in: IO[bytes] = self.popen.stdin
+        self._out: IO[bytes] = self.popen.stdout
+        self._lock = threading.Lock()
+
+    def fork(self, module: str, args: list[str], log_path: Path, netns: Path | None,
+             argv: list[str]) -> ForkedProcess:
+        req = {"module": module, "args": args, "log": str(log_path),
+               "netns": None if netns is None else str(netns), "title": " ".join(argv)}
+        with self._lock:
+            try:
+                self._in.write(json.dumps(req).encode() + b"\n")
+                self._in.flush()
+                line = self._out.readline()
+            except OSError as exc:
+                raise MissionError(f"the warmed parent (sim.prefork) is gone: {exc}") from None
+        if not line:
+            raise MissionError(f"the warmed parent (sim.prefork) exited with code "
+                               f"{self.popen.wait()}")
+        reply = json.loads(line)
+        if "pid" not in reply:
+            raise MissionError(f"the warmed parent (sim.prefork) could not start {module}: "
+                               f"{reply.get('error')}")
+        return ForkedProcess(int(reply["pid"]), argv)
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def close(self) -> None:
+        with self._lock:
+            with contextlib.suppress(OSError):
+                self._in.close()
+            try:
+                self.popen.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+            self._out.close()
+
+
 @dataclass
 class Child:
     name: str
     argv: list[str]
     log_path: Path
-    popen: subprocess.Popen
+    popen: subprocess.Popen | ForkedProcess
     netns: Path | None = None
+    module: str | None = None
+    """Started as ``python -m module`` (:meth:`ProcessGroup.start`): forked again so."""
 
     def tail(self, lines: int = 5) -> str:
         try:
@@ -123,17 +225,32 @@ class ProcessGroup:
     """Child processes of a mission, each in its own session, its output in ``log_dir``."""
 
     log_dir: Path
+    prefork: bool = True
+    """Fork ``python -m`` children from a warmed parent (:class:`Prefork`) rather than exec
+    a fresh interpreter for each."""
     children: dict[str, Child] = field(default_factory=dict)
     restarts: dict[str, int] = field(default_factory=dict)
     """Supervised children (see :meth:`supervise`) and how often each was restarted."""
     exited: dict[str, int] = field(default_factory=dict)
     """Children that died on their own and were taken out by :meth:`reap`: their exit codes."""
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
+    _prefork: Prefork | None = field(default=None, init=False, repr=False)
 
     def start(self, name: str, module: str, args: Iterable[str], netns: Path | None = None
               ) -> Child:
-        """``python -m module args`` in a new session (in network namespace ``netns``)."""
-        return self.spawn(name, [sys.executable, "-m", module, *args], netns)
+        """``python -m module args`` in a new session (in network namespace ``netns``),
+        forked from the warmed parent unless ``prefork`` is off."""
+        argv = [sys.executable, "-m", module, *args]
+        if not self.prefork:
+            return self.spawn(name, argv, netns)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        if self._prefork is None or not self._prefork.alive():
+            self._prefork = Prefork(self.log_dir / "prefork.log")
+        log_path = self.log_dir / f"{name}.log"
+        popen = self._prefork.fork(module, argv[3:], log_path, netns, argv)
+        child = Child(name, argv, log_path, popen, netns, module)
+        self.children[name] = child
+        return child
 
     def spawn(self, name: str, argv: list[str], netns: Path | None = None) -> Child:
         """``argv`` as child ``name``, as :meth:`start` runs a module."""
@@ -163,7 +280,10 @@ class ProcessGroup:
             with self._lock:
                 if name not in self.restarts or self.children.get(name) is not child:
                     return  # stopped, or replaced by hand meanwhile
-                self.spawn(name, child.argv, child.netns)
+                if child.module is not None:
+                    self.start(name, child.module, child.argv[3:], child.netns)
+                else:
+                    self.spawn(name, child.argv, child.netns)
                 self.restarts[name] += 1
 
     def check_running(self) -> None:
@@ -223,6 +343,9 @@ class ProcessGroup:
             self.children.pop(c.name, None)
         if names_given is None:
             codes.update(self.exited)
+            if self._prefork is not None:
+                self._prefork.close()
+                self._prefork = None
         return codes
 
 
