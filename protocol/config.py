@@ -33,6 +33,7 @@ from pheromone.grid import Grid, grid_from_polygon
 from pheromone.laws import LAWS, VIEW_SECTOR
 from pheromone.readings import reading
 from pheromone.tback import AdaptiveKind, TBackParams
+from protocol.errors import ConfigError as ConfigError  # raised here; re-exported
 from protocol.geo import LocalFrame
 from protocol.limits import Limits
 
@@ -47,10 +48,6 @@ def _known_law(v: str) -> str:
 
 LawName = Annotated[str, AfterValidator(_known_law)]
 """A behaviour law of ``pheromone.laws.LAWS``, by name."""
-
-
-class ConfigError(ValueError):
-    """A config that cannot be used; the message names the field and the value."""
 
 
 class Frozen(BaseModel):

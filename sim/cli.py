@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 from pheromone.errors import PheromoneError
 from pheromone.tback import ADAPTIVE
-from protocol.config import ConfigError
+from protocol.errors import ConfigError
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -347,7 +347,7 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(with_mission: bool = True) -> argparse.ArgumentParser:
     from pheromone.laws import LAWS
 
     parser = OneLineParser(prog="swarm-sim", description=__doc__)
@@ -413,21 +413,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_lake)
 
-    import importlib
-    from types import ModuleType
+    if with_mission:
+        import importlib
+        from types import ModuleType
 
-    mission: ModuleType | None
-    try:
-        mission = importlib.import_module("sim.mission")
-    except ImportError:
-        mission = None
-    if mission is not None and hasattr(mission, "add_parser"):
-        mission.add_parser(sub)
+        mission: ModuleType | None
+        try:
+            mission = importlib.import_module("sim.mission")
+        except ImportError:
+            mission = None
+        if mission is not None and hasattr(mission, "add_parser"):
+            mission.add_parser(sub)
     return parser
 
 
+BATCH_COMMANDS = ("run", "sweep", "lake")
+"""Commands of the batch simulator alone: their parser leaves out ``mission``, whose module
+imports Zenoh, pydantic and the process plumbing (a third of a tiny run's start)."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    given = sys.argv[1:] if argv is None else argv
+    parser = build_parser(with_mission=not (given and given[0] in BATCH_COMMANDS))
     args = parser.parse_args(argv)
     if getattr(args, "laws", None) is not None:
         from pheromone.laws import LAWS

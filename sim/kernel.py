@@ -10,11 +10,14 @@ field protocol's download), so a step costs the same whatever the size of the ma
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import os
+from pathlib import Path
 
 import numpy as np
 
-from pheromone._jit import compile_kernels, kernel, kernel_no_alloc
+from pheromone._jit import compile_kernels, kernel, kernel_no_alloc, kernels
 from pheromone.fenwick import fen_add, fen_band_pair, fen_quad
 from pheromone.fsm import (
     COUNT,
@@ -461,44 +464,40 @@ def _copy_rows_into(dst, src):
             dst[a, b] = src[a, b]
 
 
+def _sources_stamp() -> str:
+    """A hash of this file, of every core kernel's module and of the module that says how
+    they compile. Numba's cache checks only the stamp (mtime, size) of the file that defines
+    the compiled function, this one: after an edit of a core kernel it would serve stale
+    machine code."""
+    files = sorted({inspect.getfile(fn) for fn in kernels()}
+                   | {__file__, inspect.getfile(compile_kernels)})
+    return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()[:16]
+
+
+def _cache_dir() -> Path:
+    """Where the compiled world is cached: a directory named by :func:`_sources_stamp`, in the
+    user's ``NUMBA_CACHE_DIR`` if set, else this tree's ``__pycache__`` if writable, else the
+    user's cache. An edit of any core kernel gives a new directory, so numba's own (public)
+    cache directory setting is all the invalidation needs; old directories stay, a few MB
+    each, until ``__pycache__`` is cleaned."""
+    base = os.environ.get("NUMBA_CACHE_DIR")
+    if base:
+        root = Path(base)
+    else:
+        tree = Path(__file__).parent / "__pycache__"
+        writable = os.access(tree if tree.exists() else tree.parent, os.W_OK)
+        root = tree if writable else Path(os.environ.get("XDG_CACHE_HOME") or
+                                          Path.home() / ".cache") / "pheronet"
+    return root / f"numba-{_sources_stamp()}"
+
+
 if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slow)
     run_world = _run_world
 else:
-    import hashlib
-    import inspect
+    import numba
 
-    from numba import njit
-    from numba.core.caching import CacheImpl, InTreeCacheLocator, UserProvidedCacheLocator
-
-    from pheromone._jit import kernels
-
+    numba.config.CACHE_DIR = str(_cache_dir())  # what NUMBA_CACHE_DIR sets at numba's import
     compile_kernels()
-
-    def _sources_stamp() -> str:
-        """A hash of this file, of every core kernel's module and of the module that says how
-        they compile: numba's cache would only look at this file, and serve stale machine
-        code after an edit of a core kernel."""
-        files = sorted({inspect.getfile(fn) for fn in kernels()}
-                       | {__file__, inspect.getfile(compile_kernels)})
-        return hashlib.sha256(b"".join(open(f, "rb").read() for f in files)).hexdigest()
-
-    class _WorldStamp:
-        def get_source_stamp(self):
-            return (super().get_source_stamp(), _sources_stamp())  # type: ignore[misc]
-
-        @classmethod
-        def from_function(cls, py_func, py_file):
-            if py_func is not _run_world:
-                return None
-            return super().from_function(py_func, py_file)  # type: ignore[misc]
-
-    class _UserDirWorld(_WorldStamp, UserProvidedCacheLocator):
-        pass
-
-    class _InTreeWorld(_WorldStamp, InTreeCacheLocator):
-        pass
-
-    CacheImpl._locator_classes[:0] = [_UserDirWorld, _InTreeWorld]
-    # Compiled on first call; the machine code is cached on disk (__pycache__ or
-    # NUMBA_CACHE_DIR) together with the core kernels it calls.
-    run_world = njit(cache=True, nogil=True)(_run_world)
+    # Compiled on first call; the machine code is cached on disk (see _cache_dir) together
+    # with the core kernels it calls.
+    run_world = numba.njit(cache=True, nogil=True)(_run_world)

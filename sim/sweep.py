@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TextIO
 
-from protocol.config import ConfigError
+from protocol.errors import ConfigError
 from sim.batch import RunResult, Setting, World, run_one, world_seed
 
 if TYPE_CHECKING:
