@@ -495,8 +495,10 @@ if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slo
     run_world = _run_world
 else:
     import numba
+    from numba.core import config as numba_config
 
-    numba.config.CACHE_DIR = str(_cache_dir())  # what NUMBA_CACHE_DIR sets at numba's import
+    # What NUMBA_CACHE_DIR sets at numba's import (numba defines its settings at run time).
+    numba_config.CACHE_DIR = str(_cache_dir())  # type: ignore[attr-defined]
     compile_kernels()
     # Compiled on first call; the machine code is cached on disk (see _cache_dir) together
     # with the core kernels it calls.
