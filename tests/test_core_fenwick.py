@@ -42,3 +42,21 @@ def test_vectorised_reset_equals_the_kernel_build(dtype):
     np.testing.assert_array_equal(fen.rows[1], rows)
     np.testing.assert_array_equal(fen.cols[1], cols)
     assert fen.total[1] == dense.sum() and not fen.tree[0].any()
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.int32])
+def test_one_cell_adds_build_the_trees_the_batched_add_and_a_rebuild_do(dtype):
+    rng = np.random.default_rng(7)
+    one, batched = Fenwick2D(2, 9, 13, dtype), Fenwick2D(2, 9, 13, dtype)
+    dense = np.zeros((9, 13), dtype=dtype)
+    for _ in range(200):
+        i, j = int(rng.integers(9)), int(rng.integers(13))
+        v = dtype(rng.integers(1, 4))
+        one.add(1, np.int64(i), j, v)  # scalars, numpy's or Python's
+        batched.add(np.array([1]), np.array([i]), np.array([j]), v)
+        dense[i, j] += v
+    rebuilt = Fenwick2D(2, 9, 13, dtype)
+    rebuilt.reset(1, dense)
+    for fen in (batched, rebuilt):
+        for part in ("tree", "rows", "cols", "total"):
+            assert np.array_equal(getattr(one, part), getattr(fen, part)), part

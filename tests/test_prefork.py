@@ -1,0 +1,81 @@
+"""Children forked from the warmed parent (sim.prefork) are the runner's own, as exec'd ones
+are: waited for, signalled, restarted, with their output in their log, their command line as
+their title, and no lingering process of the prefork's once the group stops."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.mission_procs import ForkedProcess, ProcessGroup
+
+
+def _ppid(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[1])
+
+
+def _cmdline(pid: int) -> str:
+    return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+
+
+@pytest.fixture
+def group(tmp_path):
+    procs = ProcessGroup(tmp_path / "logs")
+    try:
+        yield procs
+    finally:
+        procs.stop(grace_s=5.0)
+
+
+def _wait_for(check, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not check():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def test_a_forked_child_runs_the_module_as_python_dash_m_and_is_the_runners(group):
+    child = group.start("plat", "platform", [])
+    assert isinstance(child.popen, ForkedProcess)
+    assert child.popen.wait(timeout=20) == 0
+    assert "Linux" in child.log_path.read_text()  # python -m platform's output, in its log
+
+
+def test_a_long_running_child_is_signalled_stopped_and_titled_as_its_command(group, tmp_path):
+    child = group.start("http", "http.server", ["0", "--bind", "127.0.0.1",
+                                                "--directory", str(tmp_path)])
+    pid = child.popen.pid
+    assert _ppid(pid) == os.getpid()  # adopted: this process waits for it
+    assert os.getsid(pid) == pid  # its own session, as start_new_session gives
+    _wait_for(lambda: "-m http.server 0" in _cmdline(pid))
+    assert _cmdline(pid).startswith(sys.executable)
+    assert child.popen.poll() is None
+    codes = group.stop(grace_s=10)
+    assert codes["http"] == -signal.SIGTERM
+
+
+def test_a_supervised_forked_child_is_forked_again_after_it_dies(group, tmp_path):
+    child = group.start("http", "http.server", ["0", "--bind", "127.0.0.1",
+                                                "--directory", str(tmp_path)])
+    group.supervise("http", restart_s=0.05)
+    first = child.popen.pid
+    os.kill(first, signal.SIGKILL)
+    _wait_for(lambda: group.restarts["http"] == 1)
+    again = group.children["http"]
+    assert isinstance(again.popen, ForkedProcess) and again.popen.pid != first
+    assert again.popen.poll() is None
+
+
+def test_exec_when_prefork_is_off(tmp_path):
+    procs = ProcessGroup(tmp_path / "logs", prefork=False)
+    try:
+        child = procs.start("plat", "platform", [])
+        assert not isinstance(child.popen, ForkedProcess)
+        assert child.popen.wait(timeout=20) == 0
+    finally:
+        procs.stop(grace_s=5.0)
