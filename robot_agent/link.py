@@ -162,8 +162,9 @@ class Link:
                 return done(False)
 
     def at(self, x_m: float, y_m: float) -> None:
-        """Where the vehicle is (a trusted fix): for a simulated mission's link driver."""
-        if self._position_pub is not None:
+        """Where the vehicle is (a trusted fix): for a simulated mission's link driver, sent
+        only while one listens (a loopback mission's runner does not: a message a tick)."""
+        if self._position_pub is not None and _listened(self._position_pub):
             self._position_pub.put(encode(Fix(x_m=x_m, y_m=y_m, age_s=0.0)))
 
     def exchange(self, node_id: str, payload: bytes, timeout_s: float) -> Attempt:
@@ -206,6 +207,12 @@ class Link:
         self._step_pub.undeclare()
         if self._position_pub is not None:
             self._position_pub.undeclare()
+
+
+def _listened(pub: zenoh.Publisher) -> bool:
+    """Whether a subscriber matches ``pub`` (zenoh's stubs type the status as a bool)."""
+    status: object = pub.matching_status
+    return bool(getattr(status, "matching", status))
 
 
 def node_session(conf: zenoh.Config, who: str, links: int = 1
