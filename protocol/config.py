@@ -35,6 +35,7 @@ from pheromone.laws import LAWS, VIEW_SECTOR
 from pheromone.readings import reading
 from pheromone.tback import AdaptiveKind, TBackParams
 from pheromone.waterpaths import WaterPaths, water_paths
+from protocol.errors import ConfigError as ConfigError  # raised here; re-exported
 from protocol.geo import LocalFrame
 from protocol.limits import Limits
 
@@ -49,10 +50,6 @@ def _known_law(v: str) -> str:
 
 LawName = Annotated[str, AfterValidator(_known_law)]
 """A behaviour law of ``pheromone.laws.LAWS``, by name."""
-
-
-class ConfigError(ValueError):
-    """A config that cannot be used; the message names the field and the value."""
 
 
 class Frozen(BaseModel):

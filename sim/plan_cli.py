@@ -14,11 +14,14 @@ import json
 import re
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from protocol.config import ConfigError, MissionConfig, NodeSpec, load_document, load_mission
+from protocol.errors import ConfigError
+
+if TYPE_CHECKING:
+    from protocol.config import MissionConfig, NodeSpec
 
 DEFAULT_ROBOTS = 10
 
@@ -76,6 +79,8 @@ def _start_cell(mission: MissionConfig, start: str | None) -> tuple[int, int]:
 def planned_nodes(mission: MissionConfig, placement: np.ndarray) -> list[NodeSpec]:
     """The planned placement as the mission file's nodes: the fixed ones as they were, then
     the file's other ids in order (new ids ``n<k>`` past them), at the cells' centres."""
+    from protocol.config import NodeSpec
+
     fixed = [n for n in mission.nodes if n.fixed]
     ids = [n.id for n in mission.nodes if not n.fixed]
     used = {n.id for n in mission.nodes}
@@ -126,11 +131,14 @@ def mission_text(source: Path, doc: dict[str, Any], nodes: list[NodeSpec]) -> st
                     return candidate
             except tomllib.TOMLDecodeError:
                 pass
+    from protocol.config import load_mission
+
     load_mission(want)  # what we write must load
     return tomli_w.dumps(want)
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    from protocol.config import load_document, load_mission
     from sim.batch import Setting, World
     from sim.plan import (
         ACCEPT_SE,

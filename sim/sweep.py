@@ -18,7 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TextIO
 
-from protocol.config import ConfigError
+from protocol.errors import ConfigError
 from sim.batch import RunResult, Setting, World
 from sim.tasks import Task, cost, plan, run_task
 
