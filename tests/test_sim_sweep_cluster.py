@@ -100,21 +100,29 @@ def _files(out: Path) -> tuple[str, str]:
     return (out / "runs.csv").read_text(), (out / "runs.json").read_text()
 
 
-def test_cluster_sweep_equals_one_core(cluster, tmp_path, capsys):
-    one, dask_out = tmp_path / "one", tmp_path / "dask"
+@pytest.fixture(scope="module")
+def one_core(tmp_path_factory) -> tuple[str, str]:
+    """The SMALL sweep on one local core: what every engine must reproduce byte for byte."""
+    one = tmp_path_factory.mktemp("one")
     assert main(["sweep", *SMALL, "--workers", "1", "--out", str(one)]) == 0
+    return _files(one)
+
+
+def test_cluster_sweep_equals_one_core(one_core, cluster, tmp_path, capsys):
+    dask_out = tmp_path / "dask"
+    capsys.readouterr()
     assert main(["sweep", *SMALL, "--cluster", cluster.address, "--out", str(dask_out)]) == 0
     doc = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert doc["meta"]["engine"] == f"dask {cluster.address}"
-    assert _files(dask_out) == _files(one)
+    assert _files(dask_out) == one_core
 
 
-def test_local_cluster_equals_one_core(tmp_path, capsys):
-    one, local = tmp_path / "one", tmp_path / "local"
-    assert main(["sweep", *SMALL, "--workers", "1", "--out", str(one)]) == 0
+def test_local_cluster_equals_one_core(one_core, tmp_path, capsys):
+    local = tmp_path / "local"
+    capsys.readouterr()
     assert main(["sweep", *SMALL, "--cluster", "local", "--workers", "2", "--out", str(local)]) == 0
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["meta"]["engine"] == "dask local"
-    assert _files(local) == _files(one)
+    assert _files(local) == one_core
 
 
 def test_worker_killed_mid_sweep_loses_nothing(cluster, tmp_path, capsys):
