@@ -135,6 +135,15 @@ def test_the_planned_mission_runs_unchanged_in_the_batch_simulator(lane_mission,
     assert main(["run", "--mission", str(out / "mission.toml"), "--robots", "2", "--steps", "50",
                  "--workers", "1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["coverage_mean"] > 0
+    # ... and as a multiprocess rehearsal: real node-servers and robot-agents over Zenoh
+    from sim.mission import main as mission_main
+
+    assert mission_main(["--mission", str(out / "mission.toml"), "--robots", "2", "--steps",
+                         "70", "--targets", "0", "--no-decisions", "--json",
+                         "--out", str(tmp_path / "rehearsal")]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["exchanges_ok"] >= 1 and summary["exchanges_ok"] == summary["exchanges"]
+    assert [n["id"] for n in load_document(out / "mission.toml")["nodes"]][0] == "c1"
 
 
 @pytest.mark.parametrize(("extra", "words"), [
