@@ -360,7 +360,8 @@ def describe_validation_error(exc: ValidationError) -> str:
     where = ".".join(str(p) for p in err["loc"]) or "config"
     value = err.get("input")
     shown = repr(value) if not isinstance(value, dict) else "{...}"
-    return f"{where}={shown[:80]}: {err['msg']}"
+    msg = err["msg"].removeprefix("Value error, ")  # pydantic's wrapping of our ValueErrors
+    return f"{where}={shown[:80]}: {msg}"
 
 
 def load_document(path: Path) -> dict[str, Any]:

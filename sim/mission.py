@@ -440,6 +440,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="restart a node server that dies, as systemd does in the field")
     p.add_argument("--no-decisions", dest="record_decisions", action="store_const", const=False,
                    help="do not record every law decision (smaller logs)")
+    p.add_argument("--no-prefork", dest="prefork", action="store_const", const=False,
+                   help="start every process afresh, as systemd does in the field, not forked "
+                        "from a warmed parent (slower to start)")
     p.add_argument("--out", type=Path, default=Path("runs/mission"),
                    help="directory for configs, stores, recordings and logs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

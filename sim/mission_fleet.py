@@ -52,10 +52,10 @@ class Fleet:
     def __post_init__(self) -> None:
         self.root = self.root.resolve()  # the processes' configs name files by absolute path
         self.root.mkdir(parents=True, exist_ok=True)
-        self.procs = ProcessGroup(self.root / "logs")
+        sc = self.scenario
+        self.procs = ProcessGroup(self.root / "logs", prefork=sc.prefork)
         self._clients: list[SwarmClient] = []
         self._control: SwarmClient | None = None
-        sc = self.scenario
         self.ports = {n: free_port(host=self.host) for n in sc.node_ids}
         self.node_ports = ({n: free_port(host=self.host) for n in sc.node_ids}
                            if sc.secure == "password" else dict(self.ports))

@@ -44,6 +44,9 @@ class Scenario(BaseModel):
     targets: int = Field(default=5, ge=0)
     sensor_range_m: float = Field(default=10.0, ge=0)
     record_decisions: bool = True
+    prefork: bool = True
+    """Fork the node and robot processes from a warmed parent (``sim.prefork``); False: each
+    is exec'd afresh, as systemd starts it in the field."""
     exchange_timeout_s: float = Field(default=3.0, gt=0)
     vehicle: Literal["sim", "mavlink"] = "sim"
     """``mavlink``: each robot drives a ``sim.mavlink_vehicle`` process through the MAVLink
@@ -65,6 +68,16 @@ class Scenario(BaseModel):
     def _mavlink_runs_in_real_time(self) -> Scenario:
         if self.vehicle == "mavlink" and self.clock != "realtime":
             raise ValueError("vehicle 'mavlink' needs clock 'realtime'")
+        return self
+
+    @model_validator(mode="after")
+    def _secured_nodes_need_their_own_links(self) -> Scenario:
+        # Under the fleet's ACL a node never relays a robot's exchange (docs/DEPLOY.md): a
+        # robot reaches only the node its client is attached to, the one in reach at sea. On
+        # the loopback every robot's client sits at one router, so it would reach one node.
+        if self.secure != "off" and self.network == "loopback" and self.nodes > 1:
+            raise ValueError(f"a secured mission of {self.nodes} nodes needs --network netns "
+                             "(each robot linked to the node in reach, as at sea), or one node")
         return self
 
     @property

@@ -39,9 +39,16 @@ def _same_maps(final_status: dict) -> bool:
 
 # -- a whole mission secured ----------------------------------------------------------------
 
+def test_a_secured_mission_of_several_nodes_on_the_loopback_is_refused_in_one_line():
+    with pytest.raises(ValueError, match="secured mission of 4 nodes needs --network netns"):
+        Scenario(mission="t-sec", nodes=4, robots=2, secure="mtls")
+
+
 @pytest.mark.parametrize("auth", ["mtls", "password"])
 def test_a_whole_mission_runs_secured(tmp_path, auth):
-    scenario = Scenario(mission=f"t-sec-{auth}", width_cells=20, height_cells=20, nodes=4,
+    """One node on the loopback (several: tests/test_mission_netns.py, each robot linked to the
+    node in reach)."""
+    scenario = Scenario(mission=f"t-sec-{auth}", width_cells=20, height_cells=20, nodes=1,
                         robots=2, steps=120, law="local", t_back=15.0, targets=2,
                         record_decisions=False, secure=auth)
     refused = []

@@ -135,6 +135,7 @@ def test_a_mavlink_mission_runs_with_the_field_install_alone(tmp_path):
         [sys.executable, "-m", "sim.mission", "--robots", "2", "--nodes", "1", "--steps", "12",
          "--width-cells", "8", "--height-cells", "8", "--t-back", "4", "--targets", "5",
          "--sensor-range-m", "60", "--clock", "realtime", "--vehicle", "mavlink",
+         "--no-prefork",  # each process exec'd under the hook, as systemd starts it
          "--out", str(tmp_path / "runs"), "--json"],
         capture_output=True, text=True, env=env, cwd=ROOT, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -17,7 +17,8 @@ EXCHANGES = 400
 
 def _write(path: Path, compression: CompressionType) -> None:
     records = dict(one_of_each())
-    with Recorder(path, compression=compression, chunk_size_bytes=4096) as rec:
+    # foxglove=False: the records as written, without the Map panel's (the mission has an origin)
+    with Recorder(path, compression=compression, chunk_size_bytes=4096, foxglove=False) as rec:
         rec.record("/robot/r1/mission", records["mission"])
         for _ in range(EXCHANGES):
             rec.record("/robot/r1/exchange", records["exchange"])
