@@ -127,6 +127,7 @@ def test_an_auv_without_gps_takes_guided_targets_only_on_forwarded_trn(
     adapter = adapters(config.model_copy(update={"trn_to_autopilot": True}), robot_id="auv1",
                        zenoh_session=session)
     adapter.start()
+    assert adapter.take_control().commandable
     assert ("vehicle 1 takes the TRN estimates as GPS_INPUT: it has GPS1_TYPE = 14, "
             "EK3_SRC1_POSXY = 3, EK3_SRC1_VELXY = 0, EK3_SRC1_VELZ = 0") in caplog.text
     adapter.goto(Waypoint(x_m=20.0, y_m=-10.0, depth_m=0.0, accept_radius_m=3.0))
