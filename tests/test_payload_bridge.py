@@ -177,6 +177,7 @@ def test_rehearsal_detects_the_missions_targets_along_the_vehicles_track(
         mission = load_mission(MISSION)
         adapter = adapters(adapter_config(f"udpout:127.0.0.1:{relay.port}"), mission)
         adapter.start()
+        assert adapter.take_control().commandable
         proc, sources = payload("--rehearse", f"udpout:127.0.0.1:{relay.port}",
                                 "--sensor-range-m", "10")
         assert sources == [f"rehearsal-on-udpout:127.0.0.1:{relay.port}"]
