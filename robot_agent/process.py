@@ -11,7 +11,9 @@ check the start, only then take control) on the main thread, keeping systemd inf
 slow start, and then the mission loop as the stage ``agent``. The recorder's writer threads
 and the MAVLink reader are supervised as stages too: if any of them dies, the process ends
 with ``EXIT_STAGE_DIED`` and a journal line naming it, and the watchdog is fed only while
-all of them are alive and the mission loop goes round.
+all of them are alive and the mission loop goes round. The stages are ``agent``, ``mavlink
+reader`` (a MAVLink vehicle), ``sink-mcap`` and ``sink-telemetry`` (with ``telemetry_period_s``):
+the names ``debug_kill_stage`` takes, as in every process on :mod:`runtime.lifecycle`.
 
 READY=1 goes out once the agent is up, also when it waits for a person (an operator's arm,
 a handover after a failsafe); STATUS= says what it waits for, and changes with it.
@@ -49,6 +51,8 @@ STARTUP_EXTEND_S = 30.0
 """While the vehicle starts, each progress report asks systemd for this much more time."""
 STARTUP_NOTIFY_S = 1.0
 """At most one EXTEND_TIMEOUT_USEC per this many seconds."""
+MCAP_STAGE = "sink-mcap"
+"""The stage name of the recorder's MCAP writer (the live sinks' are their threads')."""
 STALL_MARGIN_S = 10.0
 """The mission loop may block this long beyond its longest call (an exchange's attempts)
 before the process counts as stalled and stops feeding the watchdog."""
@@ -64,7 +68,7 @@ class RobotAgentProcess(Lifecycle):
 
     def __init__(self, config: AgentConfig, mission: MissionConfig, doc: dict,
                  stop: threading.Event, *, watchdog: Watchdog | None = None) -> None:
-        super().__init__(stop, watchdog=watchdog)
+        super().__init__(stop, watchdog=watchdog, kill_stage=config.debug_kill_stage)
         self.config = config
         self.mission = mission
         self.doc = doc
@@ -95,7 +99,9 @@ class RobotAgentProcess(Lifecycle):
                 declare_telemetry(session, mission.mission, cfg.robot_id), cfg.robot_id,
                 cfg.telemetry_period_s, at_node_only=auv, file_health=recorder.file_health),
                 max_items=1000, max_bytes=4 * 2**20)
-        for worker in recorder.workers:
+        mcap, *live = recorder.workers
+        self.stages.watch(MCAP_STAGE, mcap.thread)  # its thread is named after the file
+        for worker in live:
             self.stages.watch(worker.thread.name, worker.thread)
         link = Link(session, mission.mission, cfg.robot_id, control=control)
         self.parts.callback(link.close)

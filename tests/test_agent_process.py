@@ -70,7 +70,7 @@ def _toml(value) -> str:
 
 
 def agent_config(tmp_path: Path, router_at: str, vehicle_port: int, mission_doc=None,
-                 **mavlink) -> Path:
+                 kill_stage: str | None = None, **mavlink) -> Path:
     doc = mission_doc or mission()
     (tmp_path / "mission.json").write_text(json.dumps(doc.model_dump(mode="json")))
     settings = {"connection": f"udpout:127.0.0.1:{vehicle_port}", "allow_arming": True,
@@ -83,21 +83,19 @@ def agent_config(tmp_path: Path, router_at: str, vehicle_port: int, mission_doc=
         f'robot_id = "r1"\nmission_file = "{tmp_path / "mission.json"}"\n'
         f'connect = ["{router_at}"]\nstate_dir = "{tmp_path / "r1"}"\n'
         'adapter = "mavlink"\nmax_fix_age_s = 40.0\nexchange_timeout_s = 0.5\n'
-        'telemetry_period_s = 0.5\n[mavlink]\n'
+        'telemetry_period_s = 0.5\n'
+        + (f'debug_kill_stage = "{kill_stage}"\n' if kill_stage else "") + '[mavlink]\n'
         + "".join(f"{k} = {_toml(v)}\n" for k, v in settings.items()))
     return toml
 
 
 def start_agent(toml: Path, tmp_path: Path, notify: Notify | None = None,
-                fault: str | None = None, verbose: bool = False) -> subprocess.Popen:
+                verbose: bool = False) -> subprocess.Popen:
     env = os.environ | {"PYTHONUNBUFFERED": "1", "WATCHDOG_USEC": str(int(WATCHDOG_S * 1e6))}
     env.pop("WATCHDOG_PID", None)
     if notify is not None:
         env["NOTIFY_SOCKET"] = notify.path
     command = [sys.executable, "-m", "robot_agent", "--config", str(toml)]
-    if fault is not None:
-        command = [sys.executable, str(REPO / "tests" / "helpers_faults.py"), fault, "--",
-                   "--config", str(toml)]
     if verbose:
         command.append("-v")
     return subprocess.Popen(command, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
@@ -177,24 +175,29 @@ def test_a_refused_start_leaves_the_vehicle_as_found(vehicles, router, tmp_path,
     assert "armed\n" not in simulated.replace("disarmed\n", "")
 
 
-@pytest.mark.parametrize("stage", ["agent", "mavlink reader", "sink-telemetry",
-                                   "sink-lake_robot-r1"])
+@pytest.mark.parametrize("stage", ["agent", "mavlink reader", "sink-telemetry", "sink-mcap"])
 def test_a_stage_that_dies_ends_the_process_within_the_watchdog_period(vehicles, router,
                                                                        tmp_path, stage):
-    """Each stage of the agent killed in turn (the mission loop, the MAVLink reader, the
-    recorder's writers): exit 70 within the watchdog period, with a line naming the stage."""
+    """Each stage of the agent killed in turn (``debug_kill_stage``: the mission loop, the
+    MAVLink reader, the recorder's writers) once it is up and supervised: it feeds the
+    watchdog no more, says which stage died and exits 70 within the watchdog period."""
     vehicle = vehicles()
-    proc = start_agent(agent_config(tmp_path, router[0], vehicle.port), tmp_path, fault=stage)
+    notify = Notify(tmp_path / "notify.sock")
+    proc = start_agent(agent_config(tmp_path, router[0], vehicle.port, kill_stage=stage),
+                       tmp_path, notify)
     try:
-        code = proc.wait(timeout=90)
+        notify.until(lambda m: "READY=1" in m.split("\n"), 90.0)
+        ready_s, ready = time.monotonic(), len(notify.heard)
+        notify.until(lambda m: f"stage '{stage}' died" in m)
+        after = notify.heard[ready:]
+        code = proc.wait(timeout=max(0.0, WATCHDOG_S - (time.monotonic() - ready_s)))
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    ended = time.monotonic()
+        notify.close()
     journal = (tmp_path / "agent.err").read_text()
-    [fault] = [line for line in journal.splitlines() if line.startswith("FAULT ")]
-    name, killed_at = fault.removeprefix("FAULT ").rsplit(" ", 1)
     assert code == EXIT_STAGE_DIED, journal[-2000:]
-    assert f"stage {name!r} died" in journal
-    assert ended - float(killed_at) < WATCHDOG_S
+    assert f"stage {stage!r} died" in journal
+    assert after.count("WATCHDOG=1") <= 1, after  # the feed the kill follows (the start fed
+    # the watchdog last, so the supervision's first feed may be due only later), then no more
