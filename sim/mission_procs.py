@@ -62,18 +62,30 @@ def _ephemeral_range() -> tuple[int, int]:
         return 32768, 60999
 
 
+_handed_out: set[tuple[str, int, int]] = set()
+"""(host, kind, port) that :func:`free_port` returned in this process."""
+_handed_out_lock = threading.Lock()
+
+
 def free_port(kind: int = socket.SOCK_STREAM, host: str = "127.0.0.1") -> int:
     """A TCP (or UDP) port on ``host`` that nothing uses right now, outside the ephemeral
-    range, so that no outgoing connection takes it before the child listens on it."""
+    range, so that no outgoing connection takes it before the child listens on it. Never the
+    same one twice in a process: a port handed out stays bindable until its child listens,
+    so two nodes of a mission, or a mission on a host an earlier one used (``mission_host``
+    repeats every fourth), would otherwise get it both."""
     lo, _hi = _ephemeral_range()
     rng = random.Random()
     for _ in range(200):
         port = rng.randrange(max(1024, lo - 16384), lo)
-        with socket.socket(socket.AF_INET, kind) as s:
-            try:
-                s.bind((host, port))
-            except OSError:
+        with _handed_out_lock:
+            if (host, kind, port) in _handed_out:
                 continue
+            with socket.socket(socket.AF_INET, kind) as s:
+                try:
+                    s.bind((host, port))
+                except OSError:
+                    continue
+            _handed_out.add((host, kind, port))
             return port
     raise MissionError(f"no free port on {host} below {lo}")
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from sim.mission import MissionRunner, format_summary
-from sim.mission_procs import MissionError
+from sim.mission_procs import MissionError, free_port, mission_host
 from sim.mission_scenario import Scenario
 
 SMALL = ["--width-cells", "12", "--height-cells", "12", "--nodes", "1", "--robots", "2",
@@ -107,6 +107,16 @@ def test_missions_started_at_once_do_not_collide(tmp_path):
         for r in runners:
             r.kill()
             r.wait()
+
+
+def test_no_port_is_handed_out_twice_in_a_process():
+    """A mission's routers' ports come from ``free_port`` on its host, and the hosts of one
+    process repeat (``mission_host``): a port handed out but not yet listened on must not be
+    handed out again. 600 draws from the ~16k ports below the ephemeral range would repeat
+    one with probability 1 - 1e-5 if each draw checked only that the port binds."""
+    host = mission_host()
+    ports = [free_port(host=host) for _ in range(600)]
+    assert len(set(ports)) == len(ports)
 
 
 def seal_one_unsent(ledger: Path) -> dict:
