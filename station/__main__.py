@@ -111,11 +111,11 @@ class StationProcess(Lifecycle):
         except Exception as exc:  # the SDK raises its own error types (port in use ...)
             raise ServeError(f"cannot serve on {st.host}:{st.port}: {exc}") from exc
         parts.callback(server.stop)
-        sink = recorder.add_sink(FoxgloveSink(context, fixed_channels(self.mission)))
-        parts.callback(recorder.remove_sink, sink)
+        foxglove_sink = FoxgloveSink(context, fixed_channels(self.mission))
+        parts.callback(recorder.remove_sink, recorder.add_sink(foxglove_sink))
         session = parts.enter_context(open_session(self._conf, "the station"))
         self.station = Station(self.mission, session, recorder, poll_s=st.poll_s,
-                               map_period_s=st.map_period_s)
+                               map_period_s=st.map_period_s, advertise=foxglove_sink.advertise)
         print(f"{PROG}: serving ws://{st.host}:{server.port} (mission {self.mission.mission}),"
               f" recording to {recorder.paths[0]}", flush=True)
 

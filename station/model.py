@@ -82,6 +82,16 @@ def fixed_channels(mission: MissionConfig) -> list[tuple[str, type[BaseModel]]]:
     return out
 
 
+def robot_channels(mission: MissionConfig, robot_id: str) -> list[tuple[str, type[BaseModel]]]:
+    """A robot's position topics, advertised once its token appears, before its telemetry can
+    (for the reason of :func:`fixed_channels`: its first positions are often all a short
+    stepped mission shows of it)."""
+    out: list[tuple[str, type[BaseModel]]] = [(topic("robot", robot_id, "fix"), FixRecord)]
+    if mission.frame is not None:
+        out.append((topic("robot", robot_id, "location"), FoxgloveLocationFix))
+    return out
+
+
 @dataclass(frozen=True)
 class HealthRules:
     """When the station calls a node or robot unwell (all in seconds unless named)."""

@@ -19,7 +19,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import foxglove
@@ -32,7 +32,7 @@ from protocol.config import MissionConfig
 from protocol.messages import StatusReply, StatusRequest, WireError, decode, encode
 from protocol.records import NodeTelemetry, RobotTelemetry
 from runtime.recording import Entry, Recorder, json_schema, schema_name
-from station.model import Picture
+from station.model import Picture, robot_channels
 
 log = logging.getLogger("station")
 
@@ -52,27 +52,36 @@ class FoxgloveSink:
                  advertise: Sequence[tuple[str, type[BaseModel]]] = ()) -> None:
         self._context = context
         self._channels: dict[str, foxglove.Channel] = {}
+        self._lock = threading.Lock()  # the writer thread and advertise() both open channels
         for topic, kind in advertise:
             self._channel(topic, kind)
 
     def write(self, entry: Entry) -> None:
         self._channel(entry.topic, entry.kind).log(entry.data, log_time=entry.log_time_ns)
 
+    def advertise(self, channels: Sequence[tuple[str, type[BaseModel]]]) -> None:
+        """Advertise these topics now, before their first record (any thread)."""
+        for topic, kind in channels:
+            self._channel(topic, kind)
+
     def _channel(self, topic: str, kind: type[BaseModel]) -> foxglove.Channel:
-        channel = self._channels.get(topic)
-        if channel is None:
-            schema = foxglove.Schema(name=schema_name(kind), encoding="jsonschema",
-                                     data=json.dumps(json_schema(kind)).encode())
-            channel = self._channels[topic] = foxglove.Channel(
-                topic, schema=schema, message_encoding="json", context=self._context)
-        return channel
+        with self._lock:
+            channel = self._channels.get(topic)
+            if channel is None:
+                schema = foxglove.Schema(name=schema_name(kind), encoding="jsonschema",
+                                         data=json.dumps(json_schema(kind)).encode())
+                channel = self._channels[topic] = foxglove.Channel(
+                    topic, schema=schema, message_encoding="json", context=self._context)
+            return channel
 
     def tick(self) -> None: ...
 
     def flush(self) -> None: ...
 
     def close(self) -> None:
-        for channel in self._channels.values():
+        with self._lock:
+            channels = list(self._channels.values())
+        for channel in channels:
             channel.close()
 
 
@@ -83,8 +92,12 @@ class Station:
 
     def __init__(self, mission: MissionConfig, session: zenoh.Session, recorder: Recorder, *,
                  poll_s: float = 1.0, map_period_s: float = 3.0, query_timeout_s: float = 1.0,
-                 picture: Picture | None = None) -> None:
+                 picture: Picture | None = None,
+                 advertise: Callable[[Sequence[tuple[str, type[BaseModel]]]], None] | None = None
+                 ) -> None:
         self.mission = mission
+        self._advertise = advertise
+        """Opens a client's topics ahead of their first message (``FoxgloveSink.advertise``)."""
         self.session = session
         self.recorder = recorder
         self.picture = picture or Picture(mission)
@@ -161,6 +174,8 @@ class Station:
         if kind == "robot_alive":
             robot_id, alive = item
             if alive and robot_id not in self._robot_subs:
+                if self._advertise is not None:
+                    self._advertise(robot_channels(self.mission, robot_id))
                 self._robot_subs[robot_id] = self.session.declare_subscriber(
                     keys.robot_telemetry(self.mission.mission, robot_id), self._on_telemetry)
             return p.robot_alive(robot_id, alive, now)
