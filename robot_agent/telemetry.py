@@ -71,6 +71,8 @@ class RobotTelemetryPublisher:
         self._alerts: list[AlertRecord] = []
         self._dirty = True
         self._last_put = float("-inf")
+        self._heard = False
+        """Someone subscribed to the last telemetry put."""
         self.sent = 0
         self.sent_bytes = 0
 
@@ -112,7 +114,8 @@ class RobotTelemetryPublisher:
 
     def tick(self) -> None:
         since = time.monotonic() - self._last_put
-        if since >= self.period_s and (self._dirty or since >= HEARTBEAT_PERIODS * self.period_s):
+        if since >= self.period_s and (self._dirty or since >= HEARTBEAT_PERIODS * self.period_s
+                                       or self._newly_heard()):
             self._put()
 
     def flush(self) -> None: ...
@@ -123,7 +126,22 @@ class RobotTelemetryPublisher:
 
     # -- internals -------------------------------------------------------------------------
 
+    def _newly_heard(self) -> bool:
+        """The last telemetry went to no one and a subscriber (the station) is there now: the
+        station subscribes once it sees the robot's token, after the robot said where it
+        starts, and a robot waiting (a stepped clock, a hold) would say it again only at
+        its next heartbeat. An AUV is not heard away from the nodes, subscriber or not."""
+        return not self.at_node_only and not self._heard and self._matching()
+
+    def _matching(self) -> bool:
+        try:
+            # zenoh-python 1.x returns a MatchingStatus (its stub says bool)
+            return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]
+        except zenoh.ZError:  # a closed session at shutdown
+            return False
+
     def _put(self) -> None:
+        self._heard = self._matching()
         msg = RobotTelemetry(time_unix_s=time.time(), alerts=self._alerts, **self._now,
                              **self._file_health())
         payload = msg.model_dump_json().encode()

@@ -94,6 +94,21 @@ def test_robot_telemetry_is_rate_limited_and_says_the_latest(session, tmp_path: 
     assert pub.sent == len(payloads) and pub.sent_bytes == sum(len(p) for p in payloads)
 
 
+
+def test_a_robot_says_where_it_is_again_once_the_station_listens(session, tmp_path) -> None:
+    """Its first telemetry went to no one (the station subscribes when it sees the robot's
+    token); a robot that then waits (a stepped clock) says it again within a period or two
+    of a subscriber appearing, not at its heartbeat, 10 periods later."""
+    pub = RobotTelemetryPublisher(declare_telemetry(session, "m", "r01"), "r01", period_s=0.1)
+    with Recorder(tmp_path / "r.mcap") as rec:
+        rec.add_sink(pub)
+        rec.record("/robot/r01/fix", _fix(7.0))
+        rec.flush()  # the first put is out, to no one
+        heard = _Heard(session, keys.robot_telemetry("m", "r01"))
+        payloads = heard.wait(1, timeout_s=0.6)
+    assert payloads, "not said again within 0.6 s of a subscriber appearing"
+    assert RobotTelemetry.model_validate_json(payloads[0]).x_m == 7.0
+
 def test_an_auv_publishes_only_after_an_exchange(session, tmp_path: Path) -> None:
     heard = _Heard(session, keys.robot_telemetry("m", "r01"))
     pub = RobotTelemetryPublisher(declare_telemetry(session, "m", "r01"), "r01", period_s=0.05,
