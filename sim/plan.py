@@ -255,6 +255,7 @@ class Runner:
         self._pool: ProcessPoolExecutor | None = None
         self._client: Client | None = None
         self._close: Callable[[], None] = lambda: None
+        self._scattered: tuple[Scorer, Any] | None = None
 
     def __enter__(self) -> Runner:
         if isinstance(self.cluster, str):
@@ -281,7 +282,13 @@ class Runner:
 
     def run(self, tasks: Sequence[tuple[np.ndarray, int, int]]) -> list[RunResult]:
         if self._client is not None:
-            scorer = self._client.scatter(self.scorer, broadcast=True)
+            # the world goes to every worker once: one scattered future, held while the
+            # scorer is this one (a scatter per batch, under the same content key, let the
+            # previous batch's release drop the data the next batch's tasks still needed)
+            if self._scattered is None or self._scattered[0] is not self.scorer:
+                self._scattered = (self.scorer, self._client.scatter(self.scorer,
+                                                                     broadcast=True))
+            scorer = self._scattered[1]
             futures = [self._client.submit(run_placement, scorer, *t, pure=False) for t in tasks]
             return self._client.gather(futures)
         if self._pool is not None:
