@@ -64,6 +64,11 @@ def bay(tmp_path_factory, bay_file):
             client = parts["client"] = connect_station(f"ws://127.0.0.1:{port}", fleet)
             client.wait_for(lambda: client.got("/station/chart") and all(
                 client.got(f"/node/{n}/location") for n in scenario.node_ids), 30, "chart")
+        if step == scenario.steps // 2:  # robots' telemetry is 1 Hz of wall time: the clock
+            # waits here until each robot, moved since its last message, has sent one more
+            client = parts["client"]
+            client.wait_for(lambda: all(len(client.got(f"/robot/{r}/location")) >= 2
+                                        for r in scenario.robot_ids), 30, "a second location")
         if step == scenario.steps:  # the channels, before the station stops and withdraws them
             parts["topics"] = parts["client"].topics()
 
