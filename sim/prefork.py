@@ -84,8 +84,8 @@ def _adopted(runner: int) -> None:
 
 
 def _become(req: dict, runner: int) -> None:
-    """In the child: its session, log, network namespace, title and ``sys.argv``."""
-    os.setsid()
+    """In the child (in its own session already, :func:`_fork`): its log, network namespace,
+    title and ``sys.argv``."""
     _adopted(runner)
     out = os.open(req["log"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     null = os.open(os.devnull, os.O_RDONLY)
@@ -114,9 +114,11 @@ def _fork(req: dict, runner: int) -> tuple[int, bool]:
         os.close(r)
         child = os.fork()
         if child == 0:
+            os.setsid()  # before its pid is reported: the runner may look at it at once
+            os.write(w, str(os.getpid()).encode())
             os.close(w)
             return 0, True
-        os.write(w, str(child).encode())
+        os.close(w)
         os._exit(0)
     os.close(w)
     pid = int(os.read(r, 32) or b"0")

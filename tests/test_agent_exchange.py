@@ -51,6 +51,8 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
         finally:
             fleet.procs.signal("n01", signal.SIGCONT)
         assert list(agent.ledger.pending) == [1]
+        # the node answers again before the next exchange, whose 1 s is not for its resumption
+        swarm.status("n01")
 
         agent.deposit((5, 5))
         agent.ledger.seal(1.0)
