@@ -39,6 +39,7 @@ from node_server.refusals import RefusalLog, refused_by_node
 from node_server.replication import Replication
 from node_server.state import NodeState, refusal_reply
 from protocol import keys
+from protocol.foxglove_records import map_grid
 from protocol.messages import (
     Code,
     ExchangeReply,
@@ -47,13 +48,7 @@ from protocol.messages import (
     SyncRequest,
     encode,
 )
-from protocol.records import (
-    ExchangeRecord,
-    MapVersionRecord,
-    TargetRecord,
-    map_grid,
-    topic,
-)
+from protocol.records import ExchangeRecord, MapVersionRecord, TargetRecord, topic
 from runtime.recording import Recorder
 
 log = logging.getLogger("node_server")

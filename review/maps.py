@@ -31,14 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from pheromone.metrics import coverage, density_mse
-from protocol.records import (
-    DepositRecord,
-    DetectionRecord,
-    FixRecord,
-    FoxgloveGrid,
-    WaypointRecord,
-    grid_values,
-)
+from protocol.foxglove_records import FoxgloveGrid, grid_values
+from protocol.records import DepositRecord, DetectionRecord, FixRecord, WaypointRecord
 from review.analysis import ExchangeView, RunAnalysis, step_of
 from review.errors import ReviewError
 from review.reader import Run

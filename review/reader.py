@@ -23,12 +23,28 @@ from mcap.records import Channel, DataEnd, Header, Message, Schema
 from mcap.stream_reader import StreamReader
 from pydantic import BaseModel, ValidationError
 
+from protocol import foxglove_records, records
 from protocol.config import ConfigError, MissionConfig, load_mission
-from protocol.records import RECORD_KINDS, MissionRecord, Record
+from protocol.records import MissionRecord, Record
 from review.errors import EmptyLog, ReviewError
 from runtime.recording import PROFILE
 
 log = logging.getLogger(__name__)
+
+#: Every record kind by MCAP schema name, for readers.
+RECORD_KINDS: dict[str, type[Record]] = {
+    getattr(k, "mcap_schema_name", k.__name__): k
+    for k in (
+        records.MissionRecord, records.FixRecord, records.WaypointRecord,
+        records.DecisionRecord, records.StateRecord, records.DepositRecord,
+        records.TBackRecord, records.DetectionRecord, records.ExchangeRecord,
+        records.ReplicationRecord, records.MapVersionRecord, records.TargetRecord,
+        foxglove_records.FoxgloveGrid, foxglove_records.FoxgloveLocationFix,
+        foxglove_records.FoxgloveGeoJSON, foxglove_records.FoxgloveLog,
+        foxglove_records.FoxgloveSceneUpdate,
+        records.RobotTelemetry, records.NodeTelemetry, records.StationStatus,
+    )
+}
 
 #: A record longer than this is corruption, not data (our chunks are ~256 KiB).
 MAX_RECORD_BYTES = 1 << 30

@@ -32,6 +32,7 @@ from adapters.base import (
 )
 from pheromone.errors import InvalidGrid
 from protocol.config import MissionConfig
+from protocol.foxglove_records import map_grid
 from protocol.limits import MAX_CALLER_TIMEOUT_S
 from protocol.messages import (
     Code,
@@ -56,7 +57,6 @@ from protocol.records import (
     StateRecord,
     TBackRecord,
     WaypointRecord,
-    map_grid,
     topic,
 )
 from robot_agent.config import AgentConfig

@@ -29,7 +29,8 @@ from typing import TYPE_CHECKING, Any, Literal
 from mcap.writer import CompressionType
 from pydantic import BaseModel
 
-from protocol.records import FixRecord, MissionRecord, TargetRecord, map_panel_records
+from protocol.foxglove_records import map_panel_records
+from protocol.records import FixRecord, MissionRecord, TargetRecord
 from runtime.mcap_sink import (
     DEFAULT_CHUNK_BYTES,
     DEFAULT_FLUSH_BYTES,
@@ -83,7 +84,7 @@ class Recorder:
     :param rotate_bytes: start a new file once the current one exceeds this size.
     :param rotate_s: start a new file once the current one is this old (monotonic clock).
     :param foxglove: in a georeferenced mission, also record what Foxglove's Map panel shows
-        (``protocol.records.map_panel_records``): a ``foxglove.LocationFix`` beside each
+        (``protocol.foxglove_records.map_panel_records``): a ``foxglove.LocationFix`` beside each
         fix and target, the mission's chart (``foxglove.GeoJSON``) and a node's own position
         beside the MissionRecord.
     :param retry_s: after a write failure (disk full), records are dropped for this long,

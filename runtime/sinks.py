@@ -56,7 +56,7 @@ class Entry:
     log_time_ns: int
     derived: bool = False
     """Made by the recorder from the entry before it (a LocationFix beside a FixRecord,
-    ``protocol.records.map_panel_records``): written into the same file as that entry."""
+    ``protocol.foxglove_records.map_panel_records``): written into the same file as that entry."""
 
     @property
     def kind(self) -> type[BaseModel]:

@@ -12,7 +12,7 @@ post-trial; the station's own under ``/station/`` (``map``, ``map_version``, ``s
 ``log``, ``status``, and a georeferenced mission's ``chart``).
 
 A georeferenced mission (an origin, or an AOI in WGS84) is also shown on Foxglove's Map panel
-as its recordings show it (``protocol.records.map_panel_records``): robots, nodes and targets
+as its recordings show it (``protocol.foxglove_records.map_panel_records``): robots, nodes and targets
 as ``foxglove.LocationFix``, the AOI, its islands and the nodes as ``foxglove.GeoJSON``.
 """
 
@@ -26,15 +26,21 @@ from pydantic import BaseModel
 
 from pheromone.metrics import coverage, density_mse
 from protocol.config import MissionConfig
-from protocol.messages import StatusReply, TargetEntry
-from protocol.records import (
-    FixRecord,
+from protocol.foxglove_records import (
     FoxgloveGeoJSON,
     FoxgloveGrid,
     FoxgloveLocationFix,
     FoxgloveLog,
     FoxgloveSceneUpdate,
     FoxgloveTime,
+    map_grid,
+    map_panel_records,
+    mission_chart,
+    position_fix,
+)
+from protocol.messages import StatusReply, TargetEntry
+from protocol.records import (
+    FixRecord,
     HoldKind,
     MapVersionRecord,
     NodeTelemetry,
@@ -43,10 +49,6 @@ from protocol.records import (
     StationStatus,
     StatusRow,
     TargetRecord,
-    map_grid,
-    map_panel_records,
-    mission_chart,
-    position_fix,
     topic,
 )
 

@@ -15,6 +15,7 @@ from helpers_synthetic import EPOCH_NS, mission_doc
 from pydantic import BaseModel
 
 from protocol.config import load_mission
+from protocol.foxglove_records import map_grid
 from protocol.records import (
     DecisionRecord,
     DepositRecord,
@@ -28,7 +29,6 @@ from protocol.records import (
     TargetRecord,
     TBackRecord,
     WaypointRecord,
-    map_grid,
 )
 
 

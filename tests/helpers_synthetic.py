@@ -20,6 +20,7 @@ import numpy as np
 from pheromone.grid import NEIGHBOUR_OFFSETS
 from pheromone.metrics import coverage, idleness
 from protocol.config import load_mission
+from protocol.foxglove_records import map_grid
 from protocol.records import (
     DecisionRecord,
     DepositRecord,
@@ -33,7 +34,6 @@ from protocol.records import (
     TargetRecord,
     TBackRecord,
     WaypointRecord,
-    map_grid,
     topic,
 )
 from runtime.recording import Recorder

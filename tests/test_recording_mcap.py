@@ -16,7 +16,8 @@ from helpers_review import grid_of_each, killed_recording, one_of_each
 from helpers_synthetic import EPOCH_NS
 from mcap.reader import make_reader
 
-from protocol.records import FixRecord, grid_values, topic
+from protocol.foxglove_records import grid_values
+from protocol.records import FixRecord, topic
 from review.reader import open_log
 from runtime.recording import Entry, Recorder, RecordingError, json_schema, process_file_name
 
