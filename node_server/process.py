@@ -33,6 +33,7 @@ from protocol import keys
 from protocol.config import MissionConfig
 from protocol.records import MissionRecord, topic
 from runtime.lifecycle import Lifecycle
+from runtime.security import LoginRefused
 from runtime.settings import announced_lease_s, session_closed_quietly
 from runtime.stall import StallWatch
 from runtime.systemd import Watchdog
@@ -46,6 +47,10 @@ session. Shorter stalls may expire some too (measured: a 1.4 s freeze under a 2 
 they are not taken for one, because a reopen is not free: closing a session with a link
 that died with a reply unsent waits Zenoh's 10 s close timeout, and under a netns mission
 (1 s lease, the runner on Unix sockets) the reopened node was not reached again."""
+REOPEN_WAIT_S = 10.0
+"""How long a reopen tries again to open its session. Zenoh releases a closed session's
+listeners after ``close()`` returns (measured: the same port refused as in use right after,
+under load), and the node's own ports are what it had: a node that exits there is lost."""
 
 
 class NodeProcess(Lifecycle):
@@ -182,7 +187,17 @@ class NodeProcess(Lifecycle):
         log.warning("node %s did not run for %.1f s, longer than %g x its lease of %g s: its "
                     "session is reopened so that its peers learn it again", self.config.node_id,
                     self.stall.take(), STALL_SHARE, self.lease_s)
-        self._open_wire()
+        deadline = time.monotonic() + REOPEN_WAIT_S
+        while True:
+            try:
+                self._open_wire()
+                break
+            except LoginRefused as exc:
+                if time.monotonic() >= deadline:
+                    raise
+                if self.stop.wait(0.1):
+                    return  # ending: nothing to serve
+                log.info("node %s: reopening its session: %s", self.config.node_id, exc)
         self._serve()
 
 

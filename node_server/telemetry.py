@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import time
 from typing import TYPE_CHECKING, Any
 
@@ -49,6 +50,10 @@ class NodeTelemetryPublisher:
         self.tick_s: float | None = period_s
         self._key = keys.node_telemetry(mission, node_id)
         self._pub: zenoh.Publisher | None = None
+        # The node binds and unbinds on its main thread (a reopened session) while the
+        # recorder's writer thread puts: zenoh-python refuses to undeclare a publisher that
+        # another thread is putting on ("Already borrowed"), which ended the node.
+        self._pub_lock = threading.Lock()
         self._now: dict[str, Any] = {"node_id": node_id, "map_version": map_version,
                                      "deltas_applied": deltas_applied}
         self._seen: dict[str, RobotSeen] = {}
@@ -61,16 +66,20 @@ class NodeTelemetryPublisher:
         """Publish on ``session`` from now on (the node opened or reopened it), keeping the
         counts so far."""
         self.unbind()
-        self._pub = session.declare_publisher(
+        pub = session.declare_publisher(
             self._key, congestion_control=zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.DATA_LOW)
+        with self._pub_lock:
+            self._pub = pub
 
     def unbind(self) -> None:
         """Stop publishing (before the session closes)."""
-        pub, self._pub = self._pub, None
-        if pub is not None:
-            with contextlib.suppress(zenoh.ZError):
-                pub.undeclare()
+        with self._pub_lock:
+            pub, self._pub = self._pub, None
+            if pub is not None:
+                with contextlib.suppress(zenoh.ZError):
+                    pub.undeclare()
+
     def write(self, entry: Entry) -> None:
         m, now = entry.message, self._now
         if isinstance(m, ExchangeRecord):
@@ -97,8 +106,7 @@ class NodeTelemetryPublisher:
                 now["replicas_sent"] = now.get("replicas_sent", 0) + 1
 
     def tick(self) -> None:
-        pub = self._pub
-        if pub is None:
+        if self._pub is None:
             return
         refused = self.refusals.counts() if self.refusals else {}
         msg = NodeTelemetry(time_unix_s=time.time(), last_seen=list(self._seen.values()),
@@ -106,11 +114,14 @@ class NodeTelemetryPublisher:
                             **(self.recorder.file_health() if self.recorder else {}))
         # left off while empty: a station of an earlier version reads it
         payload = msg.model_dump_json(exclude=set() if refused else {"refused"}).encode()
-        try:
-            pub.put(payload)
-        except zenoh.ZError as exc:  # best effort: a closed session at shutdown
-            log.debug("telemetry not sent: %s", exc)
-            return
+        with self._pub_lock:
+            if self._pub is None:  # unbound while the message was made
+                return
+            try:
+                self._pub.put(payload)
+            except zenoh.ZError as exc:  # best effort: a closed session at shutdown
+                log.debug("telemetry not sent: %s", exc)
+                return
         self.sent += 1
         self.sent_bytes += len(payload)
 

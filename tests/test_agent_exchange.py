@@ -51,8 +51,10 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
         finally:
             fleet.procs.signal("n01", signal.SIGCONT)
         assert list(agent.ledger.pending) == [1]
-        # the node answers again before the next exchange, whose 1 s is not for its resumption
-        swarm.status("n01")
+        # The node answers again before the next exchange, whose 1 s is not for its
+        # resumption: stopped longer than its lease, it reopens its session, and closing the
+        # old one may wait on the link of the query it left unanswered.
+        swarm.status("n01", timeout_s=15.0)
 
         agent.deposit((5, 5))
         agent.ledger.seal(1.0)
