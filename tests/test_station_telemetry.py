@@ -84,9 +84,10 @@ def test_robot_telemetry_is_rate_limited_and_says_the_latest(session, tmp_path: 
                                                    reason="holding: stale fix (9.0 s old)",
                                                    hold=HoldKind.STALE_FIX))
         payloads = heard.wait(5, timeout_s=5.0)
-    times = [t for t, _ in heard.samples]
-    assert 3 <= len(times) <= 6, len(times)  # 0.5 s period over ~2 s, not one per record
-    assert min(b - a for a, b in zip(times, times[1:], strict=False)) >= 0.4
+    assert 3 <= len(payloads) <= 6, len(payloads)  # 0.5 s period over ~2 s, not one per record
+    # when each was made, by the publisher (when each arrived shifts with the machine's load)
+    times = [RobotTelemetry.model_validate_json(p).time_unix_s for p in payloads]
+    assert min(b - a for a, b in zip(times, times[1:], strict=False)) >= 0.45
     last = RobotTelemetry.model_validate_json(payloads[-1])
     assert last.refusals_in_row == 1 and last.last_exchange_outcome == "refused"
     assert last.holding == "stale fix (9.0 s old)" and last.step == 7
