@@ -95,7 +95,9 @@ import signal
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from shapely.geometry import LineString, Point, Polygon
@@ -138,25 +140,80 @@ GPS_TIMEOUT_S = 4.0
 """Simulated seconds without a fix after which ArduPilot's GPS driver reports none."""
 
 
-def default_params(profile: str, args: argparse.Namespace) -> dict[str, float]:
+@dataclass(frozen=True, kw_only=True)
+class VehicleConfig:
+    """What a simulated vehicle is started with, typed, so that a test or the mission runner
+    can build a :class:`Simulator` without argparse. Each field is the command-line option of
+    that name (``speed_m_s`` is ``--speed-m-s``, described by ``--help``), with its default;
+    the options written as text (E,N; NAME=VALUE; TYPE[:N]; T:COMMAND; ID:X:Y) are parsed."""
+
+    listen: str
+    profile: str = "usv"
+    system_id: int = 1
+    component_id: int = 1
+    lat: float = 41.934899
+    lon: float = 123.653555
+    speed_m_s: float = 1.5
+    vertical_speed_m_s: float = 0.5
+    response_s: float = 1.0
+    max_water_speed_m_s: float = 0.0
+    wind: tuple[float, float] = (0.0, 0.0)
+    """(east, north) m/s of drift, as ``current``."""
+    current: tuple[float, float] = (0.0, 0.0)
+    speedup: float = 1.0
+    mode: str | None = None
+    armed: bool = False
+    boot_s: float = 2.0
+    heartbeat_hz: float = 1.0
+    ekf_delay_s: float = 0.0
+    h_acc_m: float = 2.0
+    gps_max_depth_m: float = 0.5
+    dead_reckoning_s: float = 10.0
+    param: Mapping[str, float] = field(default_factory=dict)
+    """A parameter's value at boot, by name."""
+    mission_request: str = "request"
+    mission_retry_s: float = 1.0
+    max_fence_items: int = 100
+    deny: tuple[str, ...] = ()
+    prearm_failure: str | None = None
+    drop_out: Mapping[str, int] = field(default_factory=dict)
+    """How many of the next outgoing messages of each type to drop; ``drop_in`` incoming."""
+    drop_in: Mapping[str, int] = field(default_factory=dict)
+    loss: float = 0.0
+    fence_nack: str | None = None
+    at: tuple[tuple[float, str], ...] = ()
+    """(wall seconds after the start, control command)."""
+    control: bool = True
+    zenoh_connect: tuple[str, ...] = ()
+    mission: str | None = None
+    robot_id: str | None = None
+    mission_origin: tuple[float, float] = (0.0, 0.0)
+    target: tuple[KnownTarget, ...] = ()
+    sensor_range_m: float = 10.0
+    trn_hz: float = 0.0
+    trn_accuracy_m: float = 2.0
+    trn_noise_m: float = 0.0
+    seed: int = 0
+
+
+def default_params(config: VehicleConfig) -> dict[str, float]:
     """The parameters the simulator answers for, with ArduPilot's defaults (SITL's where they
     differ); ``--param NAME=VALUE`` overrides them like a SITL defaults file."""
     common = {"FENCE_ENABLE": 0.0, "FENCE_ACTION": 1.0, "FENCE_MARGIN": 2.0, "FENCE_TYPE": 6.0,
               "GPS1_TYPE": 1.0, "EK3_SRC1_POSXY": 3.0, "EK3_SRC1_VELXY": 3.0,
               "EK3_SRC1_VELZ": 3.0,
-              "FS_GCS_TIMEOUT": 5.0, "MAV_SYSID": float(args.system_id), "MAV_GCS_SYSID": 255.0}
-    if profile == "auv":
-        params = common | {"WPNAV_RADIUS": 200.0, "WPNAV_SPEED": 100 * args.speed_m_s,
+              "FS_GCS_TIMEOUT": 5.0, "MAV_SYSID": float(config.system_id), "MAV_GCS_SYSID": 255.0}
+    if config.profile == "auv":
+        params = common | {"WPNAV_RADIUS": 200.0, "WPNAV_SPEED": 100 * config.speed_m_s,
                            "FS_GCS_ENABLE": 2.0}
     else:
-        params = common | {"WP_RADIUS": 2.0, "WP_SPEED": 0.0, "CRUISE_SPEED": args.speed_m_s,
+        params = common | {"WP_RADIUS": 2.0, "WP_SPEED": 0.0, "CRUISE_SPEED": config.speed_m_s,
                            "FS_GCS_ENABLE": 0.0, "AVOID_ENABLE": 3.0}
-    for spec in args.param:
-        name, _, value = spec.partition("=")
+    for name, value in config.param.items():
         if name not in params:
-            raise ValueError(f"--param {spec}: the simulator has no parameter {name!r} "
+            raise ValueError(f"--param {name}={value:g}: the simulator has no parameter {name!r} "
                              f"(it has {', '.join(sorted(params))})")
-        params[name] = float(value)
+        params[name] = value
     return params
 
 
@@ -174,22 +231,22 @@ class Upload:
 class Simulator:
     """One simulated vehicle: state, physics, MAVLink handlers and the fault switches."""
 
-    def __init__(self, args: argparse.Namespace) -> None:
-        self.args = args
-        self.profile = PROFILES[args.profile]
-        self.frame = LocalFrame(args.lat, args.lon)
-        self.params = default_params(args.profile, args)
+    def __init__(self, config: VehicleConfig) -> None:
+        self.config = config
+        self.profile = PROFILES[config.profile]
+        self.frame = LocalFrame(config.lat, config.lon)
+        self.params = default_params(config)
         self.param_names = sorted(self.params)
-        self.mav = mavlink.MAVLink(None, srcSystem=args.system_id, srcComponent=args.component_id)
+        self.mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
-        self.rng = random.Random(args.seed)
-        self.link = open_link(parse_endpoint(args.listen))
+        self.rng = random.Random(config.seed)
+        self.link = open_link(parse_endpoint(config.listen))
         # vehicle state (local metres; velocities over ground, m/s of simulated time)
         self.x_m = self.y_m = self.depth_m = self.heading_rad = 0.0
         self.vx = self.vy = 0.0
-        self.wind = _pair(args.wind)
-        self.current = _pair(args.current)
+        self.wind = config.wind
+        self.current = config.current
         self.mode = self.profile.mode_number("MANUAL")
         self.armed = False
         self.target: tuple[float, float, float] | None = None
@@ -207,18 +264,14 @@ class Simulator:
         # faults
         self.heartbeat_on = self.link_on = True
         self.ekf_lost = False
-        self.denied = {self._command_id(c) for c in args.deny}
+        self.denied = {self._command_id(c) for c in config.deny}
         self.unhealthy = 0  # SYS_STATUS sensor bits reported unhealthy
-        self.drop_out: Counter[str] = Counter()
-        self.drop_in: Counter[str] = Counter()
-        for spec, counter in [(s, self.drop_out) for s in args.drop_out] + \
-                             [(s, self.drop_in) for s in args.drop_in]:
-            name, _, n = spec.partition(":")
-            counter[name] += int(n or 1)
-        self.fence_nack = (enum_value("MAV_MISSION_RESULT", args.fence_nack)
-                           if args.fence_nack else None)
-        self.schedule = sorted((float(t), cmd) for t, _, cmd in (a.partition(":") for a in args.at))
-        self.payload = Payload(args) if args.zenoh_connect else None
+        self.drop_out: Counter[str] = Counter(config.drop_out)
+        self.drop_in: Counter[str] = Counter(config.drop_in)
+        self.fence_nack = (enum_value("MAV_MISSION_RESULT", config.fence_nack)
+                           if config.fence_nack else None)
+        self.schedule = sorted(config.at)
+        self.payload = Payload(config) if config.zenoh_connect else None
         # clocks
         self.start = time.monotonic()
         self.boot(first=True)
@@ -227,13 +280,13 @@ class Simulator:
 
     def sim_s(self) -> float:
         """Simulated seconds since boot (SYSTEM_TIME's time_boot_ms)."""
-        return (time.monotonic() - self.booted) * self.args.speedup
+        return (time.monotonic() - self.booted) * self.config.speedup
 
     def wall_s(self) -> float:
         return time.monotonic() - self.start
 
     def ekf_ready(self) -> bool:
-        return (not self.ekf_lost and not self.booting and self.sim_s() >= self.args.ekf_delay_s
+        return (not self.ekf_lost and not self.booting and self.sim_s() >= self.config.ekf_delay_s
                 and self.nav.has_position(self.sim_s()))
 
     def boot(self, first: bool = False, quiet: bool = False) -> None:
@@ -256,15 +309,15 @@ class Simulator:
         self.next_send = {name: 0.0 if self.intervals.get(name, 0.0) < math.inf else math.inf
                           for name in _STREAMS + ("HEARTBEAT",)}
         self.mav = mavlink.MAVLink(None, srcSystem=int(self.params["MAV_SYSID"]),
-                                   srcComponent=self.args.component_id)  # seq restarts at 0
+                                   srcComponent=self.config.component_id)  # seq restarts at 0
         if not first:
             log.info("rebooted: fence %s, message rates reset",
                      "enabled (FENCE_ENABLE 1)" if self.fence_enabled else "disabled")
 
     def finish_boot(self) -> None:
         self.booting = False
-        self.mode = self.profile.mode_number(self.args.mode or "MANUAL")
-        self.armed = self.args.armed
+        self.mode = self.profile.mode_number(self.config.mode or "MANUAL")
+        self.armed = self.config.armed
         self.banner()
         for text in _BOOT_TEXTS:
             self.text(mavlink.MAV_SEVERITY_INFO, text)
@@ -291,7 +344,7 @@ class Simulator:
         self.mav.seq = (self.mav.seq + 1) % 256
 
     def _lost(self) -> bool:
-        return self.args.loss > 0 and self.rng.random() < self.args.loss
+        return self.config.loss > 0 and self.rng.random() < self.config.loss
 
     def text(self, severity: int, text: str) -> None:
         log.info("statustext: %s", text)
@@ -390,7 +443,7 @@ class Simulator:
     def set_armed(self, armed: bool) -> int:
         why_not = ("EKF not ready" if not self.ekf_ready() else
                    "vehicle outside fence" if self.fence_active() and not self.inside_fence(
-                       self.x_m, self.y_m) else self.args.prearm_failure)
+                       self.x_m, self.y_m) else self.config.prearm_failure)
         if armed and why_not:
             self.text(mavlink.MAV_SEVERITY_CRITICAL, f"PreArm: {why_not}")
             return mavlink.MAV_RESULT_FAILED
@@ -463,9 +516,9 @@ class Simulator:
             self.mission_ack(peer, mavlink.MAV_MISSION_UNSUPPORTED)
         elif self.fence_nack is not None:
             self.mission_ack(peer, self.fence_nack)
-        elif msg.count > self.args.max_fence_items:
+        elif msg.count > self.config.max_fence_items:
             self.text(mavlink.MAV_SEVERITY_WARNING,
-                      f"Only {self.args.max_fence_items} items are supported")
+                      f"Only {self.config.max_fence_items} items are supported")
             self.mission_ack(peer, mavlink.MAV_MISSION_NO_SPACE)
         elif msg.count == 0:
             self.fence = []
@@ -479,7 +532,7 @@ class Simulator:
         assert up is not None
         up.last_request = time.monotonic()
         seq = len(up.items)
-        if self.args.mission_request == "request_int":
+        if self.config.mission_request == "request_int":
             self.send(self.mav.mission_request_int_encode(*up.peer, seq, FENCE))
         else:
             self.send(self.mav.mission_request_encode(*up.peer, seq, FENCE))
@@ -540,7 +593,7 @@ class Simulator:
             self.upload = None
             self.text(mavlink.MAV_SEVERITY_WARNING, "Fence upload timeout")
             self.mission_ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
-        elif now - up.last_request > self.args.mission_retry_s:
+        elif now - up.last_request > self.config.mission_retry_s:
             self.request_next()
 
     def fence_area(self) -> BaseGeometry:
@@ -610,10 +663,10 @@ class Simulator:
     def step(self, dt_s: float) -> None:
         """Advance ``dt_s`` wall seconds (``speedup`` times as much simulated time)."""
         if self.booting:
-            if self.sim_s() >= self.args.boot_s:
+            if self.sim_s() >= self.config.boot_s:
                 self.finish_boot()
             return
-        dt = dt_s * self.args.speedup
+        dt = dt_s * self.config.speedup
         drift = (self.wind[0] + self.current[0], self.wind[1] + self.current[1])
         want = drift
         if self.driving():
@@ -626,7 +679,7 @@ class Simulator:
             if (sx, sy) != (tx, ty):  # avoidance: slows to stop short of the fence
                 want = (0.0, 0.0) if short < 1e-6 else self._driven_velocity(
                     (sx - self.x_m) / short, (sy - self.y_m) / short, drift,
-                    min(self.args.speed_m_s, short / max(self.args.response_s, 0.1)))
+                    min(self.config.speed_m_s, short / max(self.config.response_s, 0.1)))
             elif dist <= self.radius_m():
                 self.reached = True  # Rover: reached, stop driving, report the loiter point
                 lon, lat = self.frame.to_wgs84(self.x_m, self.y_m)
@@ -636,8 +689,8 @@ class Simulator:
                 want = self._driven_velocity(dx / dist, dy / dist, drift)
                 self.heading_rad = math.atan2(dx, dy)
             dz = tdepth - self.depth_m
-            self.depth_m += math.copysign(min(abs(dz), self.args.vertical_speed_m_s * dt), dz)
-        gain = 1.0 - math.exp(-dt / self.args.response_s) if self.args.response_s > 0 else 1.0
+            self.depth_m += math.copysign(min(abs(dz), self.config.vertical_speed_m_s * dt), dz)
+        gain = 1.0 - math.exp(-dt / self.config.response_s) if self.config.response_s > 0 else 1.0
         self.vx += (want[0] - self.vx) * gain
         self.vy += (want[1] - self.vy) * gain
         x0, y0 = self.x_m, self.y_m
@@ -655,9 +708,9 @@ class Simulator:
                          speed: float | None = None) -> tuple[float, float]:
         """Over ground: cruise speed (or ``speed``) toward the target, the autopilot cancelling
         the drift as far as the hull can (at most ``--max-water-speed-m-s`` through the water)."""
-        speed = self.args.speed_m_s if speed is None else speed
+        speed = self.config.speed_m_s if speed is None else speed
         tx, ty = ux * speed - drift[0], uy * speed - drift[1]
-        thrust, limit = math.hypot(tx, ty), self.args.max_water_speed_m_s or 2 * speed
+        thrust, limit = math.hypot(tx, ty), self.config.max_water_speed_m_s or 2 * speed
         if thrust > limit:
             tx, ty = tx * limit / thrust, ty * limit / thrust
         return drift[0] + tx, drift[1] + ty
@@ -698,7 +751,7 @@ class Simulator:
     def telemetry(self) -> None:
         now = self.wall_s()
         if now >= self.next_send["HEARTBEAT"]:
-            self.next_send["HEARTBEAT"] = now + 1.0 / self.args.heartbeat_hz
+            self.next_send["HEARTBEAT"] = now + 1.0 / self.config.heartbeat_hz
             if self.heartbeat_on:
                 self.send(self.heartbeat())
         for name in _STREAMS:
@@ -745,7 +798,7 @@ class Simulator:
         return self.mav.gps_raw_int_encode(
             int(self.sim_s() * 1e6), 3 if self.nav.fix(self.sim_s()) else 1, lat, lon, 0, 120, 200,
             round(math.hypot(self.vx, self.vy) * 100), 0, 12, 0,
-            round(self.nav.h_acc_m(self.args.h_acc_m) * 1000))
+            round(self.nav.h_acc_m(self.config.h_acc_m) * 1000))
 
     def ekf_status_report(self):
         flags = _EKF_GOOD if self.ekf_ready() else _EKF_CONVERGING
@@ -858,7 +911,7 @@ class Simulator:
     # main loop
 
     def run(self, stopping) -> None:
-        stdin = sys.stdin.fileno() if self.args.control else None
+        stdin = sys.stdin.fileno() if self.config.control else None
         buffer = b""
         started = self.link.endpoint.kind != "tcpin"
         last = time.monotonic()
@@ -918,7 +971,7 @@ class Navigation:
         """Whether the GPS (receiver or GPS_INPUT) has a fix now."""
         if self._param("GPS1_TYPE") == GPS_TYPE_MAVLINK:
             return self.input_s is not None and now_s - self.input_s <= GPS_TIMEOUT_S
-        return self.sim.profile.name != "auv" or self.sim.depth_m <= self.sim.args.gps_max_depth_m
+        return self.sim.profile.name != "auv" or self.sim.depth_m <= self.sim.config.gps_max_depth_m
 
     def aided(self, now_s: float) -> bool:
         return self._param("EK3_SRC1_POSXY") == 3 and self.fix(now_s)
@@ -929,7 +982,7 @@ class Navigation:
 
     def has_position(self, now_s: float) -> bool:
         return self.aided(now_s) or (self.last_aided_s is not None and
-                                     now_s - self.last_aided_s <= self.sim.args.dead_reckoning_s)
+                                     now_s - self.last_aided_s <= self.sim.config.dead_reckoning_s)
 
     def gps_input(self, msg, now_s: float) -> None:
         if self._param("GPS1_TYPE") != GPS_TYPE_MAVLINK or msg.fix_type < 3:
@@ -950,16 +1003,15 @@ class TrnEstimator:
     """The vehicle's TRN process: its true position (plus seeded noise) on ``keys.robot_trn``
     every ``1 / --trn-hz`` wall seconds, as an estimator on the companion computer would."""
 
-    def __init__(self, args: argparse.Namespace, session, origin: tuple[float, float]) -> None:
-        from protocol.keys import robot_trn
-
-        self.period_s = 1.0 / args.trn_hz
-        self.accuracy_m, self.noise_m = args.trn_accuracy_m, args.trn_noise_m
+    def __init__(self, config: VehicleConfig, session, key: str,
+                 origin: tuple[float, float]) -> None:
+        self.period_s = 1.0 / config.trn_hz
+        self.accuracy_m, self.noise_m = config.trn_accuracy_m, config.trn_noise_m
         self.origin = origin
-        self.rng = random.Random(args.seed + 1)
+        self.rng = random.Random(config.seed + 1)
         self.on = True
         self.next_s = 0.0
-        self.key = robot_trn(args.mission, args.robot_id)
+        self.key = key
         self.session = session
 
     def tick(self, x_m: float, y_m: float, depth_m: float) -> None:
@@ -979,22 +1031,23 @@ class Payload:
     within ``--sensor-range-m`` of the track on ``keys.robot_detections``, once (and repeats
     it, as ``robot-payload`` does)."""
 
-    def __init__(self, args: argparse.Namespace) -> None:
+    def __init__(self, config: VehicleConfig) -> None:
         import zenoh  # only a vehicle with a payload needs Zenoh
 
         from adapters.payload_bridge import DetectionPublisher
-        from protocol.keys import robot_detections
+        from protocol.keys import robot_detections, robot_trn
         from runtime.settings import zenoh_config
 
-        if not (args.mission and args.robot_id):
+        mission, robot_id = config.mission, config.robot_id
+        if not (mission and robot_id):
             raise ValueError("--zenoh-connect needs --mission and --robot-id")
         # the targets are in mission-local metres; the track is relative to the start point
-        self.origin = _pair(args.mission_origin) if args.mission_origin else (0.0, 0.0)
-        self.sensor = RangeSensor([_target(spec) for spec in args.target], args.sensor_range_m)
-        self.session = zenoh.open(zenoh_config("client", [], args.zenoh_connect, None))
-        self.publisher = DetectionPublisher(self.session,
-                                            robot_detections(args.mission, args.robot_id))
-        self.trn = TrnEstimator(args, self.session, self.origin) if args.trn_hz > 0 else None
+        self.origin = config.mission_origin
+        self.sensor = RangeSensor(config.target, config.sensor_range_m)
+        self.session = zenoh.open(zenoh_config("client", [], list(config.zenoh_connect), None))
+        self.publisher = DetectionPublisher(self.session, robot_detections(mission, robot_id))
+        self.trn = (TrnEstimator(config, self.session, robot_trn(mission, robot_id), self.origin)
+                    if config.trn_hz > 0 else None)
         self.sense(0.0, 0.0, 0.0, 0.0)
 
     def sense(self, x0: float, y0: float, x1: float, y1: float) -> None:
@@ -1011,62 +1064,54 @@ class Payload:
         self.session.close()
 
 
-def _pair(text: str) -> tuple[float, float]:
-    east, _, north = text.partition(",")
-    return float(east), float(north or 0.0)
-
-
-def _target(spec: str) -> KnownTarget:
-    target_id, x, y = spec.split(":")
-    return KnownTarget(target_id=target_id, x_m=float(x), y_m=float(y))
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    # an option not given is left out, so that VehicleConfig's defaults are the only ones
     p = argparse.ArgumentParser(prog="python -m sim.mavlink_vehicle",
                                 description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                argument_default=argparse.SUPPRESS)
     p.add_argument("--listen", required=True,
                    help="udpin:HOST:PORT, tcpin:HOST:PORT or udpout:HOST:PORT")
-    p.add_argument("--profile", choices=sorted(PROFILES), default="usv")
-    p.add_argument("--system-id", type=int, default=1, help="MAV_SYSID at first boot")
-    p.add_argument("--component-id", type=int, default=1)
-    p.add_argument("--lat", type=float, default=41.934899, help="start latitude (deg)")
-    p.add_argument("--lon", type=float, default=123.653555, help="start longitude (deg)")
-    p.add_argument("--speed-m-s", type=float, default=1.5, help="cruise speed (CRUISE_SPEED)")
-    p.add_argument("--vertical-speed-m-s", type=float, default=0.5)
-    p.add_argument("--response-s", type=float, default=1.0,
+    p.add_argument("--profile", choices=sorted(PROFILES))
+    p.add_argument("--system-id", type=int, help="MAV_SYSID at first boot")
+    p.add_argument("--component-id", type=int)
+    p.add_argument("--lat", type=float, help="start latitude (deg)")
+    p.add_argument("--lon", type=float, help="start longitude (deg)")
+    p.add_argument("--speed-m-s", type=float, help="cruise speed (CRUISE_SPEED)")
+    p.add_argument("--vertical-speed-m-s", type=float)
+    p.add_argument("--response-s", type=float,
                    help="time constant of the speed response (simulated s): overshoot")
-    p.add_argument("--max-water-speed-m-s", type=float, default=0.0,
+    p.add_argument("--max-water-speed-m-s", type=float,
                    help="the hull's top speed through the water (default twice the cruise speed)")
-    p.add_argument("--wind", default="0,0", metavar="E,N", help="wind drift, m/s")
-    p.add_argument("--current", default="0,0", metavar="E,N", help="current drift, m/s")
-    p.add_argument("--speedup", type=float, default=1.0,
+    p.add_argument("--wind", metavar="E,N", help="wind drift, m/s")
+    p.add_argument("--current", metavar="E,N", help="current drift, m/s")
+    p.add_argument("--speedup", type=float,
                    help="simulated seconds per wall second (SITL --speedup)")
     p.add_argument("--mode", help="mode after boot (default MANUAL, like INITIAL_MODE)")
     p.add_argument("--armed", action="store_true", help="armed after boot")
-    p.add_argument("--boot-s", type=float, default=2.0,
+    p.add_argument("--boot-s", type=float,
                    help="INITIALISING for this long (simulated s)")
-    p.add_argument("--heartbeat-hz", type=float, default=1.0, help="ArduPilot sends 1 Hz")
-    p.add_argument("--ekf-delay-s", type=float, default=0.0,
+    p.add_argument("--heartbeat-hz", type=float, help="ArduPilot sends 1 Hz")
+    p.add_argument("--ekf-delay-s", type=float,
                    help="EKF converging for this long after boot (simulated s; SITL ~40)")
-    p.add_argument("--h-acc-m", type=float, default=2.0, help="GPS_RAW_INT h_acc")
-    p.add_argument("--gps-max-depth-m", type=float, default=0.5,
+    p.add_argument("--h-acc-m", type=float, help="GPS_RAW_INT h_acc")
+    p.add_argument("--gps-max-depth-m", type=float,
                    help="ArduSub: the GPS receiver has a fix only this close to the surface")
-    p.add_argument("--dead-reckoning-s", type=float, default=10.0,
+    p.add_argument("--dead-reckoning-s", type=float,
                    help="the EKF keeps its position this long without GPS (simulated s; a DVL: inf)")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="a parameter's value at boot, like a SITL defaults file")
-    p.add_argument("--mission-request", choices=["request", "request_int"], default="request",
+    p.add_argument("--mission-request", choices=["request", "request_int"],
                    help="how to ask for fence items (ArduPilot: MISSION_REQUEST)")
-    p.add_argument("--mission-retry-s", type=float, default=1.0)
-    p.add_argument("--max-fence-items", type=int, default=100)
-    p.add_argument("--deny", action="append", default=[], metavar="MAV_CMD")
+    p.add_argument("--mission-retry-s", type=float)
+    p.add_argument("--max-fence-items", type=int)
+    p.add_argument("--deny", action="append", metavar="MAV_CMD")
     p.add_argument("--prearm-failure", metavar="TEXT", help="refuse to arm, saying PreArm: TEXT")
-    p.add_argument("--drop-out", action="append", default=[], metavar="TYPE[:N]")
-    p.add_argument("--drop-in", action="append", default=[], metavar="TYPE[:N]")
-    p.add_argument("--loss", type=float, default=0.0, help="drop this fraction of packets")
+    p.add_argument("--drop-out", action="append", metavar="TYPE[:N]")
+    p.add_argument("--drop-in", action="append", metavar="TYPE[:N]")
+    p.add_argument("--loss", type=float, help="drop this fraction of packets")
     p.add_argument("--fence-nack", metavar="MAV_MISSION_RESULT")
-    p.add_argument("--at", action="append", default=[], metavar="T:COMMAND",
+    p.add_argument("--at", action="append", metavar="T:COMMAND",
                    help="run a control command T wall seconds after the start")
     p.add_argument("--no-control", dest="control", action="store_false",
                    help="ignore stdin")
@@ -1076,16 +1121,59 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--robot-id", help="payload: the robot this vehicle carries")
     p.add_argument("--mission-origin", metavar="X,Y",
                    help="payload: the start point in mission-local metres (default 0,0)")
-    p.add_argument("--target", action="append", default=[], metavar="ID:X:Y",
+    p.add_argument("--target", action="append", metavar="ID:X:Y",
                    help="payload: a static target, mission-local metres")
-    p.add_argument("--sensor-range-m", type=float, default=10.0)
-    p.add_argument("--trn-hz", type=float, default=0.0,
+    p.add_argument("--sensor-range-m", type=float)
+    p.add_argument("--trn-hz", type=float,
                    help="TRN estimator: publish the true position on keys.robot_trn this often")
-    p.add_argument("--trn-accuracy-m", type=float, default=2.0, help="TRN: the accuracy claimed")
-    p.add_argument("--trn-noise-m", type=float, default=0.0, help="TRN: one-sigma error added")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--trn-accuracy-m", type=float, help="TRN: the accuracy claimed")
+    p.add_argument("--trn-noise-m", type=float, help="TRN: one-sigma error added")
+    p.add_argument("--seed", type=int)
     p.add_argument("--log-level", default="INFO")
     return p.parse_args(argv)
+
+
+def vehicle_config(args: argparse.Namespace) -> VehicleConfig:
+    """The config of the parsed command line, the options written as text parsed (here only);
+    an option not given keeps VehicleConfig's default. ValueError for a malformed one."""
+    parsers: dict[str, Callable[[Any], Any]] = {
+        "wind": _pair, "current": _pair,
+        "mission_origin": lambda text: _pair(text) if text else (0.0, 0.0),
+        "param": _params, "drop_out": _counts, "drop_in": _counts, "at": _schedule,
+        "target": lambda specs: tuple(map(_target, specs)), "deny": tuple, "zenoh_connect": tuple}
+    options = vars(args).copy()
+    del options["log_level"]  # the process's, not the vehicle's
+    return VehicleConfig(**{name: parsers.get(name, lambda value: value)(value)
+                            for name, value in options.items()})
+
+
+def _pair(text: str) -> tuple[float, float]:
+    east, _, north = text.partition(",")
+    return float(east), float(north or 0.0)
+
+
+def _params(specs: list[str]) -> dict[str, float]:
+    """``NAME=VALUE`` each; the last value of a name counts."""
+    return {name: float(value) for name, _, value in (spec.partition("=") for spec in specs)}
+
+
+def _counts(specs: list[str]) -> dict[str, int]:
+    """``TYPE[:N]`` each (N defaults to 1); a type given twice adds up."""
+    counts: Counter[str] = Counter()
+    for spec in specs:
+        name, _, n = spec.partition(":")
+        counts[name] += int(n or 1)
+    return dict(counts)
+
+
+def _schedule(specs: list[str]) -> tuple[tuple[float, str], ...]:
+    """``T:COMMAND`` each."""
+    return tuple((float(t), command) for t, _, command in (spec.partition(":") for spec in specs))
+
+
+def _target(spec: str) -> KnownTarget:
+    target_id, x, y = spec.split(":")
+    return KnownTarget(target_id=target_id, x_m=float(x), y_m=float(y))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1093,7 +1181,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        sim = Simulator(args)
+        sim = Simulator(vehicle_config(args))
     except (LinkError, ValueError) as exc:
         print(f"mavlink_vehicle: {exc}", file=sys.stderr)
         return 2
