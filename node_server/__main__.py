@@ -29,6 +29,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--state-dir", type=Path)
     p.add_argument("--record", type=Path)
     p.add_argument("--anti-entropy-s", type=float)
+    p.add_argument("--anti-entropy-fanout", type=int)
     p.add_argument("-v", "--verbose", action="store_true")
     return p.parse_args(argv)
 
@@ -42,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
             "node_id": args.node_id, "mission_file": args.mission_file,
             "fleet": args.fleet.split(",") if args.fleet else None, "listen": args.listen,
             "connect": args.connect, "state_dir": args.state_dir, "record": args.record,
-            "anti_entropy_s": args.anti_entropy_s,
+            "anti_entropy_s": args.anti_entropy_s, "anti_entropy_fanout": args.anti_entropy_fanout,
         })
         doc = load_document(config.mission_file)
         mission = load_mission(doc)

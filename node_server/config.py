@@ -33,7 +33,12 @@ class NodeConfig(ProcessSettings):
     connect: list[str] = []
     """Routers of other node servers to link to (cable and radio links between buoys)."""
     anti_entropy_s: float = Field(default=1.0, gt=0)
-    """How often to ask the other nodes for the deltas this one lacks."""
+    """How often to ask other nodes for the deltas this one lacks (an anti-entropy round)."""
+    anti_entropy_fanout: int = Field(default=2, ge=1)
+    """How many peers each round asks, in turn (``node_server.replication``): every peer is
+    asked within ceil(peers / fanout) rounds. Pushes already carry each delta to every peer,
+    so a round only repairs: 2 keeps a second path when one peer is down and lets 16 nodes
+    ask 32 times a second instead of 240; at or above the peers, all of them every round."""
     map_record_s: float = Field(default=5.0, gt=0)
     """Record the network map (foxglove.Grid) at most this often, and at close."""
 

@@ -2,10 +2,33 @@
 
 A delta a robot delivered is pushed to every peer at once (``put`` on the node's replica
 key, congestion control DROP on the egress stage: a slow buoy link cannot stall the
-exchange), and anti-entropy repairs what a push lost: every ``anti_entropy_s`` the node asks
-each peer, on the peer's own key, for what it lacks, at most one sync outstanding per peer;
-an answer with ``more`` is followed up with that peer only. Peers' pushes and sync answers go
+exchange), and anti-entropy repairs what a push lost. Peers' pushes and sync answers go
 through the ingress and admission like a robot's exchange (``node_server.admission.replica``).
+
+Anti-entropy rounds (every ``anti_entropy_s``) ask ``anti_entropy_fanout`` peers, not all of
+them: pushes already carry every delta to every peer, so a round only repairs, and asking
+each of p peers every second is p sync queries (each carrying a version vector) per node and
+second through every peer's admission. The rule (:func:`round_peers`): the mission's nodes,
+sorted by id, form a ring; with p peers and fan-out f < p, round r of a node asks the peers
+at ring distances 1 + (r*f + k) mod p after it, k = 0..f-1. Hence:
+
+- **every peer within ceil(p/f) rounds**: ceil(p/f) consecutive rounds take ceil(p/f)*f >= p
+  consecutive values of r*f + k, every residue mod p. The repair bound: a delta that one peer
+  holds reaches this node within ceil(p/f) rounds of its loss, ceil(p/f) * ``anti_entropy_s``
+  seconds plus the answer's round trip, as long as that peer answers within the sync
+  timeout; 16 nodes, fan-out 2, 1 s: 8 rounds, 8 s;
+- **different nodes ask different peers**: in one round every node asks the same distances
+  from its own position, so each node is asked by exactly f others (n*f asks spread evenly,
+  where a common order would send them all to the same f nodes). Nodes whose round counts
+  differ (started apart, one restarted) keep the bound and lose only that balance;
+- f >= p: every peer, every round.
+
+A sync answer carries everything the asker lacks from the answerer's whole map, what it got
+from others included, so repair also spreads transitively: a push lost on one link is
+repaired by whichever peer that holds the delta is asked first, usually in the next round.
+At most one sync is outstanding per peer (a peer still answering is not asked again, its
+answer is on its way); an answer with ``more`` is followed up with that peer at once, outside
+the rotation.
 """
 
 from __future__ import annotations
@@ -13,7 +36,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import zenoh
 
@@ -30,6 +53,17 @@ def delta_ids(deltas: list[WireDelta]) -> list[str]:
     return [f"{d.robot_id}/{d.seq}" for d in deltas]
 
 
+def round_peers(nodes: Iterable[str], node_id: str, round_no: int, fanout: int) -> list[str]:
+    """The peers node ``node_id`` asks in its anti-entropy round ``round_no`` (0, 1, ...),
+    ``nodes`` being every node of the mission, ``node_id`` among them (the module's rule)."""
+    ring = sorted(set(nodes))
+    me, p = ring.index(node_id), len(ring) - 1
+    if fanout >= p:
+        return [ring[(me + d) % len(ring)] for d in range(1, p + 1)]
+    start = round_no * fanout
+    return [ring[(me + 1 + (start + k) % p) % len(ring)] for k in range(fanout)]
+
+
 class Replication:
     """Anti-entropy rounds and replica pushes of node ``node_id`` (state stage and egress).
 
@@ -37,11 +71,12 @@ class Replication:
     """
 
     def __init__(self, mission: str, node_id: str, peers: list[str], anti_entropy_s: float,
-                 session: Callable[[], zenoh.Session], ingress: Ingress, egress: Egress,
-                 recorder: Recorder, failures: OnceLog) -> None:
+                 fanout: int, session: Callable[[], zenoh.Session], ingress: Ingress,
+                 egress: Egress, recorder: Recorder, failures: OnceLog) -> None:
         self.mission, self.node_id = mission, node_id
         self.peers = sorted(peers)
-        self.anti_entropy_s = anti_entropy_s
+        self.anti_entropy_s, self.fanout = anti_entropy_s, fanout
+        self._round = 0
         self._session = session
         self._ingress, self._egress = ingress, egress
         self._recorder, self._failures = recorder, failures
@@ -63,11 +98,13 @@ class Replication:
     # -- the state stage ---------------------------------------------------------------------
 
     def tick(self, sync_request: Callable[[], SyncRequest]) -> float:
-        """Ask the peers if a round is due (or a ``more`` answer is to be followed up); the
-        seconds until the next round."""
+        """Ask this round's peers if a round is due (or a ``more`` answer is to be followed
+        up); the seconds until the next round."""
         now = time.monotonic()
         if now >= self._next_round_s:
-            self._ask(self.peers, sync_request)
+            self._ask(round_peers([*self.peers, self.node_id], self.node_id, self._round,
+                                  self.fanout), sync_request)
+            self._round += 1
             self._next_round_s = now + self.anti_entropy_s
         elif self._follow_up:
             with self._lock:

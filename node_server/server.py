@@ -77,8 +77,9 @@ class NodeServer:
         self.failures = OnceLog()
         self.egress = Egress(self.failures)
         self.replication = Replication(self.mission, self.node_id, sorted(self.admission.peers),
-                                       config.anti_entropy_s, session, self.ingress,
-                                       self.egress, recorder, self.failures)
+                                       config.anti_entropy_s, config.anti_entropy_fanout,
+                                       session, self.ingress, self.egress, recorder,
+                                       self.failures)
         self._work: queue.Queue[tuple[Pending, Any]] = queue.Queue(self.limits.state_queue)
         self.map_version = state.version.count()
         """The state's map version as the state stage published it last (an int: read by

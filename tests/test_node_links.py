@@ -187,7 +187,7 @@ def test_a_long_partition_is_repaired_chunk_by_chunk(make_fleet):
         window_s = time.monotonic() - t0
         answered = {n: c.status(n).sync_answered - before[n] for n, c in clients.items()}
         rounds = math.ceil(window_s / period_s) + 2  # each node's periodic rounds, at most
-        periodic = 3 * 2 * rounds  # three nodes, each asking its two peers
+        periodic = 3 * 2 * rounds  # three nodes, each asking two peers a round (the fan-out)
         print(f"\npartition repair: {n_deltas} deltas of {per_delta} cells = {chunks} chunks of "
               f"at most 100 cells, sync queries answered {answered} in {window_s:.1f} s "
               f"(periodic asks in that time: at most {periodic})")
