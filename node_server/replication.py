@@ -7,14 +7,15 @@ through the ingress and admission like a robot's exchange (``node_server.admissi
 
 Anti-entropy rounds (every ``anti_entropy_s``) ask ``anti_entropy_fanout`` peers, not all of
 them: pushes already carry every delta to every peer, so a round only repairs, and asking
-each of p peers every second is p sync queries (each carrying a version vector) per node and
-second through every peer's admission. The rule (:func:`round_peers`): the mission's nodes,
-sorted by id, form a ring; with p peers and fan-out f < p, round r of a node asks the peers
-at ring distances 1 + (r*f + k) mod p after it, k = 0..f-1. Hence:
+each of p peers every round is p sync queries (each carrying a version vector) per node and
+round through the peers' admission: 240 a second for 16 nodes at 1 s. The rule
+(:func:`round_peers`): the mission's nodes, sorted by id, form a ring; with p peers and
+fan-out f < p, round r of a node asks the peers at ring distances 1 + (r*f + k) mod p after
+it, k = 0..f-1. Hence:
 
 - **every peer within ceil(p/f) rounds**: ceil(p/f) consecutive rounds take ceil(p/f)*f >= p
   consecutive values of r*f + k, every residue mod p. The repair bound: a delta that one peer
-  holds reaches this node within ceil(p/f) rounds of its loss, ceil(p/f) * ``anti_entropy_s``
+  holds reaches this node within ceil(p/f) rounds from then, ceil(p/f) * ``anti_entropy_s``
   seconds plus the answer's round trip, as long as that peer answers within the sync
   timeout; 16 nodes, fan-out 2, 1 s: 8 rounds, 8 s;
 - **different nodes ask different peers**: in one round every node asks the same distances
@@ -24,8 +25,8 @@ at ring distances 1 + (r*f + k) mod p after it, k = 0..f-1. Hence:
 - f >= p: every peer, every round.
 
 A sync answer carries everything the asker lacks from the answerer's whole map, what it got
-from others included, so repair also spreads transitively: a push lost on one link is
-repaired by whichever peer that holds the delta is asked first, usually in the next round.
+from others included, so repair also spreads transitively: a push lost on one link only is
+repaired in that node's next round, whichever peers it asks (they all hold the delta).
 At most one sync is outstanding per peer (a peer still answering is not asked again, its
 answer is on its way); an answer with ``more`` is followed up with that peer at once, outside
 the rotation.
