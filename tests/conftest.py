@@ -54,3 +54,19 @@ def no_namespace_left_behind():
     yield
     left = netns.namespaces(f"{netns.PREFIX}{os.getpid()}-")
     assert not left, f"network namespaces left behind: {left}"
+
+
+LONGEST_FILES = (
+    "test_mission_netns.py", "test_sim_sweep_cluster.py", "test_mavlink_faults.py",
+    "test_mission_file.py", "test_mavlink_ardupilot.py", "test_deploy_faults.py",
+    "test_review_memory.py", "test_sim_plan.py", "test_deploy_acl.py", "test_station.py",
+)
+"""The files that take longest (``pytest --durations=0``, summed by file), longest first."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The longest files first, the rest in their order: the workers take whole files
+    (``--dist loadfile``), and one of these started last would keep the suite waiting on a
+    single worker while the others are done."""
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
