@@ -13,7 +13,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -101,6 +101,27 @@ def mission_doc(
     return doc
 
 
+def process_recorder(
+    directory: Path, doc: dict, kind: Process, pid: str, *, start_s: float = 0.0, **options: Any
+) -> Recorder:
+    """The recorder of one process of ``doc``'s mission, started ``start_s`` after
+    :data:`EPOCH_NS`, its MissionRecord written (review reads a file from it)."""
+    started_unix_s = EPOCH_NS / 1e9 + start_s
+    rec = Recorder.for_process(directory, doc["mission"], kind, pid, start_unix_s=started_unix_s, **options)
+    rec.record(
+        topic(kind, pid, "mission"),
+        MissionRecord(
+            process=kind,
+            process_id=pid,
+            mission=doc["mission"],
+            mission_config=doc,
+            started_unix_s=started_unix_s,
+        ),
+        log_time_ns=EPOCH_NS + int(start_s * 1e9),
+    )
+    return rec
+
+
 def generate(
     directory: Path,
     *,
@@ -125,7 +146,7 @@ def generate(
     cfg = load_mission(doc)
     grid = cfg.grid
     rng = np.random.default_rng(seed)
-    opts = {"flush_interval_s": None, "fsync": False} | (recorder_options or {})
+    opts: dict[str, Any] = {"flush_interval_s": None, "fsync": False} | (recorder_options or {})
     acc = grid.accessible
     truth_map = grid.initial_map()
     visited = np.zeros(grid.shape, dtype=bool)
@@ -141,23 +162,10 @@ def generate(
         return EPOCH_NS + int((step + frac) * step_s * 1e9)
 
     recorders: dict[tuple[str, str], Recorder] = {}
-    mission_name = cfg.mission
     processes: list[tuple[Process, str]] = [("robot", f"r{k + 1}") for k in range(robots)]
     processes += [("node", n.id) for n in cfg.nodes]
     for kind, pid in processes:
-        rec = Recorder.for_process(directory, mission_name, kind, pid, start_unix_s=EPOCH_NS / 1e9, **opts)
-        rec.record(
-            topic(kind, pid, "mission"),
-            MissionRecord(
-                process=kind,
-                process_id=pid,
-                mission=mission_name,
-                mission_config=doc,
-                started_unix_s=EPOCH_NS / 1e9,
-            ),
-            log_time_ns=t_ns(0),
-        )
-        recorders[(kind, pid)] = rec
+        recorders[(kind, pid)] = process_recorder(directory, doc, kind, pid, **opts)
 
     centre = (grid.shape[0] // 2, grid.shape[1] // 2)
     pos = [centre for _ in range(robots)]
