@@ -18,16 +18,11 @@ Memory is bounded: a few grid-sized arrays, a fixed-size latency sketch per proc
 
 from __future__ import annotations
 
-import math
-from collections import Counter
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
-import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel
 
 from pheromone.errors import InvalidGrid
-from pheromone.metrics import coverage, density_mse
 from protocol.records import (
     DepositRecord,
     DetectionRecord,
@@ -39,8 +34,10 @@ from protocol.records import (
     TBackRecord,
     WaypointRecord,
 )
-from review.idleness import IdlenessTracker
+from review.coverage import CoverageState
+from review.process_stats import ExchangeView, ProcessStats, swarm_exchanges
 from review.reader import LogMessage, Run
+from review.sampler import Sampler
 
 #: Kinds the analysis decodes; the others are only counted (decoding is the costly part).
 DECODED = {
@@ -55,201 +52,6 @@ DECODED = {
     "ReplicationRecord",
     "MapVersionRecord",
 }
-MAX_REASONS = 20
-
-
-class ExchangeView(BaseModel):
-    """The fields of an :class:`ExchangeRecord` that statistics need; decoding skips the
-    request and reply (the bulk of the bytes), which ``export`` decodes in full."""
-
-    model_config = ConfigDict(extra="ignore", frozen=True)
-
-    side: Literal["robot", "node"]
-    robot_id: str
-    node_id: str
-    outcome: Literal["ok", "refused", "error", "timeout"]
-    reason: str = ""
-    bytes_up: int
-    bytes_down: int
-    latency_s: float | None = None
-
-
-class QuantileSketch:
-    """Quantiles of positive values in fixed memory: log-spaced buckets of relative width
-    ``2 * rel_error`` (a quantile comes back within ``rel_error`` of an observed value)."""
-
-    def __init__(self, rel_error: float = 0.005) -> None:
-        self._gamma = math.log1p(2 * rel_error)
-        self._buckets: Counter[int] = Counter()
-        self._zeros = 0
-        self.count = 0
-        self.min = math.inf
-        self.max = -math.inf
-
-    def add(self, value: float) -> None:
-        self.count += 1
-        self.min = min(self.min, value)
-        self.max = max(self.max, value)
-        if value <= 0:
-            self._zeros += 1
-        else:
-            self._buckets[math.floor(math.log(value) / self._gamma)] += 1
-
-    def merge(self, other: QuantileSketch) -> None:
-        """Add ``other``'s values (same ``rel_error``)."""
-        self._buckets.update(other._buckets)
-        self._zeros += other._zeros
-        self.count += other.count
-        self.min = min(self.min, other.min)
-        self.max = max(self.max, other.max)
-
-    def quantile(self, q: float) -> float | None:
-        """The ``q`` quantile, interpolated linearly between the two nearest ranks as
-        ``numpy.percentile`` does (each rank's value within ``rel_error``)."""
-        if self.count == 0:
-            return None
-        rank = q * (self.count - 1)
-        low = self._at_rank(math.floor(rank))
-        high = self._at_rank(math.ceil(rank))
-        return low + (rank - math.floor(rank)) * (high - low)
-
-    def _at_rank(self, rank: int) -> float:
-        seen = self._zeros
-        if rank < seen:
-            return 0.0
-        for key in sorted(self._buckets):
-            seen += self._buckets[key]
-            if rank < seen:
-                mid = math.exp((key + 0.5) * self._gamma)
-                return min(max(mid, self.min), self.max)
-        return self.max
-
-
-@dataclass
-class ProcessStats:
-    """One robot agent or node server, over all its files."""
-
-    process: str
-    files: int = 0
-    truncated_files: int = 0
-    messages: Counter[str] = field(default_factory=Counter)
-    first_ns: int | None = None
-    last_ns: int | None = None
-    outcomes: Counter[str] = field(default_factory=Counter)
-    reasons: Counter[str] = field(default_factory=Counter)
-    bytes_up: int = 0
-    bytes_down: int = 0
-    bytes_up_ok: int = 0
-    bytes_down_ok: int = 0
-    latency_s: QuantileSketch = field(default_factory=QuantileSketch)
-    """Latency of the ``ok`` exchanges (a refusal or an error is answered before the work)."""
-    peers: Counter[str] = field(default_factory=Counter)
-    state_changes: int = 0
-    replication: Counter[str] = field(default_factory=Counter)
-    replication_bytes: int = 0
-    map_version: int | None = None
-    deltas_applied: int | None = None
-
-    def to_json(self, run: Run) -> dict[str, Any]:
-        lat = self.latency_s
-        return {
-            "process": self.process,
-            "files": self.files,
-            "truncated_files": self.truncated_files,
-            "messages": sum(self.messages.values()),
-            "messages_by_kind": dict(sorted(self.messages.items())),
-            "first_s": None if self.first_ns is None else run.seconds(self.first_ns),
-            "last_s": None if self.last_ns is None else run.seconds(self.last_ns),
-            "exchanges": sum(self.outcomes.values()),
-            "ok": self.outcomes["ok"],
-            "refused": self.outcomes["refused"],
-            "errors": self.outcomes["error"],
-            "timeouts": self.outcomes["timeout"],
-            "reasons": dict(self.reasons.most_common()),
-            "bytes_up": self.bytes_up,
-            "bytes_down": self.bytes_down,
-            "latency_p50_s": lat.quantile(0.5),
-            "latency_p99_s": lat.quantile(0.99),
-            "latency_max_s": lat.max if lat.count else None,
-            "exchanges_by_peer": dict(sorted(self.peers.items())),
-            "state_changes": self.state_changes,
-            "replication": dict(self.replication),
-            "replication_bytes": self.replication_bytes,
-            "map_version": self.map_version,
-            "deltas_applied": self.deltas_applied,
-        }
-
-
-class CoverageState:
-    """Visited cells, pheromone sum and idleness (in mission steps and in log seconds) of one
-    source of visits."""
-
-    def __init__(self, accessible: np.ndarray, initial_map: np.ndarray) -> None:
-        self.accessible = accessible
-        self.visited = np.zeros(accessible.shape, dtype=bool)
-        self.pheromone = initial_map.copy()
-        self.idle_steps = IdlenessTracker(accessible)
-        self.idle_s = IdlenessTracker(accessible)
-        self.visits = 0
-
-    def visit(self, i: int, j: int, step: int, t_s: float, k: float) -> None:
-        self.visited[i, j] = True
-        self.pheromone[i, j] += k
-        self.idle_steps.visit(i, j, step)
-        self.idle_s.visit(i, j, t_s)
-        self.visits += 1
-
-    def coverage(self) -> float:
-        return coverage(self.visited, self.accessible)
-
-    def metrics(self, step: int, t_s: float) -> dict[str, float]:
-        """The state at mission step ``step`` (log time ``t_s``)."""
-        mean_steps, max_steps = self.idle_steps.current(step)
-        mean_s, max_s = self.idle_s.current(t_s)
-        return {
-            "step": step,
-            "t_s": t_s,
-            "coverage": self.coverage(),
-            "mse": density_mse(self.pheromone, self.accessible),
-            "idleness_mean_steps": mean_steps,
-            "idleness_max_steps": max_steps,
-            "idleness_mean_s": mean_s,
-            "idleness_max_s": max_s,
-            "idleness_average_steps": self.idle_steps.average(step),
-            "idleness_average_s": self.idle_s.average(t_s),
-        }
-
-    def over_mission(self, step: int, t_s: float) -> dict[str, float]:
-        """Average and worst idleness over the mission up to ``step`` (``t_s``)."""
-        mean_steps, max_steps = self.idle_steps.over_mission(step)
-        mean_s, max_s = self.idle_s.over_mission(t_s)
-        return {"mean_steps": mean_steps, "max_steps": max_steps, "mean_s": mean_s, "max_s": max_s}
-
-
-class Sampler:
-    """Samples at multiples of ``interval_steps`` mission steps; when ``max_samples`` are held,
-    the interval doubles and every other sample goes, so a long mission keeps a bounded series."""
-
-    def __init__(self, interval_steps: int, max_samples: int) -> None:
-        self.interval_steps = interval_steps
-        self.max_samples = max_samples
-        self.samples: list[dict[str, float]] = []
-        self.next_step = 0
-
-    def due(self, prev_step: int, new_step: int) -> int | None:
-        """The step to sample at when the clock moves from ``prev_step`` to ``new_step``: the
-        last multiple of the interval before ``new_step``, if due; nothing happened between
-        ``prev_step`` and it, so the state as of ``prev_step`` is the state there."""
-        at = (new_step - 1) // self.interval_steps * self.interval_steps
-        return at if at >= prev_step and at >= self.next_step else None
-
-    def add(self, sample: dict[str, float]) -> None:
-        self.samples.append(sample)
-        if len(self.samples) >= self.max_samples:
-            self.interval_steps *= 2
-            kept = [s for s in self.samples if s["step"] % self.interval_steps == 0]
-            self.samples = kept or self.samples[:1]
-        self.next_step = (int(sample["step"]) // self.interval_steps + 1) * self.interval_steps
 
 
 def step_of(rec: BaseModel) -> int | None:
@@ -341,21 +143,7 @@ class RunAnalysis:
             if not self.deposit_records:  # waypoints stand in for deposits only where there are none
                 self._visit(self.waypoints, rec.cell_i, rec.cell_j, step, t_s, 1.0)
         elif isinstance(rec, ExchangeView):
-            ps.outcomes[rec.outcome] += 1
-            if (
-                rec.outcome != "ok"
-                and rec.reason
-                and (rec.reason in ps.reasons or len(ps.reasons) < MAX_REASONS)
-            ):
-                ps.reasons[rec.reason] += 1
-            ps.bytes_up += rec.bytes_up
-            ps.bytes_down += rec.bytes_down
-            ps.peers[rec.node_id if rec.side == "robot" else rec.robot_id] += 1
-            if rec.outcome == "ok":
-                ps.bytes_up_ok += rec.bytes_up
-                ps.bytes_down_ok += rec.bytes_down
-                if rec.latency_s is not None:
-                    ps.latency_s.add(rec.latency_s)
+            ps.count_exchange(rec)
         elif isinstance(rec, TBackRecord):
             self.t_back.setdefault(rec.robot_id, []).append(
                 {
@@ -445,28 +233,6 @@ class RunAnalysis:
             return "deposits", self.deposits, self.sampler
         return "waypoints", self.waypoints, self.waypoint_samples
 
-    def swarm(self) -> dict[str, Any]:
-        """The robots' side of every exchange, over the swarm (what ``swarm-sim mission``
-        prints): outcomes, mean bytes and latency quantiles of the ``ok`` ones."""
-        robots = [p for name, p in self.processes.items() if name.startswith("robot/")]
-        outcomes: Counter[str] = Counter()
-        latency = QuantileSketch()
-        for p in robots:
-            outcomes.update(p.outcomes)
-            latency.merge(p.latency_s)
-        ok = outcomes["ok"]
-        return {
-            "exchanges": sum(outcomes.values()),
-            "ok": ok,
-            "refused": outcomes["refused"],
-            "errors": outcomes["error"],
-            "timeouts": outcomes["timeout"],
-            "bytes_up_mean": sum(p.bytes_up_ok for p in robots) / ok if ok else 0.0,
-            "bytes_down_mean": sum(p.bytes_down_ok for p in robots) / ok if ok else 0.0,
-            "latency_p50_s": latency.quantile(0.5),
-            "latency_p99_s": latency.quantile(0.99),
-        }
-
     def result(self) -> dict[str, Any]:
         """The summary as plain JSON-able data."""
         run = self.run
@@ -513,7 +279,7 @@ class RunAnalysis:
             "nodes": [
                 self.processes[p].to_json(run) for p in sorted(self.processes) if p.startswith("node/")
             ],
-            "swarm": self.swarm(),
+            "swarm": swarm_exchanges(self.processes),
             "metrics_source": source,
             "cells_off_grid": self.off_grid,
             "final": final,

@@ -33,8 +33,9 @@ import numpy as np
 from pheromone.metrics import coverage, density_mse
 from protocol.foxglove_records import FoxgloveGrid, grid_values
 from protocol.records import DepositRecord, DetectionRecord, FixRecord, WaypointRecord
-from review.analysis import ExchangeView, RunAnalysis, step_of
+from review.analysis import RunAnalysis, step_of
 from review.errors import ReviewError
+from review.process_stats import ExchangeView
 from review.reader import Run
 
 SOURCES = ("network", "deposits", "node")

@@ -1,11 +1,12 @@
-"""Pieces of review.analysis in fixed memory: the latency sketch and the step sampler."""
+"""The parts of the analysis of recordings that keep fixed memory: the latency sketch and the step sampler."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from review.analysis import QuantileSketch, Sampler
+from review.quantiles import QuantileSketch
+from review.sampler import Sampler
 
 
 @pytest.mark.parametrize("n", [1, 2, 18, 1000])
