@@ -18,7 +18,7 @@ Memory is bounded: a few grid-sized arrays, a fixed-size latency sketch per proc
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Literal, NamedTuple
 
 from pydantic import BaseModel
 
@@ -37,6 +37,7 @@ from protocol.records import (
 from review.coverage import CoverageState
 from review.process_stats import ExchangeView, ProcessStats, swarm_exchanges
 from review.reader import LogMessage, Run
+from review.results import CoverageMetrics, RunSummary, TargetTimeline, TBackPoint
 from review.sampler import Sampler
 
 #: Kinds the analysis decodes; the others are only counted (decoding is the costly part).
@@ -52,6 +53,24 @@ DECODED = {
     "ReplicationRecord",
     "MapVersionRecord",
 }
+
+
+class Detection(NamedTuple):
+    """A target's first detection."""
+
+    t_s: float
+    step: int
+    robot: str
+    x_m: float
+    y_m: float
+
+
+class Registration(NamedTuple):
+    """A target's first entry in a node's registry."""
+
+    t_s: float
+    step: int
+    node: str
 
 
 def step_of(rec: BaseModel) -> int | None:
@@ -84,15 +103,15 @@ class RunAnalysis:
         self.shape = grid.shape
         self.deposits = CoverageState(grid.accessible, grid.initial_map())
         self.waypoints = CoverageState(grid.accessible, grid.initial_map())
-        self.sampler = Sampler(sample_steps, max_samples)
-        self.waypoint_samples = Sampler(sample_steps, max_samples)
+        self.sampler: Sampler[CoverageMetrics] = Sampler(sample_steps, max_samples)
+        self.waypoint_samples: Sampler[CoverageMetrics] = Sampler(sample_steps, max_samples)
         self.processes: dict[str, ProcessStats] = {}
         for f in run.files:
             ps = self._process(f.process)
             ps.files += 1
-        self.detections: dict[str, dict[str, Any]] = {}
-        self.registry: dict[str, dict[str, Any]] = {}
-        self.t_back: dict[str, list[dict[str, float]]] = {}
+        self.detections: dict[str, Detection] = {}
+        self.registry: dict[str, Registration] = {}
+        self.t_back: dict[str, list[TBackPoint]] = {}
         self.off_grid = 0
         self.deposit_records = 0
         self.waypoint_records = 0
@@ -146,32 +165,18 @@ class RunAnalysis:
             ps.count_exchange(rec)
         elif isinstance(rec, TBackRecord):
             self.t_back.setdefault(rec.robot_id, []).append(
-                {
-                    "step": step,
-                    "t_s": t_s,
-                    "report": rec.report,
-                    "p_back": rec.p_back,
-                    "k": rec.k,
-                    "t_back": rec.t_back,
-                }
+                TBackPoint(
+                    step=step, t_s=t_s, report=rec.report, p_back=rec.p_back, k=rec.k, t_back=rec.t_back
+                )
             )
         elif isinstance(rec, DetectionRecord):
             seen = self.detections.get(rec.target_id)
             # the first by log time, then step: steps are each robot's own count, which do not
             # order robots in real time nor an agent whose state directory was lost
-            if seen is None or (t_s, rec.step) < (seen["t_s"], seen["step"]):
-                self.detections[rec.target_id] = {
-                    "t_s": t_s,
-                    "robot": rec.robot_id,
-                    "x_m": rec.x_m,
-                    "y_m": rec.y_m,
-                    "step": rec.step,
-                }
+            if seen is None or (t_s, rec.step) < (seen.t_s, seen.step):
+                self.detections[rec.target_id] = Detection(t_s, rec.step, rec.robot_id, rec.x_m, rec.y_m)
         elif isinstance(rec, TargetRecord):
-            self.registry.setdefault(
-                rec.target_id,
-                {"t_s": t_s, "step": step, "node": rec.node_id, "reported_by": rec.reported_by},
-            )
+            self.registry.setdefault(rec.target_id, Registration(t_s, step, rec.node_id))
         elif isinstance(rec, StateRecord):
             ps.state_changes += 1
         elif isinstance(rec, ReplicationRecord):
@@ -226,15 +231,15 @@ class RunAnalysis:
         state.visit(i, j, step, t_s, k)
 
     @property
-    def source(self) -> tuple[str, CoverageState, Sampler]:
+    def source(self) -> tuple[Literal["deposits", "waypoints"], CoverageState, Sampler[CoverageMetrics]]:
         """The visits coverage is computed from: deposits (ground truth), else waypoints
         (both with the robots' starts)."""
         if self.deposit_records or not self.waypoint_records:
             return "deposits", self.deposits, self.sampler
         return "waypoints", self.waypoints, self.waypoint_samples
 
-    def result(self) -> dict[str, Any]:
-        """The summary as plain JSON-able data."""
+    def result(self) -> RunSummary:
+        """The summary of what was fed so far."""
         run = self.run
         end_s = run.seconds(self.last_ns)
         end_step = self.step
@@ -242,60 +247,55 @@ class RunAnalysis:
         final = state.metrics(end_step, end_s) if state.visits else None
         over_mission = state.over_mission(end_step, end_s) if state.visits else None
         series = list(sampler.samples)
-        if final is not None and (not series or series[-1]["step"] < end_step):
+        if final is not None and (not series or series[-1].step < end_step):
             series.append(final)
-        targets = []
-        for tid in sorted(set(self.detections) | set(self.registry)):
-            det, reg = self.detections.get(tid), self.registry.get(tid)
-            targets.append(
-                {
-                    "target_id": tid,
-                    "detected_step": det["step"] if det else None,
-                    "detected_s": det["t_s"] if det else None,
-                    "detected_by": det["robot"] if det else None,
-                    "x_m": det["x_m"] if det else None,
-                    "y_m": det["y_m"] if det else None,
-                    "registered_step": reg["step"] if reg else None,
-                    "registered_s": reg["t_s"] if reg else None,
-                    "registered_at": reg["node"] if reg else None,
-                    "detection_to_registry_steps": reg["step"] - det["step"] if det and reg else None,
-                    "detection_to_registry_s": reg["t_s"] - det["t_s"] if det and reg else None,
-                }
-            )
         cfg = run.config
-        return {
-            "mission": run.mission,
-            "label": run.label,
-            "law": cfg.law,
-            "t_back_setting": cfg.t_back,
-            "start_unix_s": run.start_ns / 1e9,
-            "duration_s": end_s,
-            "steps": end_step,
-            "files": [str(f.path) for f in run.files],
-            "truncated_files": [f.truncation for f in run.files if f.truncated],
-            "robots": [
-                self.processes[p].to_json(run) for p in sorted(self.processes) if p.startswith("robot/")
-            ],
-            "nodes": [
-                self.processes[p].to_json(run) for p in sorted(self.processes) if p.startswith("node/")
-            ],
-            "swarm": swarm_exchanges(self.processes),
-            "metrics_source": source,
-            "cells_off_grid": self.off_grid,
-            "final": final,
-            "idleness": over_mission,
-            "series": series,
-            "targets": targets,
-            "t_back": {r: v for r, v in sorted(self.t_back.items())},
-        }
+        return RunSummary(
+            mission=run.mission,
+            label=run.label,
+            law=cfg.law,
+            t_back_setting=cfg.t_back,
+            start_unix_s=run.start_ns / 1e9,
+            duration_s=end_s,
+            steps=end_step,
+            files=[str(f.path) for f in run.files],
+            truncated_files=[f.truncation for f in run.files if f.truncated],
+            robots=[self.processes[p].summary(run) for p in sorted(self.processes) if p.startswith("robot/")],
+            nodes=[self.processes[p].summary(run) for p in sorted(self.processes) if p.startswith("node/")],
+            swarm=swarm_exchanges(self.processes),
+            metrics_source=source,
+            cells_off_grid=self.off_grid,
+            final=final,
+            idleness=over_mission,
+            series=series,
+            targets=[self._target(tid) for tid in sorted(set(self.detections) | set(self.registry))],
+            t_back=dict(sorted(self.t_back.items())),
+        )
 
+    def _target(self, target_id: str) -> TargetTimeline:
+        """A target's detection and registration side by side (either may be missing: a node's
+        or a robot's log left out, or a target never reported)."""
+        det, reg = self.detections.get(target_id), self.registry.get(target_id)
+        return TargetTimeline(
+            target_id=target_id,
+            detected_step=det.step if det else None,
+            detected_s=det.t_s if det else None,
+            detected_by=det.robot if det else None,
+            x_m=det.x_m if det else None,
+            y_m=det.y_m if det else None,
+            registered_step=reg.step if reg else None,
+            registered_s=reg.t_s if reg else None,
+            registered_at=reg.node if reg else None,
+            detection_to_registry_steps=reg.step - det.step if det and reg else None,
+            detection_to_registry_s=reg.t_s - det.t_s if det and reg else None,
+        )
 
 def analyse(
     run: Run,
     sample_steps: int = 1,
     max_samples: int = 500,
     start_cell: tuple[int, int] | None = None,
-) -> dict[str, Any]:
+) -> RunSummary:
     """Read a run once and summarise it (see :class:`RunAnalysis`); the sample interval
     starts at ``sample_steps`` and doubles whenever ``max_samples`` are held."""
     analysis = RunAnalysis(run, sample_steps=sample_steps, max_samples=max_samples, start_cell=start_cell)

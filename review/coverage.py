@@ -8,6 +8,7 @@ import numpy as np
 
 from pheromone.metrics import coverage, density_mse
 from review.idleness import IdlenessTracker
+from review.results import CoverageMetrics, MissionIdleness
 
 
 class CoverageState:
@@ -32,25 +33,25 @@ class CoverageState:
     def coverage(self) -> float:
         return coverage(self.visited, self.accessible)
 
-    def metrics(self, step: int, t_s: float) -> dict[str, float]:
+    def metrics(self, step: int, t_s: float) -> CoverageMetrics:
         """The state at mission step ``step`` (log time ``t_s``)."""
         mean_steps, max_steps = self.idle_steps.current(step)
         mean_s, max_s = self.idle_s.current(t_s)
-        return {
-            "step": step,
-            "t_s": t_s,
-            "coverage": self.coverage(),
-            "mse": density_mse(self.pheromone, self.accessible),
-            "idleness_mean_steps": mean_steps,
-            "idleness_max_steps": max_steps,
-            "idleness_mean_s": mean_s,
-            "idleness_max_s": max_s,
-            "idleness_average_steps": self.idle_steps.average(step),
-            "idleness_average_s": self.idle_s.average(t_s),
-        }
+        return CoverageMetrics(
+            step=step,
+            t_s=t_s,
+            coverage=self.coverage(),
+            mse=density_mse(self.pheromone, self.accessible),
+            idleness_mean_steps=mean_steps,
+            idleness_max_steps=max_steps,
+            idleness_mean_s=mean_s,
+            idleness_max_s=max_s,
+            idleness_average_steps=self.idle_steps.average(step),
+            idleness_average_s=self.idle_s.average(t_s),
+        )
 
-    def over_mission(self, step: int, t_s: float) -> dict[str, float]:
+    def over_mission(self, step: int, t_s: float) -> MissionIdleness:
         """Average and worst idleness over the mission up to ``step`` (``t_s``)."""
         mean_steps, max_steps = self.idle_steps.over_mission(step)
         mean_s, max_s = self.idle_s.over_mission(t_s)
-        return {"mean_steps": mean_steps, "max_steps": max_steps, "mean_s": mean_s, "max_s": max_s}
+        return MissionIdleness(mean_steps=mean_steps, max_steps=max_steps, mean_s=mean_s, max_s=max_s)

@@ -17,17 +17,29 @@ from review.errors import ReviewError
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from review.results import CoverageMetrics, RunSummary, TBackPoint
+
 TimeAxis = Literal["mission", "log"]
-X_KEY = {"mission": "step", "log": "t_s"}
 X_LABEL = {
     "mission": "mission step (one cell per step; a simulation's stepped clock tick)",
     "log": "log time since the first process started (s)",
 }
-#: (key suffix, unit) of the idleness on each axis: in steps against steps, seconds against seconds
-IDLE_UNIT = {"mission": ("steps", "steps"), "log": ("s", "s")}
+#: The idleness's unit on each axis: in steps against steps, seconds against seconds
+IDLE_UNIT = {"mission": "steps", "log": "s"}
 
 
-def plot_runs(results: list[dict[str, Any]], out_dir: Path, time_axis: TimeAxis = "mission") -> list[Path]:
+def _x(point: CoverageMetrics | TBackPoint, time_axis: TimeAxis) -> float:
+    return point.step if time_axis == "mission" else point.t_s
+
+
+def _idleness(s: CoverageMetrics, time_axis: TimeAxis) -> tuple[float, float, float]:
+    """(mean, max, mean averaged since the start) in the axis's unit."""
+    if time_axis == "mission":
+        return s.idleness_mean_steps, s.idleness_max_steps, s.idleness_average_steps
+    return s.idleness_mean_s, s.idleness_max_s, s.idleness_average_s
+
+
+def plot_runs(results: list[RunSummary], out_dir: Path, time_axis: TimeAxis = "mission") -> list[Path]:
     """Write ``coverage.png``, ``mse.png``, ``idleness.png`` and ``t_back.png``."""
     import matplotlib
 
@@ -38,17 +50,18 @@ def plot_runs(results: list[dict[str, Any]], out_dir: Path, time_axis: TimeAxis 
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ReviewError(f"{out_dir}: cannot create the output directory: {exc.strerror}") from None
-    x_key, (suffix, unit) = X_KEY[time_axis], IDLE_UNIT[time_axis]
+    unit = IDLE_UNIT[time_axis]
     written: list[Path] = []
-    for name, key, ylabel in (
-        ("coverage", "coverage", "coverage (share of AOI cells visited)"),
-        ("mse", "mse", "MSE of pheromone density (Section 6.2)"),
+    for name, ylabel in (
+        ("coverage", "coverage (share of AOI cells visited)"),
+        ("mse", "MSE of pheromone density (Section 6.2)"),
     ):
         fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
         try:
             for res in results:
-                series = res["series"]
-                ax.plot([s[x_key] for s in series], [s[key] for s in series], label=res["label"])
+                series = res.series
+                ys = [s.coverage if name == "coverage" else s.mse for s in series]
+                ax.plot([_x(s, time_axis) for s in series], ys, label=res.label)
             if name == "coverage":
                 ax.set_ylim(0, 1.02)
             written.append(_finish(fig, ax, time_axis, ylabel, out_dir / f"{name}.png"))
@@ -57,25 +70,18 @@ def plot_runs(results: list[dict[str, Any]], out_dir: Path, time_axis: TimeAxis 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
     try:
         for res in results:
-            series = res["series"]
-            xs = [s[x_key] for s in series]
-            means = [s[f"idleness_mean_{suffix}"] for s in series]
-            (line,) = ax.plot(xs, means, label=f"{res['label']} mean")
+            xs = [_x(s, time_axis) for s in res.series]
+            idle = [_idleness(s, time_axis) for s in res.series]
+            (line,) = ax.plot(xs, [i[0] for i in idle], label=f"{res.label} mean")
             colour = line.get_color()
+            ax.plot(xs, [i[1] for i in idle], ls=":", color=colour, label=f"{res.label} max")
             ax.plot(
                 xs,
-                [s[f"idleness_max_{suffix}"] for s in series],
-                ls=":",
-                color=colour,
-                label=f"{res['label']} max",
-            )
-            ax.plot(
-                xs,
-                [s[f"idleness_average_{suffix}"] for s in series],
+                [i[2] for i in idle],
                 ls="--",
                 lw=0.8,
                 color=colour,
-                label=f"{res['label']} mean, averaged since the start",
+                label=f"{res.label} mean, averaged since the start",
             )
         title = "idleness: how long AOI cells have waited for a visit (never visited: since the start)"
         ax.set_title(title, fontsize=8)
@@ -85,11 +91,11 @@ def plot_runs(results: list[dict[str, Any]], out_dir: Path, time_axis: TimeAxis 
     fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
     try:
         for res in results:
-            prefix = f"{res['label']} " if len(results) > 1 else ""
-            for robot, points in res["t_back"].items():
+            prefix = f"{res.label} " if len(results) > 1 else ""
+            for robot, points in res.t_back.items():
                 ax.step(
-                    [p[x_key] for p in points],
-                    [p["t_back"] for p in points],
+                    [_x(p, time_axis) for p in points],
+                    [p.t_back for p in points],
                     where="post",
                     label=f"{prefix}{robot}",
                 )

@@ -6,12 +6,13 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict
 
 from review.quantiles import QuantileSketch
 from review.reader import Run
+from review.results import ProcessSummary, SwarmExchanges
 
 MAX_REASONS = 20
 """Distinct reasons kept per process: a reason is free text, and a faulty peer could fill
@@ -76,37 +77,37 @@ class ProcessStats:
             if rec.latency_s is not None:
                 self.latency_s.add(rec.latency_s)
 
-    def to_json(self, run: Run) -> dict[str, Any]:
+    def summary(self, run: Run) -> ProcessSummary:
         lat = self.latency_s
-        return {
-            "process": self.process,
-            "files": self.files,
-            "truncated_files": self.truncated_files,
-            "messages": sum(self.messages.values()),
-            "messages_by_kind": dict(sorted(self.messages.items())),
-            "first_s": None if self.first_ns is None else run.seconds(self.first_ns),
-            "last_s": None if self.last_ns is None else run.seconds(self.last_ns),
-            "exchanges": sum(self.outcomes.values()),
-            "ok": self.outcomes["ok"],
-            "refused": self.outcomes["refused"],
-            "errors": self.outcomes["error"],
-            "timeouts": self.outcomes["timeout"],
-            "reasons": dict(self.reasons.most_common()),
-            "bytes_up": self.bytes_up,
-            "bytes_down": self.bytes_down,
-            "latency_p50_s": lat.quantile(0.5),
-            "latency_p99_s": lat.quantile(0.99),
-            "latency_max_s": lat.max if lat.count else None,
-            "exchanges_by_peer": dict(sorted(self.peers.items())),
-            "state_changes": self.state_changes,
-            "replication": dict(self.replication),
-            "replication_bytes": self.replication_bytes,
-            "map_version": self.map_version,
-            "deltas_applied": self.deltas_applied,
-        }
+        return ProcessSummary(
+            process=self.process,
+            files=self.files,
+            truncated_files=self.truncated_files,
+            messages=sum(self.messages.values()),
+            messages_by_kind=dict(sorted(self.messages.items())),
+            first_s=None if self.first_ns is None else run.seconds(self.first_ns),
+            last_s=None if self.last_ns is None else run.seconds(self.last_ns),
+            exchanges=sum(self.outcomes.values()),
+            ok=self.outcomes["ok"],
+            refused=self.outcomes["refused"],
+            errors=self.outcomes["error"],
+            timeouts=self.outcomes["timeout"],
+            reasons=dict(self.reasons.most_common()),
+            bytes_up=self.bytes_up,
+            bytes_down=self.bytes_down,
+            latency_p50_s=lat.quantile(0.5),
+            latency_p99_s=lat.quantile(0.99),
+            latency_max_s=lat.max if lat.count else None,
+            exchanges_by_peer=dict(sorted(self.peers.items())),
+            state_changes=self.state_changes,
+            replication=dict(self.replication),
+            replication_bytes=self.replication_bytes,
+            map_version=self.map_version,
+            deltas_applied=self.deltas_applied,
+        )
 
 
-def swarm_exchanges(processes: dict[str, ProcessStats]) -> dict[str, Any]:
+def swarm_exchanges(processes: dict[str, ProcessStats]) -> SwarmExchanges:
     """The robots' side of every exchange, over the swarm (what ``swarm-sim mission``
     prints): outcomes, mean bytes and latency quantiles of the ``ok`` ones. The robots'
     side alone: a node's record of the same exchange would count it twice."""
@@ -117,14 +118,14 @@ def swarm_exchanges(processes: dict[str, ProcessStats]) -> dict[str, Any]:
         outcomes.update(p.outcomes)
         latency.merge(p.latency_s)
     ok = outcomes["ok"]
-    return {
-        "exchanges": sum(outcomes.values()),
-        "ok": ok,
-        "refused": outcomes["refused"],
-        "errors": outcomes["error"],
-        "timeouts": outcomes["timeout"],
-        "bytes_up_mean": sum(p.bytes_up_ok for p in robots) / ok if ok else 0.0,
-        "bytes_down_mean": sum(p.bytes_down_ok for p in robots) / ok if ok else 0.0,
-        "latency_p50_s": latency.quantile(0.5),
-        "latency_p99_s": latency.quantile(0.99),
-    }
+    return SwarmExchanges(
+        exchanges=sum(outcomes.values()),
+        ok=ok,
+        refused=outcomes["refused"],
+        errors=outcomes["error"],
+        timeouts=outcomes["timeout"],
+        bytes_up_mean=sum(p.bytes_up_ok for p in robots) / ok if ok else 0.0,
+        bytes_down_mean=sum(p.bytes_down_ok for p in robots) / ok if ok else 0.0,
+        latency_p50_s=latency.quantile(0.5),
+        latency_p99_s=latency.quantile(0.99),
+    )

@@ -63,25 +63,26 @@ def summarize(recordings: list[Path], grid: Grid, start: tuple[int, int]) -> dic
             f"the recordings' mission grid is {run.config.grid.shape}, the runner's {grid.shape}"
         )
     result = analyse(run, start_cell=start)
-    swarm, idle = result["swarm"], result["idleness"]
+    swarm, final, idle = result.swarm, result.final, result.idleness
+    assert final is not None and idle is not None  # the start cell is a visit
     nan = math.nan
     return {
-        "coverage": result["final"]["coverage"],
-        "steps": result["steps"],
-        "exchanges": swarm["exchanges"],
-        "exchanges_ok": swarm["ok"],
-        "refusals": swarm["refused"],
-        "errors": swarm["errors"],
-        "timeouts": swarm["timeouts"],
-        "bytes_up_mean": swarm["bytes_up_mean"],
-        "bytes_down_mean": swarm["bytes_down_mean"],
-        "latency_p50_s": nan if swarm["latency_p50_s"] is None else swarm["latency_p50_s"],
-        "latency_p99_s": nan if swarm["latency_p99_s"] is None else swarm["latency_p99_s"],
-        "idleness_mean_steps": idle["mean_steps"],
-        "idleness_max_steps": idle["max_steps"],
+        "coverage": final.coverage,
+        "steps": result.steps,
+        "exchanges": swarm.exchanges,
+        "exchanges_ok": swarm.ok,
+        "refusals": swarm.refused,
+        "errors": swarm.errors,
+        "timeouts": swarm.timeouts,
+        "bytes_up_mean": swarm.bytes_up_mean,
+        "bytes_down_mean": swarm.bytes_down_mean,
+        "latency_p50_s": nan if swarm.latency_p50_s is None else swarm.latency_p50_s,
+        "latency_p99_s": nan if swarm.latency_p99_s is None else swarm.latency_p99_s,
+        "idleness_mean_steps": idle.mean_steps,
+        "idleness_max_steps": idle.max_steps,
         "targets_found": {
-            t["target_id"]: {"step": t["detected_step"], "robot_id": t["detected_by"]}
-            for t in result["targets"]
-            if t["detected_step"] is not None
+            t.target_id: {"step": t.detected_step, "robot_id": t.detected_by}
+            for t in result.targets
+            if t.detected_step is not None
         },
     }

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import pytest
 
 from review.quantiles import QuantileSketch
 from review.sampler import Sampler
+
+
+class Point(NamedTuple):
+    step: int
 
 
 @pytest.mark.parametrize("n", [1, 2, 18, 1000])
@@ -29,14 +35,14 @@ def test_sketch_quantiles_are_numpys_within_the_relative_error(n: int) -> None:
 def test_sampler_stays_bounded_over_a_long_mission() -> None:
     """A week at one step per 10 s is 60,480 steps: the series keeps at most max_samples,
     evenly spaced on steps, the first at step 0."""
-    sampler = Sampler(interval_steps=1, max_samples=100)
+    sampler: Sampler[Point] = Sampler(interval_steps=1, max_samples=100)
     taken = 0
     for step in range(60_481):
         at = sampler.due(step, step + 1)
         if at is not None:
-            sampler.add({"step": at})
+            sampler.add(Point(at))
             taken += 1
-    steps = [int(s["step"]) for s in sampler.samples]
+    steps = [s.step for s in sampler.samples]
     assert len(steps) < 100 and steps[0] == 0
     assert len(set(np.diff(steps))) == 1 and steps[-1] > 60_480 - 2 * (steps[1] - steps[0])
     # half the samples go at each doubling: O(max_samples * log2(steps / max_samples)) taken
@@ -44,10 +50,10 @@ def test_sampler_stays_bounded_over_a_long_mission() -> None:
 
 
 def test_sampler_samples_a_jump_once_at_the_last_boundary() -> None:
-    sampler = Sampler(interval_steps=4, max_samples=100)
+    sampler: Sampler[Point] = Sampler(interval_steps=4, max_samples=100)
     assert sampler.due(0, 1) == 0
-    sampler.add({"step": 0})
+    sampler.add(Point(0))
     assert sampler.due(1, 3) is None  # no multiple of 4 in [1, 3)
     assert sampler.due(3, 10) == 8  # nothing happened in (3, 8]: the state at 3 is the one at 8
-    sampler.add({"step": 8})
+    sampler.add(Point(8))
     assert sampler.due(10, 12) is None and sampler.due(10, 13) == 12
