@@ -7,19 +7,22 @@ within each run).
     .venv/bin/python bench/bench_review.py --synthetic                # tests/helpers_synthetic
     .venv/bin/python bench/bench_review.py DIR --rev 596c3f7 --json
 
-``--rev`` (default ``HEAD~1``) is the commit to compare with; its two modules are loaded from
-``git show`` beside this tree's (they import this tree's reader).
+``--rev`` (default ``HEAD~1``) is the commit to compare with; its ``review`` package (the
+analysis spans several modules) and ``sim/mission_summary.py`` are loaded from ``git archive``
+beside this tree's, all but the reader: both sides read the logs with this tree's.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
-import importlib.util
+import importlib
+import io
 import json
 import statistics
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from collections.abc import Callable
@@ -27,24 +30,47 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+import review
+import sim
 from review.reader import Run, open_runs
 
 ROOT = Path(__file__).resolve().parents[1]
+#: This tree's on both sides: what reads the logs, and the errors it raises.
+SHARED = {"review.reader", "review.errors"}
 
 
-def _module_at(rev: str, path: str, name: str, tmp: Path) -> ModuleType | None:
-    """``path`` as of commit ``rev``, imported as ``name``; None if it is not there."""
-    proc = subprocess.run(["git", "show", f"{rev}:{path}"], cwd=ROOT, capture_output=True, text=True)
+def _swapped(name: str) -> bool:
+    return (name.startswith("review.") and name not in SHARED) or name == "sim.mission_summary"
+
+
+def _modules_at(rev: str, tmp: Path) -> tuple[ModuleType, ModuleType] | None:
+    """``review.analysis`` and ``sim.mission_summary`` as of commit ``rev``, with the modules
+    they import from ``review`` as of ``rev`` too; None if ``rev`` has no such analysis. This
+    tree's modules are back in place afterwards (the old ones keep what they imported)."""
+    proc = subprocess.run(
+        ["git", "archive", rev, "review", "sim/mission_summary.py"], cwd=ROOT, capture_output=True
+    )
     if proc.returncode != 0:
         return None
-    file = tmp / f"{name}.py"
-    file.write_text(proc.stdout)
-    spec = importlib.util.spec_from_file_location(name, file)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    tree = tmp / "rev"
+    with tarfile.open(fileobj=io.BytesIO(proc.stdout)) as archive:
+        archive.extractall(tree, filter="data")
+    ours = {name: module for name, module in sys.modules.items() if _swapped(name)}
+    packages = {pkg: dict(vars(pkg)) for pkg in (review, sim)}  # submodules are attributes
+    for name in ours:
+        del sys.modules[name]
+    review.__path__, sim.__path__ = [str(tree / "review")], [str(tree / "sim")]
+    try:
+        return importlib.import_module("review.analysis"), importlib.import_module("sim.mission_summary")
+    finally:
+        for name in [n for n in sys.modules if _swapped(n)]:
+            del sys.modules[name]
+        sys.modules.update(ours)
+        for pkg, before in packages.items():
+            for name in set(vars(pkg)) - set(before):
+                delattr(pkg, name)
+            for name, value in before.items():
+                setattr(pkg, name, value)
 
 
 def _interleaved_medians(jobs: dict[str, Callable[[], Any]], repeat: int) -> dict[str, float]:
@@ -92,17 +118,14 @@ def main(argv: list[str] | None = None) -> int:
         import review.analysis
         import sim.mission_summary
 
-        old_analysis = _module_at(args.rev, "review/analysis.py", "old_analysis", tmp)
-        old_summary = _module_at(args.rev, "sim/mission_summary.py", "old_summary", tmp)
+        sides = [("this tree", (review.analysis, sim.mission_summary))]
+        at_rev = _modules_at(args.rev, tmp)
+        if at_rev is not None:
+            sides.insert(0, (args.rev, at_rev))
         jobs: dict[str, Callable[[], Any]] = {}
-        for label, analysis, summary in (
-            (args.rev, old_analysis, old_summary),
-            ("this tree", review.analysis, sim.mission_summary),
-        ):
-            if analysis is not None:
-                jobs[f"analyse|{label}"] = functools.partial(analysis.analyse, run)
-            if summary is not None:
-                jobs[f"summarize|{label}"] = functools.partial(summary.summarize, files, grid, start)
+        for label, (analysis, summary) in sides:
+            jobs[f"analyse|{label}"] = functools.partial(analysis.analyse, run)
+            jobs[f"summarize|{label}"] = functools.partial(summary.summarize, files, grid, start)
         medians = _interleaved_medians(jobs, args.repeat)
         rows: dict[str, dict[str, float]] = {"analyse": {}, "summarize": {}}
         for key, seconds in medians.items():
