@@ -241,18 +241,27 @@ class TcpClientLink(_StreamLink):
 
 
 class TcpServerLink(_StreamLink):
-    """Listens and serves one client at a time; a new client replaces a lost one."""
+    """Listens and serves one client at a time; a new client replaces a lost one. With
+    ``listening=False`` the port is bound but refuses connections until :meth:`listen`, as
+    SITL's further serial ports do until its first has a client."""
 
-    def __init__(self, endpoint: Endpoint) -> None:
+    def __init__(self, endpoint: Endpoint, *, listening: bool = True) -> None:
         self.endpoint = endpoint
+        self.listening = False
         self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             self._server.bind((endpoint.host, endpoint.port))
-            self._server.listen(1)
         except OSError as exc:
             self._server.close()
             raise LinkError(f"connection {endpoint}: {exc.strerror or exc}") from None
+        if listening:
+            self.listen()
+
+    def listen(self) -> None:
+        # a backlog of one: a second client's connection completes and waits, hearing nothing
+        self._server.listen(1)
+        self.listening = True
 
     @property
     def local_port(self) -> int:
@@ -260,6 +269,9 @@ class TcpServerLink(_StreamLink):
 
     def recv(self, timeout_s: float) -> bytes:
         if self._conn is None:
+            if not self.listening:
+                time.sleep(timeout_s)
+                return b""
             if not _readable(self._server, timeout_s):
                 return b""
             conn, addr = self._server.accept()

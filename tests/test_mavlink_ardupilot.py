@@ -363,3 +363,113 @@ def test_unhealthy_sensors_are_named_at_start(vehicles, adapters, caplog):
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}"))
     adapter.start()
     assert "vehicle 1 reports unhealthy sensors: GPS" in caplog.text
+
+
+class TcpGcs:
+    """A raw TCP client of one of the vehicle's ports, with a MAVLink parser of its own."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.mav.robust_parsing = True
+        self.heard: list = []
+
+    def listen(self, seconds: float) -> list:
+        """What arrived within ``seconds`` (added to ``heard``)."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            self.sock.settimeout(left)
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                break
+            if not data:
+                break
+            self.heard += [m for m in self.mav.parse_buffer(data) or ()
+                           if m.get_type() != "BAD_DATA"]
+        return self.heard
+
+    def wait_for(self, what, timeout_s: float = 5.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for msg in self.listen(0.1):
+                if what(msg):
+                    return msg
+        raise AssertionError(f"nothing matching on this port within {timeout_s} s")
+
+    def send(self, msg) -> None:
+        self.sock.sendall(msg.pack(self.mav))
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _named(name: str):
+    return lambda msg: msg.get_type() == name
+
+
+def test_sitls_further_ports_open_once_the_first_has_a_client(vehicles):
+    """Ports P+2 and P+3 refuse connections until P has its client; then each is a MAVLink
+    channel of its own (commands answered there, telemetry heard), one client at a time,
+    taking a new client after a disconnect."""
+    vehicle = vehicles(listen="tcpin:127.0.0.1:0")
+    first_port = vehicle.port
+    for port in (first_port + 2, first_port + 3):
+        with pytest.raises(ConnectionRefusedError):
+            socket.create_connection(("127.0.0.1", port), timeout=5).close()
+    agent = TcpGcs(first_port)
+    try:
+        agent.wait_for(_named("HEARTBEAT"))  # the simulation started for it
+        gcs = TcpGcs(first_port + 2)
+        gcs.wait_for(_named("HEARTBEAT"))
+        hold = 4  # Rover's HOLD
+        gcs.wait_for(lambda m: m.get_type() == "HEARTBEAT"
+                     and m.custom_mode != mavlink.ROVER_MODE_INITIALIZING)
+        gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, hold,
+                                             0, 0, 0, 0, 0))
+        ack = gcs.wait_for(_named("COMMAND_ACK"))
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        agent.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == hold)
+        assert not any(m.get_type() == "COMMAND_ACK" for m in agent.heard)  # not its command
+        # a second client of port P+2 connects and hears nothing
+        second = TcpGcs(first_port + 2)
+        assert not second.listen(1.5)
+        second.close()
+        gcs.close()
+        again = TcpGcs(first_port + 2)  # re-accepted after the disconnect
+        again.wait_for(_named("HEARTBEAT"))
+        again.close()
+        other = TcpGcs(first_port + 3)
+        other.wait_for(_named("HEARTBEAT"))
+        other.close()
+    finally:
+        agent.close()
+
+
+def test_each_port_keeps_its_own_message_rates(vehicles, adapters):
+    """The adapter on port P+2 requests its rates there; P's client keeps the defaults."""
+    vehicle = vehicles(listen="tcpin:127.0.0.1:0")
+    first = TcpGcs(vehicle.port)
+    try:
+        first.wait_for(_named("HEARTBEAT"))
+        adapter = adapters(adapter_config(f"tcp:127.0.0.1:{vehicle.port + 2}"))
+        adapter.start()
+        adapter.take_control()
+        assert adapter.status().commandable
+        first.heard.clear()
+        positions = [m for m in first.listen(2.0) if m.get_type() == "GLOBAL_POSITION_INT"]
+        assert 1 <= len(positions) <= 3  # the default 1 Hz, not the adapter's 10 Hz
+    finally:
+        first.close()
+
+
+def test_the_further_ports_can_be_left_off(vehicles):
+    vehicle = vehicles("--no-serial-ports", listen="tcpin:127.0.0.1:0")
+    agent = TcpGcs(vehicle.port)
+    try:
+        agent.wait_for(_named("HEARTBEAT"))
+        with pytest.raises(ConnectionRefusedError):
+            socket.create_connection(("127.0.0.1", vehicle.port + 2), timeout=5).close()
+    finally:
+        agent.close()

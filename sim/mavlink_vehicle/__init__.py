@@ -2,6 +2,10 @@
 
 It behaves as docs/MAVLINK.md's "ArduPilot as measured" describe SITL (ArduPilot master of 2025-07):
 
+- Ports (``tcpin``, port P): nothing is simulated until P has a client; SITL's further serial
+  ports P+2 and P+3 open only then. Each port takes one client at a time (a second connects
+  and hears nothing) and a new one after a disconnect, and is a MAVLink channel of its own:
+  its own sequence and message rates, answers to the port that asked, texts to all.
 - Boot: INITIALISING (Rover; ArduSub reports MAV_STATE_BOOT) for ``--boot-s`` of simulated
   time, with the boot STATUSTEXT burst, then ``--mode`` (MANUAL); the EKF has no absolute
   position for ``--ekf-delay-s`` of simulated time (SITL: about 40 s).
@@ -56,8 +60,8 @@ fence and failsafes all read and change one vehicle's mode, arming and target; e
 builds on the ones it calls, and the state they share is declared once, in ``state``:
 
 - ``config``: :class:`VehicleConfig`, the options typed, with their defaults.
-- ``state``: the shared state, the two clocks, sending and receiving (a message received goes
-  to the ``on_<message>`` method of the concern that handles it).
+- ``state``: the shared state, the two clocks, the channels, sending and receiving (a message
+  received goes to the ``on_<message>`` method of the concern that handles it).
 - ``boot``: power-on and reboot, the banner, the parameters.
 - ``mission_protocol``: the fence's upload and download over the mission protocol.
 - ``motion``: driving and drift, the fence's area and Rover's avoidance, mode changes, the

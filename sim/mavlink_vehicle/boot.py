@@ -61,13 +61,16 @@ class Boot(VehicleState):
         self.last_gcs_s = None
         self.nav = Navigation(self)  # the EKF starts again without a position
         self.upload = None
-        self.intervals = {name: DEFAULT_INTERVAL_S for name in STREAMS}
+        intervals = {name: DEFAULT_INTERVAL_S for name in STREAMS}
         if quiet:  # a port whose SRn_ rates leave these out: nothing shows the time since boot
-            self.intervals.update({name: math.inf for name in _BOOT_CLOCK_STREAMS})
-        self.next_send = {name: 0.0 if self.intervals.get(name, 0.0) < math.inf else math.inf
-                          for name in STREAMS + ("HEARTBEAT",)}
+            intervals.update({name: math.inf for name in _BOOT_CLOCK_STREAMS})
+        for channel in self.channels:
+            channel.seq = 0  # every channel's sequence restarts
+            channel.intervals = dict(intervals)
+            channel.next_send = {name: 0.0 if intervals.get(name, 0.0) < math.inf else math.inf
+                                 for name in STREAMS + ("HEARTBEAT",)}
         self.mav = mavlink.MAVLink(None, srcSystem=int(self.params["MAV_SYSID"]),
-                                   srcComponent=self.config.component_id)  # seq restarts at 0
+                                   srcComponent=self.config.component_id)
         if not first:
             log.info("rebooted: fence %s, message rates reset",
                      "enabled (FENCE_ENABLE 1)" if self.fence_enabled else "disabled")

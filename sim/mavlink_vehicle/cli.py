@@ -7,8 +7,11 @@ Usage::
 
 ``--listen`` takes ``udpin:`` (answers whoever speaks), ``tcpin:`` (waits for its client before
 the simulation starts and serves one client at a time, like SITL's ports: a second client
-connects and hears nothing) or ``udpout:`` (sends to a listening GCS). Port 0 picks a free
-port. Once listening it prints ``READY <connection>`` on stdout, with the real port.
+connects and hears nothing) or ``udpout:`` (sends to a listening GCS). On ``tcpin:`` port P it
+also serves SITL's further ports P+2 and P+3 (5762 and 5763 beside 5760), each a MAVLink
+channel of its own, which open once P has its client (``--no-serial-ports``: P alone). Port 0
+picks a free port (with P+2 and P+3 free). Once listening it prints ``READY <connection>`` on
+stdout, with the real first port.
 
 A control channel on stdin injects faults (``sim.mavlink_vehicle.control``).
 """
@@ -39,6 +42,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                                 argument_default=argparse.SUPPRESS)
     p.add_argument("--listen", required=True,
                    help="udpin:HOST:PORT, tcpin:HOST:PORT or udpout:HOST:PORT")
+    p.add_argument("--no-serial-ports", dest="serial_ports", action="store_false",
+                   help="with tcpin on port P, do not serve SITL's further ports P+2 and P+3")
     p.add_argument("--profile", choices=sorted(PROFILES))
     p.add_argument("--system-id", type=int, help="MAV_SYSID at first boot")
     p.add_argument("--component-id", type=int)

@@ -84,9 +84,11 @@ class Commands(Motion):
         if msg_id not in names:
             return mavlink.MAV_RESULT_FAILED
         name = names[msg_id]
-        self.intervals[name] = (DEFAULT_INTERVAL_S if interval_us == 0 else
-                                math.inf if interval_us < 0 else interval_us / 1e6)
-        self.next_send[name] = self.wall_s()  # the new rate starts now
+        channel = self.replying  # ArduPilot's rates are per channel: the asker's
+        assert channel is not None
+        channel.intervals[name] = (DEFAULT_INTERVAL_S if interval_us == 0 else
+                                   math.inf if interval_us < 0 else interval_us / 1e6)
+        channel.next_send[name] = self.wall_s()  # the new rate starts now
         return mavlink.MAV_RESULT_ACCEPTED
 
     def on_set_position_target_global_int(self, msg) -> None:

@@ -17,6 +17,8 @@ class VehicleConfig:
     the options written as text (E,N; NAME=VALUE; TYPE[:N]; T:COMMAND; ID:X:Y) are parsed."""
 
     listen: str
+    serial_ports: bool = True
+    """With a ``tcpin`` listen port P, also serve P+2 and P+3, as SITL does."""
     profile: str = "usv"
     system_id: int = 1
     component_id: int = 1

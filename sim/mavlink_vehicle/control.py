@@ -85,7 +85,7 @@ class Control(Telemetry):
                 # as the old count going on, after 0 as a duplicate (the 2-in-256 case the
                 # adapter cannot tell by the sequence, documented there). A heartbeat or two
                 # first, so that a commanded reboot always shows as one (tests rely on it).
-                if self.mav.seq not in (0, 1):
+                if all(c.seq not in (0, 1) for c in self.channels if c.link.connected):
                     break
                 self.send(self.heartbeat())
             self.boot(quiet=bool(rest))

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.mavlink_vehicle.state import VehicleState
+from sim.mavlink_vehicle.state import Channel, VehicleState
 
 log = logging.getLogger(__package__)
 
@@ -31,6 +31,8 @@ class Upload:
 
     count: int
     peer: tuple[int, int]
+    channel: Channel | None
+    """Where the uploader is: the vehicle's re-asks go there."""
     items: list = field(default_factory=list)
     last_request: float = 0.0
     last_item: float = 0.0
@@ -39,8 +41,9 @@ class Upload:
 class MissionProtocol(VehicleState):
     """The fence mission's handlers; other mission types are refused."""
 
-    def mission_ack(self, peer: tuple[int, int], result: int) -> None:
-        self.send(self.mav.mission_ack_encode(*peer, result, FENCE))
+    def mission_ack(self, peer: tuple[int, int], result: int,
+                    channel: Channel | None = None) -> None:
+        self.send(self.mav.mission_ack_encode(*peer, result, FENCE), channel)
 
     def on_mission_count(self, msg) -> None:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -56,7 +59,7 @@ class MissionProtocol(VehicleState):
             self.fence = []
             self.mission_ack(peer, mavlink.MAV_MISSION_ACCEPTED)
         else:
-            self.upload = Upload(msg.count, peer, last_item=time.monotonic())
+            self.upload = Upload(msg.count, peer, self.replying, last_item=time.monotonic())
             self.request_next()
 
     def request_next(self) -> None:
@@ -65,9 +68,9 @@ class MissionProtocol(VehicleState):
         up.last_request = time.monotonic()
         seq = len(up.items)
         if self.config.mission_request == "request_int":
-            self.send(self.mav.mission_request_int_encode(*up.peer, seq, FENCE))
+            self.send(self.mav.mission_request_int_encode(*up.peer, seq, FENCE), up.channel)
         else:
-            self.send(self.mav.mission_request_encode(*up.peer, seq, FENCE))
+            self.send(self.mav.mission_request_encode(*up.peer, seq, FENCE), up.channel)
 
     def on_mission_item_int(self, msg) -> None:
         up = self.upload
@@ -124,6 +127,6 @@ class MissionProtocol(VehicleState):
         if now - up.last_item > _UPLOAD_TIMEOUT_S:
             self.upload = None
             self.text(mavlink.MAV_SEVERITY_WARNING, "Fence upload timeout")
-            self.mission_ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+            self.mission_ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.channel)
         elif now - up.last_request > self.config.mission_retry_s:
             self.request_next()

@@ -1,6 +1,6 @@
 """What every concern of the vehicle shares: its state, declared here once (``Simulator``
-gives it its first values), the two clocks, and the link it sends and receives on. The link's
-faults (an outage, a lossy radio, dropped messages) act here, so that every concern's
+gives it its first values), the two clocks, and the channels it sends and receives on. The
+link's faults (an outage, a lossy radio, dropped messages) act here, so that every concern's
 messages suffer them alike."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import logging
 import random
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -32,6 +33,27 @@ DEFAULT_INTERVAL_S = 1.0
 """Every stream's interval after boot (the MAVn_* rates), wall seconds."""
 
 
+@dataclass(eq=False)
+class Channel:
+    """One MAVLink channel (a serial port of ArduPilot's): its link, its own parser (each link
+    is a byte stream of its own), its own packet sequence and message rates, as ArduPilot keeps
+    them per channel, so that a second GCS's rate requests leave the agent's alone."""
+
+    link: Link
+    parser: mavlink.MAVLink = field(default_factory=lambda: _parser())
+    seq: int = 0
+    intervals: dict[str, float] = field(default_factory=dict)
+    """Wall seconds between a stream's messages."""
+    next_send: dict[str, float] = field(default_factory=dict)
+    """Wall time each stream (and HEARTBEAT) is due."""
+
+
+def _parser() -> mavlink.MAVLink:
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
+
+
 class VehicleState:
     """The vehicle as each concern sees it. Positions are local metres from where it booted
     first, velocities over ground in m/s of simulated time."""
@@ -43,9 +65,11 @@ class VehicleState:
     param_names: list[str]
     mav: mavlink.MAVLink
     """Encodes what the vehicle sends; a new one at each boot, as its sequence restarts."""
-    parser: mavlink.MAVLink
     rng: random.Random
-    link: Link
+    channels: list[Channel]
+    """The first is the one the simulation waits for (SITL's SERIAL0)."""
+    replying: Channel | None
+    """The channel of the message being handled: where its answers go."""
     # the vehicle
     x_m: float
     y_m: float
@@ -75,8 +99,6 @@ class VehicleState:
     booting: bool
     booted: float  # monotonic time of the latest boot
     start: float  # monotonic time the simulation started
-    intervals: dict[str, float]  # wall seconds between a stream's messages
-    next_send: dict[str, float]  # wall time each stream (and HEARTBEAT) is due
     # faults
     heartbeat_on: bool
     link_on: bool
@@ -102,18 +124,29 @@ class VehicleState:
         return (not self.ekf_lost and not self.booting and self.sim_s() >= self.config.ekf_delay_s
                 and self.nav.has_position(self.sim_s()))
 
+    @property
+    def link(self) -> Link:
+        """The first channel's link."""
+        return self.channels[0].link
+
     # sending
 
-    def send(self, msg: mavlink.MAVLink_message) -> None:
+    def send(self, msg: mavlink.MAVLink_message, channel: Channel | None = None) -> None:
+        """Send on ``channel``; else an answer goes where its request came from and the rest
+        to every channel. Texts go to every channel, as ArduPilot's do."""
         name = msg.get_type()
-        if not self.link_on or self._lost():
-            return
-        if self.drop_out[name] > 0:
-            self.drop_out[name] -= 1
-            log.info("fault: dropped outgoing %s", name)
-            return
-        self.link.send(msg.pack(self.mav))
-        self.mav.seq = (self.mav.seq + 1) % 256
+        if channel is None and name != "STATUSTEXT":
+            channel = self.replying
+        for chan in self.channels if channel is None else [channel]:
+            if not chan.link.connected or not self.link_on or self._lost():
+                continue
+            if self.drop_out[name] > 0:
+                self.drop_out[name] -= 1
+                log.info("fault: dropped outgoing %s", name)
+                continue
+            self.mav.seq = chan.seq
+            chan.link.send(msg.pack(self.mav))
+            chan.seq = (chan.seq + 1) % 256
 
     def _lost(self) -> bool:
         return self.config.loss > 0 and self.rng.random() < self.config.loss
@@ -124,8 +157,8 @@ class VehicleState:
 
     # receiving
 
-    def receive(self, data: bytes) -> None:
-        for msg in self.parser.parse_buffer(data) or ():
+    def receive(self, channel: Channel, data: bytes) -> None:
+        for msg in channel.parser.parse_buffer(data) or ():
             name = msg.get_type()
             if name == "BAD_DATA" or not self.link_on or self._lost():
                 continue
@@ -137,4 +170,8 @@ class VehicleState:
                 continue
             handler = getattr(self, f"on_{name.lower()}", None)
             if handler is not None:
-                handler(msg)
+                self.replying = channel
+                try:
+                    handler(msg)
+                finally:
+                    self.replying = None

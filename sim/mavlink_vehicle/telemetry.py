@@ -1,6 +1,6 @@
-"""What the vehicle sends unasked: HEARTBEAT at ``--heartbeat-hz`` and each stream at its
-message interval (wall seconds, to spare the test machine), filled in as ArduPilot fills
-them, e.g. no position before the EKF has one."""
+"""What the vehicle sends unasked, on each channel: HEARTBEAT at ``--heartbeat-hz`` and each
+stream at that channel's message interval (wall seconds, to spare the test machine), filled
+in as ArduPilot fills them, e.g. no position before the EKF has one."""
 
 from __future__ import annotations
 
@@ -23,16 +23,18 @@ class Telemetry(Motion):
 
     def telemetry(self) -> None:
         now = self.wall_s()
-        if now >= self.next_send["HEARTBEAT"]:
-            self.next_send["HEARTBEAT"] = now + 1.0 / self.config.heartbeat_hz
-            if self.heartbeat_on:
-                self.send(self.heartbeat())
-        for name in STREAMS:
-            if now >= self.next_send[name]:
-                self.next_send[name] = now + self.intervals[name]
-                msg = getattr(self, name.lower())()
-                if msg is not None:
-                    self.send(msg)
+        for channel in self.channels:
+            due = channel.next_send
+            if now >= due["HEARTBEAT"]:
+                due["HEARTBEAT"] = now + 1.0 / self.config.heartbeat_hz
+                if self.heartbeat_on:
+                    self.send(self.heartbeat(), channel)
+            for name in STREAMS:
+                if now >= due[name]:
+                    due[name] = now + channel.intervals[name]
+                    msg = getattr(self, name.lower())()
+                    if msg is not None:
+                        self.send(msg, channel)
 
     def heartbeat(self):
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
