@@ -593,9 +593,11 @@ class MavlinkAdapter:
             for warning in check_params(lambda name: session.get_param(
                     name, timeout_s=cfg.command_timeout_s, retries=1), self._name):
                 log.warning("%s", warning)
-            forward = ExternalNav(session, self.frame, max_age_s=cfg.max_fix_age_s).forward
+            forward = ExternalNav(session, self.frame, max_age_s=cfg.max_fix_age_s,
+                                  speedup=self.config.vehicle_speedup).forward
         return TrnSource(self._zenoh, robot_trn(self.mission.mission, self.robot_id),
-                         clock=self.now_s, on_estimate=forward)
+                         clock=self.now_s, speedup=self.config.vehicle_speedup,
+                         on_estimate=forward)
 
     def _failsafe_signal(self, since: float, *, breach_chose_mode: bool) -> str:
         """What says a failsafe of the vehicle chose its mode ("" if nothing): its system status,

@@ -12,8 +12,8 @@ No velocity goes with it, so the EKF must not take velocity from this GPS.
 
 What the vehicle needs, checked at start (:data:`NEEDED`): ``GPS1_TYPE = 14`` (MAVLink;
 ``GPS_TYPE`` in older firmware), ``EK3_SRC1_POSXY = 3`` (GPS), ``EK3_SRC1_VELXY = 0`` and
-``EK3_SRC1_VELZ = 0`` (none). An estimate older than ``max_age_s`` when it arrives is not
-forwarded: the autopilot would take a stale position for a current one.
+``EK3_SRC1_VELZ = 0`` (none). An estimate older than ``max_age_s`` (the vehicle's seconds)
+when it arrives is not forwarded: the autopilot would take a stale position for a current one.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from adapters.mavlink_session import Session
-from adapters.trn import TrnEstimate
+from adapters.trn import TrnEstimate, vehicle_age_s
 from protocol.geo import LocalFrame
 
 log = logging.getLogger(__name__)
@@ -90,22 +90,23 @@ class ExternalNav:
     """Sends each TRN estimate to the autopilot as GPS_INPUT (see the module docstring)."""
 
     def __init__(self, session: Session, frame: LocalFrame, *, max_age_s: float,
-                 wall: Callable[[], float] = time.time) -> None:
+                 speedup: float = 1.0, wall: Callable[[], float] = time.time) -> None:
         self.session = session
         self.frame = frame
         self.max_age_s = max_age_s
-        self._wall = wall
+        self._speedup, self._wall = speedup, wall
         self.forwarded = 0
         self.skipped_stale = 0
 
     def forward(self, estimate: TrnEstimate) -> None:
         """Called for each new estimate (on the Zenoh subscriber's thread)."""
-        age_s = self._wall() - estimate.time_unix_s
+        age_s = vehicle_age_s(estimate, self._wall(), self._speedup)
         if age_s > self.max_age_s:
             self.skipped_stale += 1
             if self.skipped_stale == 1 or self.skipped_stale % 100 == 0:
-                log.warning("TRN estimate %.1f s old (max %.1f s): not forwarded to the "
-                            "autopilot (#%d)", age_s, self.max_age_s, self.skipped_stale)
+                log.warning("TRN estimate %.1f s old on the vehicle's clock (max %.1f s): "
+                            "not forwarded to the autopilot (#%d)", age_s, self.max_age_s,
+                            self.skipped_stale)
             return
         lon, lat = self.frame.to_wgs84(estimate.x_m, estimate.y_m)
         week, week_ms = gps_week_time(estimate.time_unix_s)

@@ -7,7 +7,8 @@ The TRN process (on the vehicle's companion computer) publishes each estimate on
 
 ``accuracy_m`` is the one-sigma horizontal error the estimator claims; ``time_unix_s`` is when
 the estimate was valid (UNIX time on the vehicle's clock), so that the agent sees the real age
-of a fix, latency included. A malformed estimate is logged and ignored.
+of a fix, latency included. That age is counted in the vehicle's seconds, as a GPS fix's is
+(:func:`vehicle_age_s`). A malformed estimate is logged and ignored.
 """
 
 from __future__ import annotations
@@ -38,19 +39,27 @@ class TrnEstimate(BaseModel):
     time_unix_s: float = Field(gt=0, allow_inf_nan=False)
 
 
+def vehicle_age_s(estimate: TrnEstimate, wall_s: float, speedup: float) -> float:
+    """How old ``estimate`` is at UNIX time ``wall_s``, in the vehicle's seconds: its age on the
+    wall clock times ``speedup`` (the vehicle's seconds per wall second, ``vehicle_speedup``),
+    so that a sped-up vehicle's estimates are judged stale by the rule its GPS fixes are."""
+    return max(0.0, wall_s - estimate.time_unix_s) * speedup
+
+
 class TrnSource:
-    """Keeps the newest TRN estimate for one robot, as a :class:`PositionFix` on ``clock``.
+    """Keeps the newest TRN estimate for one robot, as a :class:`PositionFix` on ``clock``
+    (the vehicle's seconds, ``speedup`` of them a wall second).
 
     :param on_estimate: called with each estimate newer than the last (on Zenoh's thread),
         e.g. to forward it to the autopilot (:mod:`adapters.mavlink_nav`).
     """
 
     def __init__(self, session, key: str, *, clock: Callable[[], float] = time.monotonic,
-                 wall: Callable[[], float] = time.time,
+                 speedup: float = 1.0, wall: Callable[[], float] = time.time,
                  on_estimate: Callable[[TrnEstimate], None] | None = None) -> None:
         self.key = key
         self._on_estimate = on_estimate
-        self._clock, self._wall = clock, wall
+        self._clock, self._speedup, self._wall = clock, speedup, wall
         self._lock = threading.Lock()
         self._latest: TrnEstimate | None = None
         self._rejected = 0
@@ -80,7 +89,7 @@ class TrnSource:
             estimate = self._latest
         if estimate is None:
             return None
-        age_s = max(0.0, self._wall() - estimate.time_unix_s)
+        age_s = vehicle_age_s(estimate, self._wall(), self._speedup)
         return PositionFix(x_m=estimate.x_m, y_m=estimate.y_m, depth_m=estimate.depth_m,
                            accuracy_m=estimate.accuracy_m, time_s=self._clock() - age_s,
                            source="trn")

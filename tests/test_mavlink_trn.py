@@ -19,12 +19,14 @@ from helpers_mavlink import (
     wait_until,
 )
 from mcap.reader import make_reader
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from adapters.base import AdapterError, Waypoint
 from adapters.mavlink import MavlinkAdapter
-from adapters.mavlink_nav import gps_week_time
-from adapters.trn import TrnSource
+from adapters.mavlink_nav import ExternalNav, gps_week_time
+from adapters.trn import TrnEstimate, TrnSource
 from protocol.config import load_mission
+from protocol.geo import LocalFrame
 from protocol.keys import robot_trn
 from robot_agent.config import AgentConfig
 from runtime.settings import zenoh_config
@@ -89,6 +91,40 @@ def test_adapter_positions_from_trn(session, vehicles, adapters, caplog):
     assert "no deposits or exchanges until a fresh one" in caplog.text
 
 
+def test_a_sped_up_vehicles_trn_fix_ages_in_its_seconds(session, vehicles, adapters, caplog):
+    """At vehicle_speedup 20 an estimate one wall second old is 20 of the vehicle's seconds
+    old, as a GPS fix's age is counted: stale against max_fix_age_s 5."""
+    caplog.set_level(logging.INFO)
+    vehicle = vehicles()
+    adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", position_source="trn",
+                                      max_fix_age_s=5.0, vehicle_speedup=20.0),
+                       robot_id="usv1", zenoh_session=session)
+    adapter.start()
+    publish(session, robot_trn("lake", "usv1"), x_m=5.0, y_m=6.0, accuracy_m=4.0,
+            time_unix_s=time.time() - 1.0)
+    fix = wait_until(adapter.position, 2.0, "a TRN fix through the adapter")
+    assert adapter.now_s() - fix.time_s == pytest.approx(20.0, abs=4.0)
+    assert "trn fix is" in caplog.text  # stale at once
+    assert adapter._stale_trn().startswith("newest ")
+
+
+def test_an_estimate_old_in_the_vehicles_seconds_is_not_forwarded():
+    class Session:
+        mav = mavlink.MAVLink(None)
+        target = (1, 1)
+        sent: list = []
+
+        def send(self, msg) -> None:
+            self.sent.append(msg)
+
+    nav = ExternalNav(Session(), LocalFrame(ORIGIN["lat_deg"], ORIGIN["lon_deg"]), max_age_s=5.0,
+                      speedup=20.0)
+    nav.forward(TrnEstimate(x_m=1.0, y_m=2.0, accuracy_m=3.0, time_unix_s=time.time() - 1.0))
+    assert (nav.forwarded, nav.skipped_stale) == (0, 1)  # 20 of the vehicle's seconds old
+    nav.forward(TrnEstimate(x_m=1.0, y_m=2.0, accuracy_m=3.0, time_unix_s=time.time()))
+    assert (nav.forwarded, nav.skipped_stale) == (1, 1)
+
+
 def test_trn_needs_the_agents_zenoh_session(adapters):
     with pytest.raises(AdapterError, match="position_source 'trn' needs the agent's Zenoh session and"):
         adapters(adapter_config("udpout:127.0.0.1:9", position_source="trn"))
@@ -118,8 +154,10 @@ def test_an_auv_without_gps_takes_guided_targets_only_on_forwarded_trn(
     endpoint, session = router
     vehicle = vehicles(*AUV_ON_TRN, "--zenoh-connect", endpoint, "--mission", "lake",
                        "--robot-id", "auv1", "--trn-hz", "10", "--trn-accuracy-m", "3")
+    # the vehicle's 5 s are a quarter of a wall second at FAST_SIM's speed-up: the 10 Hz
+    # estimates (2 of its seconds apart) stay fresh
     config = adapter_config(f"udpout:127.0.0.1:{vehicle.port}", profile="auv", depth_m=3.0,
-                            position_source="trn", max_fix_age_s=1.0)
+                            position_source="trn", max_fix_age_s=5.0)
     without = adapters(config.model_copy(update={"ekf_timeout_s": 2.0}), robot_id="auv1",
                        zenoh_session=session)  # estimates on Zenoh, none to the autopilot
     with pytest.raises(AdapterError, match="EKF has no absolute horizontal position after 2 s"):
