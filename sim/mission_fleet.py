@@ -8,6 +8,7 @@ import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from adapters.mavlink_config import DEFAULT_RATES_HZ
 from protocol.geo import LocalFrame
 from runtime.fleet import FleetFile, init_fleet
 from runtime.security import robot_connector, robot_listener
@@ -196,7 +197,13 @@ class Fleet:
             "--listen", f"udpin:127.0.0.1:{port}", "--lat", repr(lat), "--lon", repr(lon),
             "--speed-m-s", repr(sc.speed_m_s), "--speedup", repr(sc.time_scale),
             "--no-control", "--log-level", "WARNING", *payload], self.netns_of(robot_id))
-        return {"connection": f"udpout:127.0.0.1:{port}", "allow_arming": True}
+        # The agent's clock, supervision and fix ages in the vehicle's seconds, as against a
+        # sped-up SITL. The simulator streams in wall seconds, so a position at least once a
+        # vehicle second keeps fixes fresh by max_fix_age_s (vehicle seconds).
+        position_hz = max(DEFAULT_RATES_HZ["GLOBAL_POSITION_INT"], sc.time_scale)
+        return {"connection": f"udpout:127.0.0.1:{port}", "allow_arming": True,
+                "vehicle_speedup": sc.time_scale,
+                "rates_hz": DEFAULT_RATES_HZ | {"GLOBAL_POSITION_INT": position_hz}}
 
     def open(self) -> None:
         """Set up what the processes need before they start (the loopback needs nothing)."""

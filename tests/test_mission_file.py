@@ -335,13 +335,17 @@ def test_robots_behind_an_island_report_at_every_t_back(tmp_path, t_back) -> Non
 
 def test_the_bay_with_mavlink_vehicles_on_the_clock_they_need(tmp_path, capsys, bay_file) -> None:
     """``--vehicle mavlink`` without ``--clock``: the realtime clock, chosen for it; each
-    agent's settings name the MAVLink adapter, and its vehicle stays in the bay."""
+    agent's settings name the MAVLink adapter at its vehicle's speed-up (so that supervision
+    and fix ages are in the vehicle's seconds), and its vehicle stays in the bay."""
     assert main(["--mission", str(bay_file), "--vehicle", "mavlink", "--robots", "2", "--steps", "6",
-                 "--targets", "0", "--no-decisions", "--out", str(tmp_path)]) == 0
+                 "--targets", "0", "--time-scale", "25", "--no-decisions",
+                 "--out", str(tmp_path)]) == 0
     assert "realtime clock" in capsys.readouterr().out
     (run,) = tmp_path.iterdir()
     robot = tomllib.loads((run / "config" / "robot-r01.toml").read_text())
     assert robot["adapter"] == "mavlink" and "sim" not in robot
+    assert robot["mavlink"]["vehicle_speedup"] == 25.0  # the vehicle's --speedup
+    assert robot["mavlink"]["rates_hz"]["GLOBAL_POSITION_INT"] >= 25.0  # a fix a vehicle second
     mission = load_mission(load_document(bay_file))
     fixes = [(rec["x_m"], rec["y_m"]) for path in sorted(run.glob("robots/*/*.mcap"))
              for _, rec, _ in robot_records(path, {"fix"})]
