@@ -14,9 +14,19 @@ SHA-256 (node_server.store's digests), for which hashlib falls back to CPython's
 implementation, the same digests. pydantic imports ``secrets`` (hence hmac, hence this) at
 import; keeping it out keeps libcrypto unmapped: 3.4 MB resident per process (measured,
 bench/bench_field_memory.py --by-file)."""
+OPENSSL_TLS = "_ssl"
+"""CPython's OpenSSL binding for the ``ssl`` module (libssl and libcrypto). pyproj imports
+``urllib.request`` at import (for its grid downloader, ``pyproj.sync``, which a field process
+never runs), and that imports ``ssl``; without ``_ssl`` it raises ImportError, which
+``http.client`` and ``urllib.request`` expect (they carry on without HTTPS). No field process
+speaks HTTPS or TLS from Python: Zenoh's TLS is rustls, and PROJ's network access is off and
+goes through its own libcurl. Keeping it out: about 4 MB resident in a process with PROJ
+(bench/bench_field_memory.py --mavlink --by-file)."""
 
 
 def keep_openssl_out() -> None:
-    """Make ``import _hashlib`` fail (a None in sys.modules, importlib's documented way), so
-    that hashlib and hmac use CPython's built-in hashes; a no-op where it is already loaded."""
-    sys.modules.setdefault(OPENSSL_HASHES, None)  # type: ignore[arg-type]
+    """Make ``import _hashlib`` and ``import _ssl`` fail (a None in sys.modules, importlib's
+    documented way), so that hashlib and hmac use CPython's built-in hashes and ``ssl`` is
+    not there; a no-op for one that is already loaded."""
+    for name in (OPENSSL_HASHES, OPENSSL_TLS):
+        sys.modules.setdefault(name, None)  # type: ignore[arg-type]

@@ -59,17 +59,23 @@ def test_agent_and_node_import_neither_numba_nor_what_their_mission_may_not_need
 @pytest.mark.parametrize("package", ["robot_agent", "node_server"])
 def test_a_field_process_maps_no_openssl_and_hashes_as_with_it(package):
     """Without OpenSSL hashlib and hmac fall back to CPython's own SHA-256: the same digests
-    (FIPS 180-2's test vector; the node's delta digest as OpenSSL computes it here)."""
+    (FIPS 180-2's test vector; the node's delta digest as OpenSSL computes it here). PROJ, which
+    a georeferenced mission loads and which imports ``urllib.request`` and so ``ssl``, brings
+    no OpenSSL in either."""
     from node_server.store import delta_digest
     from pheromone.maps import Delta
 
     code = textwrap.dedent(f"""
         import {package}.__main__  # first, as when the process starts
-        import hashlib, hmac, json
+        import hashlib, hmac, json, sys
         import numpy as np
         from node_server.store import delta_digest
         from pheromone.maps import Delta
-        maps = [ln.split()[-1] for ln in open("/proc/self/maps") if "libcrypto" in ln]
+        from protocol.geo import LocalFrame
+        LocalFrame(41.93, 123.65)  # PROJ, as in a georeferenced mission
+        assert "pyproj" in sys.modules and "urllib.request" in sys.modules  # what the probe saw
+        maps = [ln.split()[-1] for ln in open("/proc/self/maps")
+                if "libcrypto" in ln or "libssl" in ln]
         delta = Delta.from_cells(np.array([3, 7, 7]), 1.0)
         print(json.dumps({{"maps": maps, "abc": hashlib.sha256(b"abc").hexdigest(),
                            "hmac": hmac.new(b"k", b"m", "sha256").hexdigest(),
