@@ -14,6 +14,26 @@ if TYPE_CHECKING:
     from pyproj import Transformer
 
 
+def tmerc_pipelines(origin_lat_deg: float, origin_lon_deg: float) -> tuple[str, str]:
+    """The PROJ pipelines WGS84 longitude/latitude -> east/north metres and back: the
+    operations PROJ's database derives from ``EPSG:4326`` to the CRS ``+proj=tmerc +lat_0
+    +lon_0 +k=1 +x_0=0 +y_0=0 +ellps=WGS84`` and back (``always_xy``), written out.
+
+    Why written out: a :class:`pyproj.Transformer` built from a pipeline asks PROJ's
+    database nothing, where building the CRS and searching the operations between two CRSs
+    read EPSG:4326 and the candidate operations from proj.db (SQLite) and keep what they
+    built: about 3 MB resident for the process's life (bench/bench_field_memory.py). The
+    origin is written with the 15 significant digits PROJ writes into the operation it
+    derives, so that both give the same coordinates bit for bit (tests/test_config.py);
+    PROJ's writer also rounds an origin within about 1e-9 degree (0.1 mm) of a multiple of
+    0.1 degree to that multiple, which this frame does not.
+    """
+    tmerc = (f"+proj=tmerc +lat_0={origin_lat_deg:.15g} +lon_0={origin_lon_deg:.15g} "
+             "+k=1 +x_0=0 +y_0=0 +ellps=WGS84")
+    return (f"+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step {tmerc}",
+            f"+proj=pipeline +step +inv {tmerc} +step +proj=unitconvert +xy_in=rad +xy_out=deg")
+
+
 @dataclass(frozen=True)
 class LocalFrame:
     """East/north metres about ``(origin_lat_deg, origin_lon_deg)``."""
@@ -29,14 +49,11 @@ class LocalFrame:
                 f"origin=({self.origin_lat_deg}, {self.origin_lon_deg}): not a WGS84 latitude/longitude"
             )
         # PROJ (~11 MB resident) only for missions with a geographic origin.
-        from pyproj import CRS, Transformer
+        from pyproj import Transformer
 
-        local = CRS.from_proj4(
-            f"+proj=tmerc +lat_0={self.origin_lat_deg} +lon_0={self.origin_lon_deg} "
-            "+k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
-        )
-        object.__setattr__(self, "_fwd", Transformer.from_crs("EPSG:4326", local, always_xy=True))
-        object.__setattr__(self, "_inv", Transformer.from_crs(local, "EPSG:4326", always_xy=True))
+        fwd, inv = tmerc_pipelines(self.origin_lat_deg, self.origin_lon_deg)
+        object.__setattr__(self, "_fwd", Transformer.from_pipeline(fwd))
+        object.__setattr__(self, "_inv", Transformer.from_pipeline(inv))
 
     def to_local(self, lon_deg, lat_deg):
         """(east_m, north_m) of WGS84 points (scalars or arrays)."""

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 from pyproj import Geod
@@ -340,6 +340,28 @@ def test_local_frame_axes_and_scale_near_the_lake():
     assert abs(x) < 1e-6 and y == pytest.approx(1000.0, abs=0.05)
     xs, ys = frame.to_local(np.array([LAKE_LON, lon]), np.array([LAKE_LAT, lat]))
     assert np.shape(xs) == (2,)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(lat=st.floats(-80, 80), lon=st.floats(-180, 180))
+def test_local_frame_is_the_operation_proj_derives_from_its_database(lat, lon):
+    """The frame's pipelines (built without PROJ's database) give what PROJ's database
+    derives between EPSG:4326 and the frame's CRS, bit for bit, both ways (but for an origin
+    that PROJ's writer rounds to a multiple of 0.1 degree, within about 1e-9 of it)."""
+    from pyproj import CRS, Transformer
+
+    assume(all(x == round(x, 1) or abs(x - round(x, 1)) > 1e-8 for x in (lat, lon)))
+    frame = LocalFrame(lat, lon)
+    local = CRS.from_proj4(f"+proj=tmerc +lat_0={lat} +lon_0={lon} +k=1 +x_0=0 +y_0=0 "
+                           "+ellps=WGS84 +units=m +no_defs")
+    fwd = Transformer.from_crs("EPSG:4326", local, always_xy=True)
+    inv = Transformer.from_crs(local, "EPSG:4326", always_xy=True)
+    rng = np.random.default_rng(7)
+    lons, lats = lon + rng.uniform(-0.2, 0.2, 200), lat + rng.uniform(-0.2, 0.2, 200)
+    east, north = rng.uniform(-20_000, 20_000, 200), rng.uniform(-20_000, 20_000, 200)
+    assert np.array_equal(frame.to_local(lons, lats), fwd.transform(lons, lats))
+    assert np.array_equal(frame.to_wgs84(east, north), inv.transform(east, north))
+    assert frame.to_local(lon, lat) == fwd.transform(lon, lat)  # scalars alike
 
 
 @pytest.mark.parametrize(("lat", "lon"), [(90.0, 0.0), (-91.0, 0.0), (0.0, 181.0)])
