@@ -314,10 +314,12 @@ def summarize(runs: list[Run], pss: bool) -> dict:
         k: dict[str, Any] = {
             "processes": len(ps),
             "rss_ready_mb_median": med(r.mb for r in ready),
+            "rss_ready_mb_min": min(r.mb for r in ready),
             "rss_ready_mb_max": max(r.mb for r in ready),
             "anon_ready_mb_median": med(r.anon_mb for r in ready),
             "file_ready_mb_median": med(r.file_mb for r in ready),
             "rss_mission_mb_median": med(r.mb for r in through),
+            "rss_mission_mb_min": min(r.mb for r in through),
             "rss_mission_mb_max": max(r.mb for r in through),
             "anon_mission_mb_median": med(r.anon_mb for r in through),
             "file_mission_mb_median": med(r.file_mb for r in through),
@@ -386,17 +388,18 @@ def main(argv: list[str] | None = None) -> int:
 def print_table(out: dict) -> None:
     lo, hi = out["load_1min"]
     print(f"swarm-sim mission {' '.join(out['mission_args'])}: load average {lo:.1f}-{hi:.1f}")
-    print("RssAnon+RssFile, MB (median / max over processes; anon + file of the median); "
+    print("RssAnon+RssFile, MB (median over processes, min-max; anon + file of the median); "
           "start to READY, s, and the CPU time it took (median / max)")
     for name, t in out["trees"].items():
         rev = "this tree" if name == "head" else out["base"]
         print(f" {rev}: {t['runs']} mission(s), {t['wall_s_median']:.1f} s each (median)")
         for kind, k in t["kinds"].items():
-            print(f"  {kind:12} x{k['processes']:<3} at READY {k['rss_ready_mb_median']:6.1f} / "
-                  f"{k['rss_ready_mb_max']:6.1f} ({k['anon_ready_mb_median']:.1f} + "
-                  f"{k['file_ready_mb_median']:.1f})   through the mission "
-                  f"{k['rss_mission_mb_median']:6.1f} / {k['rss_mission_mb_max']:6.1f} "
-                  f"({k['anon_mission_mb_median']:.1f} + {k['file_mission_mb_median']:.1f})   "
+            print(f"  {kind:12} x{k['processes']:<3} at READY {k['rss_ready_mb_median']:6.1f} "
+                  f"({k['rss_ready_mb_min']:.1f}-{k['rss_ready_mb_max']:.1f}; "
+                  f"{k['anon_ready_mb_median']:.1f} + {k['file_ready_mb_median']:.1f})   "
+                  f"through the mission {k['rss_mission_mb_median']:6.1f} "
+                  f"({k['rss_mission_mb_min']:.1f}-{k['rss_mission_mb_max']:.1f}; "
+                  f"{k['anon_mission_mb_median']:.1f} + {k['file_mission_mb_median']:.1f})   "
                   f"READY after {k['ready_s_median']:.2f} / {k['ready_s_max']:.2f} "
                   f"(CPU {k['ready_cpu_s_median']:.2f} / {k['ready_cpu_s_max']:.2f})   "
                   f"< {TARGET_MB:.0f} MB: {'yes' if k['under_target'] else 'NO'}")
