@@ -27,7 +27,8 @@ would to systemd, and samples their /proc while the mission runs. Prints per kin
     .venv/bin/python bench/bench_field_memory.py --pss -- --paper-scale # check `free -g` first
     .venv/bin/python bench/bench_field_memory.py --base 46d4538 --repeat 3
     .venv/bin/python bench/bench_field_memory.py --base 46d4538 --repeat 5 -- --robots 1 --nodes 1
-    .venv/bin/python bench/bench_field_memory.py --mavlink --by-file --repeat 3 -- --robots 1 --nodes 1
+    .venv/bin/python bench/bench_field_memory.py --mavlink --by-file --repeat 3 -- \
+        --robots 1 --nodes 1 --no-prefork
 
 With ``--base REV`` the same missions run, alternately, from a temporary ``git worktree`` of
 REV (removed afterwards): this machine is shared and noisy, so only a comparison in one run

@@ -48,7 +48,7 @@ class LocalFrame:
             raise ValueError(
                 f"origin=({self.origin_lat_deg}, {self.origin_lon_deg}): not a WGS84 latitude/longitude"
             )
-        # PROJ (~11 MB resident) only for missions with a geographic origin.
+        # PROJ (~10 MB resident) only for missions with a geographic origin.
         from pyproj import Transformer
 
         fwd, inv = tmerc_pipelines(self.origin_lat_deg, self.origin_lon_deg)
