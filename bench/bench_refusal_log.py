@@ -27,7 +27,8 @@ from pathlib import Path
 
 from protocol import keys
 from protocol.messages import StatusRequest, encode
-from runtime.fleet import FleetFile, FleetNode, init_fleet
+from runtime.fleet import FleetFile, FleetNode
+from runtime.fleet_init import init_fleet
 from runtime.security import open_session_or_explain
 from runtime.settings import zenoh_config
 from sim.mission_procs import free_port

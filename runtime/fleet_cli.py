@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 
 from protocol.config import ConfigError
-from runtime.fleet import credentials_auth, init_fleet, load_fleet
+from runtime.fleet import load_fleet
+from runtime.fleet_init import credentials_auth, init_fleet
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

@@ -10,7 +10,8 @@ from pathlib import Path
 
 from adapters.mavlink_config import DEFAULT_RATES_HZ
 from protocol.geo import LocalFrame
-from runtime.fleet import FleetFile, init_fleet
+from runtime.fleet import FleetFile
+from runtime.fleet_init import init_fleet
 from runtime.security import robot_connector, robot_listener
 from sim.mission_procs import (
     Child,

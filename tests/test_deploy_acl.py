@@ -27,7 +27,8 @@ from test_deploy_security import wait_for
 
 from protocol import keys
 from protocol.messages import StatusReply, StatusRequest, decode, encode
-from runtime.fleet import FleetFile, FleetNode, init_fleet
+from runtime.fleet import FleetFile, FleetNode
+from runtime.fleet_init import init_fleet
 from runtime.security import LoginRefused, acl_allows, open_session_or_explain, robot_listener
 from runtime.settings import zenoh_config
 from sim.mission_procs import free_port

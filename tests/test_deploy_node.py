@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 
 from protocol.messages import StatusReply, StatusRequest, decode, encode
-from runtime.fleet import FleetFile, FleetNode, init_fleet
+from runtime.fleet import FleetFile, FleetNode
+from runtime.fleet_init import init_fleet
 from runtime.security import LoginRefused, Permissions, checked_get, open_session_or_explain
 from runtime.settings import zenoh_config
 

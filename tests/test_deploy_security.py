@@ -17,7 +17,8 @@ import pytest
 import zenoh
 
 from protocol import keys
-from runtime.fleet import FleetFile, FleetNode, init_fleet
+from runtime.fleet import FleetFile, FleetNode
+from runtime.fleet_init import init_fleet
 from runtime.security import (
     AccessDenied,
     LoginRefused,
