@@ -163,7 +163,8 @@ def make_fleet(scenario: Scenario, root: Path) -> Fleet:
     """The fleet of a mission runner: on its own loopback address, or (``network`` "netns")
     in network namespaces."""
     if scenario.network == "netns":
-        from sim.netns import NetnsFleet, available  # Linux only
+        from sim.netns import available  # Linux only
+        from sim.netns_fleet import NetnsFleet
 
         if (why := available()) is not None:
             raise ConfigError(f"--network netns: {why}")

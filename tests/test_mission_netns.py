@@ -25,7 +25,7 @@ from helpers_oracle import RobotExchanges, applied, assert_exactly_once
 from test_mission_lifecycle import processes_under, wait_none_under, wait_running
 
 from protocol.config import load_mission
-from sim import netns
+from sim import netns, netns_fleet, netns_topology
 from sim.mission import MissionRunner, format_summary
 from sim.mission_scenario import Scenario
 from sim.mission_summary import robot_records
@@ -223,7 +223,7 @@ def test_a_link_down_mid_exchange_ends_it_at_the_lease_and_the_next_node_applies
     its 10 s timeout: it ends at the 1 s lease (measured 1.0 s from the start of the
     exchange: nothing has come over the link since the freeze); then r01 gets a link to n02
     only, whose exchange acknowledges the delta; n01 and n02 converge, each delta applied once."""
-    fleet = netns.NetnsFleet(DEAD, tmp_path / "m")
+    fleet = netns_fleet.NetnsFleet(DEAD, tmp_path / "m")
     robot: subprocess.Popen | None = None
     try:
         fleet.open()
@@ -236,7 +236,7 @@ def test_a_link_down_mid_exchange_ends_it_at_the_lease_and_the_next_node_applies
         fleet.driver.set_links("r01", {"n01"})
         args = {"mission_file": str(fleet.mission_file), "state_dir": str(tmp_path / "r01"),
                 "record": str(tmp_path / "r01.mcap"), "zenoh_config": str(fleet.zenoh_file),
-                "connect": [f"tcp/{fleet.topo.access_point(n)}:{netns.ZENOH_PORT}"
+                "connect": [f"tcp/{fleet.topo.access_point(n)}:{netns_fleet.ZENOH_PORT}"
                             for n in ("n01", "n02")],
                 "nodes": ["n01", "n02"], "timeout_s": DEAD_TIMEOUT_S, "route_wait_s": 15.0}
         robot = subprocess.Popen(
@@ -322,12 +322,12 @@ def test_a_later_start_sweeps_the_namespaces_of_dead_runners():
 
 
 def test_paper_scale_topology_names_and_addresses():
-    topo = netns.Topology("pheronet-1-0-", tuple(f"n{k:02d}" for k in range(1, 17)),
-                          tuple(f"r{k:02d}" for k in range(1, 51)))
+    topo = netns_topology.Topology("pheronet-1-0-", tuple(f"n{k:02d}" for k in range(1, 17)),
+                                   tuple(f"r{k:02d}" for k in range(1, 51)))
     lines = topo.setup()
     veths = [x for x in lines[None] if " type veth " in x]
     assert len(veths) == 16 + 50 * 16
     assert topo.robot_address("r50", "n16") == "198.19.16.60"
     assert topo.backbone_address("n16") == "198.18.0.16"
     assert max(len(n) for n in (topo.port("n16"), topo.robot_port("r50"))) <= 15
-    assert netns.in_range(0.0, 29.0, {"a": (0.0, 0.0), "b": (0.0, 60.0)}, 30.0) == {"a"}
+    assert netns_topology.in_range(0.0, 29.0, {"a": (0.0, 0.0), "b": (0.0, 60.0)}, 30.0) == {"a"}
