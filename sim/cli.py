@@ -426,7 +426,7 @@ def build_parser(with_mission: bool = True) -> argparse.ArgumentParser:
 
         mission: ModuleType | None
         try:
-            mission = importlib.import_module("sim.mission")
+            mission = importlib.import_module("sim.mission_cli")
         except ImportError:
             mission = None
         if mission is not None and hasattr(mission, "add_parser"):

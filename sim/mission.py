@@ -1,61 +1,29 @@
-"""``swarm-sim mission``: a whole simulated swarm on this machine, as separate processes.
-
-K ``node-server`` and N ``robot-agent`` processes (sim adapter) over real Zenoh on loopback:
-the nodes start first and the robots once every node holds its liveliness token; the robots
-run once every robot holds its own. With the stepped clock (default) the runner publishes
-tick t and waits until every robot has finished it, one cell per tick, the batch simulator's
-semantics; with the realtime clock the vehicles drive at ``speed_m_s`` times ``time_scale``
-and the runner waits until each has taken ``steps`` steps. Then SIGTERM to all, and a summary
-computed from the recordings.
-
-``--mission FILE`` rehearses a mission file unchanged: its AOI and islands, its nodes at their
-positions, its law, t_back, limits, origin and roster; the robots start where the file or
-``--start`` says (docs/MISSIONS.md). Each process's settings are written as a deployment's
-(``config/robot-<id>.toml``, ``node-<id>.toml``, ``fleet.toml``).
-
-``--secure mtls`` (or ``password``) runs the mission's Zenoh as a deployed fleet's
-(docs/DEPLOY.md): credentials for every robot, node and the runner in OUT/credentials, mutual
-TLS or logins, and the fleet ACL enforced by every node's router.
-
-``--network netns`` (Linux, root) puts every process in its own network namespace, and a
-robot's link to a node is up only while it is within ``--link-range-m`` of it (sim/netns.py).
-
-SIGTERM, SIGHUP and Ctrl-C stop the mission and every process; a robot that dies is reported
-lost and the mission goes on (``--abort-on-failure``: it ends); ``--restart-nodes`` restarts
-a node that dies.
-
-A progress bar with ETA on stderr follows the mission's steps (the slowest robot's, with the
-simulated time under the realtime clock); none under ``--json`` or without a terminal.
+"""The mission runner of ``swarm-sim mission`` (the command: sim/mission_cli.py): it starts
+a simulated swarm's node servers and robot agents, runs them on the stepped or the realtime
+clock, deals with the robots lost and the nodes that die, stops every process and summarises
+the recordings. ``python -m sim.mission`` runs the command.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager, suppress
+from collections.abc import Callable
+from contextlib import suppress
 from pathlib import Path
-from typing import Any
 
 import zenoh
-from pydantic import ValidationError
 
-from pheromone.errors import PheromoneError
-from pheromone.laws import LAWS
-from pheromone.tback import ADAPTIVE
 from protocol import keys
-from protocol.config import ConfigError, describe_validation_error, load_mission
-from protocol.messages import StatusReply, StepDone, Tick, WireError, decode, encode
+from protocol.config import ConfigError, load_mission
+from protocol.messages import StatusReply, Tick, encode
 from runtime.lifecycle import Lifecycle
-from sim.cli import parse_xy
-from sim.mission_file import file_scenario
 from sim.mission_fleet import Fleet
 from sim.mission_procs import MissionError, SwarmClient, mission_host
 from sim.mission_scenario import Scenario
+from sim.mission_steps import Progress
 from sim.mission_summary import summarize
 from sim.progress import progress as progress_bar
 
@@ -65,98 +33,8 @@ not a sleep: the runner proceeds as soon as every liveliness token is there)."""
 TICK_RESEND_S = 2.0
 STEP_TIMEOUT_S = 120.0
 
-
-class Progress:
-    """The latest step each robot reported (``keys.robot_step``).
-
-    One subscriber per robot, on its concrete key: under the fleet ACL a robot learns only of
-    subscriptions within its own keys, and its publisher sends nothing to a wildcard one
-    (declared by :meth:`subscribe`, undeclared by :meth:`close`)."""
-
-    def __init__(self, mission: str, robots: list[str]) -> None:
-        self.mission = mission
-        self.steps = dict.fromkeys(robots, -1)
-        self._cond = threading.Condition()
-        self._subs: list[Any] = []
-
-    def subscribe(self, session: zenoh.Session) -> None:
-        self._subs = [session.declare_subscriber(keys.robot_step(self.mission, r), self._on)
-                      for r in self.steps]
-
-    def _on(self, sample: zenoh.Sample) -> None:
-        try:
-            done = decode(sample.payload.to_bytes(), StepDone)
-        except WireError:
-            return
-        with self._cond:
-            if done.robot_id in self.steps and done.step > self.steps[done.robot_id]:
-                self.steps[done.robot_id] = done.step
-                self._cond.notify_all()
-
-    def wait_all(self, step: int, timeout_s: float) -> bool:
-        """True once every robot reported ``step``; False after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while min(self.steps.values(), default=step) < step:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
-            return True
-
-    def drop(self, robot_id: str) -> int:
-        """Stop waiting for a lost robot; the last step it reported."""
-        with self._cond:
-            last = self.steps.pop(robot_id, -1)
-            self._cond.notify_all()
-            return last
-
-    def least(self) -> int:
-        """The step every robot still running has reported (-1: not all have started)."""
-        with self._cond:
-            return min(self.steps.values(), default=-1)
-
-    def behind(self, step: int) -> list[str]:
-        with self._cond:
-            return sorted(r for r, s in self.steps.items() if s < step)
-
-    def close(self) -> None:
-        subs, self._subs = self._subs, []
-        for sub in subs:
-            with suppress(zenoh.ZError):
-                sub.undeclare()
-
-
-class MissionStopped(BaseException):
-    """SIGTERM, SIGHUP or SIGINT reached the runner: the mission stops as at its end.
-
-    A BaseException, as KeyboardInterrupt is: raised wherever the main thread happens to be,
-    it must not be swallowed by a library's ``except Exception`` (tqdm's, around starting its
-    monitor thread, turned a SIGHUP into a warning and the mission ran on)."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-@contextmanager
-def stop_signals() -> Iterator[None]:
-    """Turn the first SIGTERM, SIGHUP or SIGINT into :class:`MissionStopped` (the run's
-    ``finally`` then stops every process); later ones are ignored, so that nothing interrupts
-    the stopping. Main thread only (Python delivers signals there)."""
-    caught = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
-
-    def handler(signum: int, _frame: object) -> None:
-        for s in caught:
-            signal.signal(s, signal.SIG_IGN)
-        raise MissionStopped(signum)
-
-    previous = {s: signal.signal(s, handler) for s in caught}
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+PAPER_SCALE = {"width_cells": 200, "height_cells": 200, "nodes": 16, "robots": 50,
+               "steps": 2000}
 
 
 def make_fleet(scenario: Scenario, root: Path) -> Fleet:
@@ -375,12 +253,6 @@ def _status(swarm: SwarmClient, node_id: str, attempts: int = 3) -> StatusReply:
     raise AssertionError("unreachable")
 
 
-# -- command line ---------------------------------------------------------------------------
-
-PAPER_SCALE = {"width_cells": 200, "height_cells": 200, "nodes": 16, "robots": 50,
-               "steps": 2000}
-
-
 def start_station(fleet: Fleet, port: int) -> None:
     """``swarm-station`` on ``port`` watching the fleet (as operator "runner" when secured),
     recording to ``<out>/station/``; its output goes to ``<out>/logs/station.log``."""
@@ -395,160 +267,7 @@ def start_station(fleet: Fleet, port: int) -> None:
           file=sys.stderr, flush=True)
 
 
-def add_parser(subparsers) -> None:
-    """Add ``mission`` to ``swarm-sim``'s subcommands."""
-    p = subparsers.add_parser("mission", help="run a multiprocess simulated mission over Zenoh",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    _arguments(p)
-    p.set_defaults(func=run)
-
-
-def _arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mission", dest="mission_file", type=Path, metavar="FILE",
-                   help="rehearse this mission file (TOML/JSON) unchanged: its AOI and holes, "
-                        "nodes, law, t_back, limits, origin, roster, start and targets "
-                        "(docs/MISSIONS.md)")
-    p.add_argument("--start", metavar="X,Y",
-                   help="with --mission: every robot starts here, local metres (default: a "
-                        "robot's own start in the file, the file's start_m, the first node)")
-    p.add_argument("--paper-scale", action="store_true",
-                   help="50 robots, 16 nodes, 200 x 200 cells, 2000 steps")
-    for name in ("width_cells", "height_cells", "nodes", "robots", "steps", "targets", "seed"):
-        p.add_argument(f"--{name.replace('_', '-')}", type=int, dest=name)
-    for name in ("cell_m", "gate_radius_m", "time_scale", "speed_m_s", "sensor_range_m",
-                 "link_range_m"):
-        p.add_argument(f"--{name.replace('_', '-')}", type=float, dest=name)
-    p.add_argument("--law", choices=list(LAWS))
-    p.add_argument("--t-back", dest="t_back",
-                   help="steps, inf, dynamic, swarm (t_back on the history the nodes keep), "
-                        "or stale (the search until the map is stale)")
-    p.add_argument("--clock", choices=["stepped", "realtime"])
-    p.add_argument("--vehicle", choices=["sim", "mavlink"],
-                   help="mavlink: one sim.mavlink_vehicle per robot, driven through the "
-                        "MAVLink adapter (on the realtime clock, chosen for it)")
-    p.add_argument("--secure", choices=["off", "mtls", "password"],
-                   help="authenticate every process as a deployed fleet does (swarm-fleet "
-                        "credentials in OUT/credentials, the fleet ACL); default off")
-    p.add_argument("--network", choices=["loopback", "netns"],
-                   help="netns (Linux, root): every process in its own network namespace, "
-                        "the nodes on one bridge, each robot's link to a node up only within "
-                        "link_range_m of it; default loopback")
-    p.add_argument("--abort-on-failure", action="store_true",
-                   help="end the mission when any robot process dies (default: go on without "
-                        "it and report the loss)")
-    p.add_argument("--restart-nodes", action="store_true",
-                   help="restart a node server that dies, as systemd does in the field")
-    p.add_argument("--no-decisions", dest="record_decisions", action="store_const", const=False,
-                   help="do not record every law decision (smaller logs)")
-    p.add_argument("--no-prefork", dest="prefork", action="store_const", const=False,
-                   help="start every process afresh, as systemd does in the field, not forked "
-                        "from a warmed parent (slower to start)")
-    p.add_argument("--out", type=Path, default=Path("runs/mission"),
-                   help="directory for configs, stores, recordings and logs")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--station", nargs="?", const=8765, type=int, metavar="PORT",
-                   help="also run swarm-station, the live mission for Foxglove, on "
-                        "ws://127.0.0.1:PORT (default 8765)")
-
-
-def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    fields: dict[str, Any] = dict(PAPER_SCALE) if args.paper_scale else {}
-    for name in Scenario.model_fields:
-        v = getattr(args, name, None)
-        if v is not None:
-            fields[name] = v
-    if isinstance(fields.get("t_back"), str) and fields["t_back"] not in ADAPTIVE:
-        try:
-            fields["t_back"] = float(fields["t_back"])
-        except ValueError:
-            raise ConfigError(f"--t-back={fields['t_back']!r}: steps, inf, dynamic, "
-                              f"swarm or stale") from None
-    if fields.get("vehicle") == "mavlink":
-        if fields.get("clock") == "stepped":
-            raise ConfigError("--clock stepped: a MAVLink vehicle runs on the realtime clock "
-                              "(its autopilot keeps its own time)")
-        fields["clock"] = "realtime"
-    start = parse_xy("start", args.start) if args.start else None
-    try:
-        if args.mission_file is not None:
-            if args.paper_scale:
-                raise ConfigError("--paper-scale: the mission file sets the mission")
-            scenario: Scenario = file_scenario(args.mission_file, fields, start)
-        elif start is not None:
-            raise ConfigError("--start: needs --mission (the rectangle starts at its centre)")
-        else:
-            scenario = Scenario.model_validate(fields)
-        load_mission(scenario.mission_document())
-    except ValidationError as exc:
-        raise ConfigError(describe_validation_error(exc)) from None
-    except PheromoneError as exc:
-        raise ConfigError(str(exc)) from None
-    return scenario
-
-
-def runner_from_args(args: argparse.Namespace) -> MissionRunner:
-    scenario = scenario_from_args(args)
-    out = args.out / time.strftime("%Y%m%d-%H%M%S")
-    return MissionRunner(scenario, out, abort_on_failure=args.abort_on_failure,
-                         restart_nodes=args.restart_nodes, station_port=args.station,
-                         quiet=args.json)
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        with stop_signals():
-            runner = runner_from_args(args)
-            summary = runner.run()
-    except ConfigError as exc:
-        print(f"swarm-sim mission: {exc}", file=sys.stderr)
-        return 2
-    except MissionError as exc:
-        print(f"swarm-sim mission: {exc}", file=sys.stderr)
-        return 1
-    except MissionStopped as exc:
-        print(f"swarm-sim mission: stopped by {exc}; every process stopped", file=sys.stderr)
-        return 128 + exc.signum
-    if args.json:
-        print(json.dumps(summary, indent=1))
-    else:
-        print(format_summary(summary))
-    return 0
-
-
-def format_summary(s: dict) -> str:
-    sc = s["scenario"]
-    found = ", ".join(f"{t}@{v['step']}" for t, v in s["targets_found"].items()) or "none"
-    return "\n".join([
-        f"mission {sc['mission']}: {sc['robots']} robots, {sc['nodes']} nodes, "
-        f"{sc['width_cells']}x{sc['height_cells']} cells, {s['steps']} steps, {sc['clock']} clock,"
-        f" law {sc['law']}, t_back {sc['t_back']}"
-        + (f", secured ({sc['secure']})" if sc.get("secure", "off") != "off" else ""),
-        f"coverage {s['coverage']:.3f}",
-        f"exchanges {s['exchanges']} (ok {s['exchanges_ok']}, refused {s['refusals']}, "
-        f"errors {s['errors']}, timeouts {s['timeouts']})",
-        f"bytes per exchange: up {s['bytes_up_mean']:.0f}, down {s['bytes_down_mean']:.0f}",
-        f"exchange latency p50 {s['latency_p50_s'] * 1e3:.1f} ms, "
-        f"p99 {s['latency_p99_s'] * 1e3:.1f} ms",
-        f"targets found {len(s['targets_found'])}/{sc['targets']}: {found}",
-        f"idleness over the mission: average {s['idleness_mean_steps']:.1f} steps, "
-        f"worst {s['idleness_max_steps']:.0f} steps",
-        f"node map versions {sorted({v['map_version'] for v in s['nodes'].values()})}",
-        *(f"lost {x['robot_id']} after step {x['last_step']} ({x['at_s']:.1f} s into the run, "
-          f"exit {x['exit_code']}): {len(x['undelivered_deltas'])} deltas "
-          f"({x['undelivered_cells']} cells) undelivered" for x in s["lost"]),
-        *([f"links: {sum(s['network']['link_ups'].values())} came up, "
-           f"{sum(s['network']['reconnects'].values())} reconnections"] if "network" in s else []),
-        f"wall {s['wall_s']:.1f} s (run {s['run_s']:.1f} s); recordings in {s['out_dir']}",
-    ])
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="swarm-sim mission", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    _arguments(parser)
-    return run(parser.parse_args(argv))
-
-
 if __name__ == "__main__":
+    from sim.mission_cli import main
+
     sys.exit(main())

@@ -22,7 +22,8 @@ from protocol.config import load_mission
 from robot_agent.process import step_s
 from runtime.security import LoginRefused, open_session_or_explain
 from runtime.settings import zenoh_config
-from sim.mission import MissionRunner, format_summary
+from sim.mission import MissionRunner
+from sim.mission_cli import format_summary
 from sim.mission_procs import free_port
 from sim.mission_scenario import Scenario
 from sim.mission_summary import robot_records

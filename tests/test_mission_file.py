@@ -28,7 +28,8 @@ from runtime.fleet import FleetFile
 from runtime.settings import load_settings
 from sim.cli import _mission_world
 from sim.cli import main as swarm_sim
-from sim.mission import MissionRunner, _arguments, format_summary, main, scenario_from_args
+from sim.mission import MissionRunner
+from sim.mission_cli import _arguments, format_summary, main, scenario_from_args
 from sim.mission_file import file_scenario
 from sim.mission_procs import free_port
 from sim.mission_summary import robot_records

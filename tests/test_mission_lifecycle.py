@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.mission import MissionRunner, format_summary
+from sim.mission import MissionRunner
+from sim.mission_cli import format_summary
 from sim.mission_procs import MissionError, free_port, mission_host
 from sim.mission_scenario import Scenario
 

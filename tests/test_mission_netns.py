@@ -26,7 +26,8 @@ from test_mission_lifecycle import processes_under, wait_none_under, wait_runnin
 
 from protocol.config import load_mission
 from sim import netns, netns_fleet, netns_topology
-from sim.mission import MissionRunner, format_summary
+from sim.mission import MissionRunner
+from sim.mission_cli import format_summary
 from sim.mission_scenario import Scenario
 from sim.mission_summary import robot_records
 

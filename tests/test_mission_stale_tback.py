@@ -12,7 +12,8 @@ import pytest
 
 from pheromone.tback import ADAPTIVE, RENDEZVOUS
 from protocol.config import load_mission
-from sim.mission import MissionRunner, _arguments, scenario_from_args
+from sim.mission import MissionRunner
+from sim.mission_cli import _arguments, scenario_from_args
 from sim.mission_scenario import Scenario
 from sim.mission_summary import robot_records
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sim.batch import Setting, simulate
-from sim.mission import MissionRunner, main
+from sim.mission import MissionRunner
+from sim.mission_cli import main
 from sim.mission_scenario import Scenario
 
 SCENARIO = Scenario(mission="t-mission", width_cells=20, height_cells=20, nodes=4, robots=4,

@@ -136,7 +136,7 @@ def test_the_planned_mission_runs_unchanged_in_the_batch_simulator(lane_mission,
                  "--workers", "1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["coverage_mean"] > 0
     # ... and as a multiprocess rehearsal: real node-servers and robot-agents over Zenoh
-    from sim.mission import main as mission_main
+    from sim.mission_cli import main as mission_main
 
     assert mission_main(["--mission", str(out / "mission.toml"), "--robots", "2", "--steps",
                          "70", "--targets", "0", "--no-decisions", "--json",
