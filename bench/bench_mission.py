@@ -48,6 +48,25 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK_S
 
 
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """User + system CPU seconds of each thread of ``pid`` so far, summed by thread name
+    (digits dropped: ``rx-3`` counts as ``rx-``)."""
+    out: dict[str, float] = {}
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            raw = (task / "stat").read_text()
+        except OSError:
+            continue
+        name = raw[raw.index("(") + 1:raw.rindex(")")].rstrip("0123456789")
+        fields = raw.rpartition(")")[2].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICK_S
+    return out
+
+
 def pss_mb(pid: int) -> float:
     """Proportional set size of ``pid`` (its private pages and its share of shared ones)."""
     try:
@@ -69,6 +88,7 @@ class Probe:
         self.cpu: dict[int, dict[str, float]] = {}
         self.pss_mb: dict[str, float] = {}
         self.t_first = self.t_last = 0.0
+        self.threads: dict[int, dict[str, dict[str, float]]] = {}
 
     def pids(self, fleet) -> dict[str, int]:
         pids = {name: c.popen.pid for name, c in fleet.procs.children.items()}
@@ -86,15 +106,41 @@ class Probe:
             by_kind["robots" if name in self.robots else "nodes"] += cpu_s(pid)
         return by_kind
 
+    def thread_snapshot(self, fleet) -> dict[str, dict[str, float]]:
+        """CPU seconds by kind of process (robots, nodes) and thread name, summed."""
+        by_kind: dict[str, dict[str, float]] = {"robots": {}, "nodes": {}}
+        for name, pid in self.pids(fleet).items():
+            if name in ("runner", "prefork"):
+                continue
+            kind = by_kind["robots" if name in self.robots else "nodes"]
+            for thread, s in thread_cpu_s(pid).items():
+                kind[thread] = kind.get(thread, 0.0) + s
+        return by_kind
+
     def __call__(self, step: int, fleet) -> None:
         if step == 0:
             self.ready_s = time.monotonic() - self.t0
         if step == 1:
             self.cpu[1], self.t_first = self.snapshot(fleet), time.monotonic()
+            self.threads[1] = self.thread_snapshot(fleet)
         if step == max(1, self.steps // 2):
             self.pss_mb = {name: pss_mb(pid) for name, pid in self.pids(fleet).items()}
         if step == self.steps:
             self.cpu[self.steps], self.t_last = self.snapshot(fleet), time.monotonic()
+            self.threads[self.steps] = self.thread_snapshot(fleet)
+
+
+def thread_split(probe: Probe, sc: Scenario, ticks: int) -> dict[str, dict[str, float]]:
+    """CPU ms per tick over the stepped ticks, per robot and per node, by thread name."""
+    a, b = probe.threads.get(1), probe.threads.get(sc.steps)
+    if not a or not b or ticks <= 0:
+        return {}
+    out: dict[str, dict[str, float]] = {}
+    for kind, count in (("robots", sc.robots), ("nodes", sc.nodes)):
+        per = {t: (v - a[kind].get(t, 0.0)) / ticks / count * 1e3 for t, v in b[kind].items()}
+        out[kind] = dict(sorted(((t, round(v, 3)) for t, v in per.items() if v > 0.001),
+                                key=lambda kv: -kv[1]))
+    return out
 
 
 def batch_coverage(sc: Scenario, reps: int) -> dict:
@@ -143,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_ms_per_robot_tick": per_tick.get("robots", float("nan")) / sc.robots * 1e3,
         "cpu_ms_per_tick": {k: v * 1e3 for k, v in per_tick.items()},
         "tick_ms": (probe.t_last - probe.t_first) / ticks * 1e3 if ticks > 0 else float("nan"),
+        "cpu_ms_per_tick_by_thread": thread_split(probe, sc, ticks),
         "pss_mb_total": sum(probe.pss_mb.values()),
         "pss_mb_by_kind": {
             "robots": sum(v for k, v in probe.pss_mb.items() if k in sc.robot_ids),
@@ -173,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  CPU {doc['cpu_ms_per_robot_tick']:.2f} ms per robot per tick; per tick: robots "
           f"{ct.get('robots', float('nan')):.0f} ms, nodes {ct.get('nodes', float('nan')):.0f} ms, "
           f"runner {ct.get('runner', float('nan')):.0f} ms")
+    for kind, split in doc["cpu_ms_per_tick_by_thread"].items():
+        print(f"  CPU ms per tick, one of the {kind}, by thread: " + ", ".join(
+            f"{t} {v:.2f}" for t, v in split.items()))
     pk = doc["pss_mb_by_kind"]
     print(f"  summed PSS {doc['pss_mb_total']:.0f} MB (robots {pk['robots']:.0f}, nodes "
           f"{pk['nodes']:.0f}, runner and prefork {pk['runner+prefork']:.0f})")

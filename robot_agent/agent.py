@@ -519,3 +519,4 @@ class Agent:
     def shutdown(self) -> None:
         """Seal the deposits not yet in a delta, so that a restarted agent sends them."""
         self.ledger.seal(self.mission.deposit_k)
+        self.ledger.close()

@@ -5,8 +5,16 @@ Deposits since the last exchange are sealed into a delta with the next sequence 
 an exchange starts; every unacknowledged delta goes with every exchange, so a refused, failed
 or timed-out exchange loses nothing and the next visit, at any node, sends it again. The next
 sequence number, the unacknowledged deltas and the deposits not yet sealed are kept in
-``ledger.json`` in the state directory (written atomically at every deposit, seal and
-acknowledgement), so a restarted agent neither loses them nor reuses a number.
+the state directory, so a restarted agent neither loses them nor reuses a number: ``ledger.json``
+(written atomically at every seal and acknowledgement) and, for the deposits since it was
+written, ``ledger.journal``, one line per deposit synced to disk before :meth:`Ledger.deposited`
+returns. Rewriting ``ledger.json`` at every deposit cost about 0.5 ms of CPU and 6 ms of wall
+a step (two opens, a write, an fsync, a rename); a line written in place into the journal's
+preallocated zeros and ``fdatasync`` about 0.07 ms and 1 ms (no metadata to commit).
+
+A journal line is ``STEP CELL CRC``, the CRC-32 of ``STEP CELL`` in hex: a reader takes the
+lines that carry the steps after the last one ``ledger.json`` holds, in order, and stops at
+the first that does not (a torn write, zeros, a line from before ``ledger.json`` was written).
 
 Each delta names the robot's steps it covers (``first_step..last_step``), by which a node
 bounds it (``deposit_k`` per step, eq. 19-20). The ledger counts the steps itself, one per
@@ -19,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +35,39 @@ import numpy as np
 from pheromone.maps import Delta
 from protocol.messages import Download, ExchangeReply, WireDelta
 from protocol.versions import Version
+
+JOURNAL_CHUNK = 64 * 1024
+"""The journal grows by this many zero bytes at a time (synced once), so that a deposit's line
+overwrites allocated zeros and its ``fdatasync`` has no file size to commit."""
+
+
+def journal_path(path: Path) -> Path:
+    """The deposits since ``path`` (``ledger.json``) was written: ``ledger.journal``."""
+    return path.with_suffix(".journal")
+
+
+def _journal_line(step: int, cell: int) -> bytes:
+    body = b"%d %d" % (step, cell)
+    return body + b" %08x\n" % zlib.crc32(body)
+
+
+def _journal_cells(raw: bytes, first_step: int) -> list[int]:
+    """The cells of the consecutive journal lines from step ``first_step`` on."""
+    cells: list[int] = []
+    for line in raw.split(b"\n")[:-1]:  # the last piece has no newline: never whole
+        body, _, crc = line.rpartition(b" ")
+        parts = body.split(b" ")
+        try:
+            ok = len(parts) == 2 and int(crc, 16) == zlib.crc32(body)
+            step, cell = int(parts[0]), int(parts[1])
+        except ValueError:
+            break
+        if not ok or step != first_step + len(cells):
+            if ok and step < first_step and not cells:
+                continue  # written before ledger.json was (a crash between the two)
+            break
+        cells.append(cell)
+    return cells
 
 
 class Ledger:
@@ -53,6 +95,11 @@ class Ledger:
                 self.next_step = max(self.next_step, wire.last_step + 1)
             self.next_step = max(self.next_step, int(doc.get("next_step", 1)))
             self.unsealed = [int(c) for c in doc.get("unsealed", [])]
+        if path is not None and journal_path(path).exists():
+            self.unsealed += _journal_cells(journal_path(path).read_bytes(), self.last_step + 1)
+        self._journal: int | None = None  # the journal's descriptor, once written
+        self._journal_at = 0  # where its next line goes
+        self._journal_size = 0
 
     @property
     def last_step(self) -> int:
@@ -62,7 +109,21 @@ class Ledger:
     def deposited(self, flat_cell: int) -> None:
         """One step's deposit, kept on disk before this returns."""
         self.unsealed.append(int(flat_cell))
-        self.save()
+        if self.path is None:
+            return
+        if self._journal is None:
+            self.save()  # ledger.json with what was loaded, and an empty journal
+            return
+        line = _journal_line(self.last_step, int(flat_cell))
+        end = self._journal_at + len(line)
+        if end > self._journal_size:
+            grow = max(JOURNAL_CHUNK, end - self._journal_size)
+            os.pwrite(self._journal, bytes(grow), self._journal_size)
+            self._journal_size += grow
+            os.fsync(self._journal)
+        os.pwrite(self._journal, line, self._journal_at)
+        os.fdatasync(self._journal)
+        self._journal_at = end
 
     def seal(self, k: float) -> None:
         """Turn the deposits since the last seal into the next delta."""
@@ -122,3 +183,21 @@ class Ledger:
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, self.path)
+        self._reset_journal()
+
+    def _reset_journal(self) -> None:
+        """Zero the journal's lines (ledger.json holds them now); open it the first time."""
+        assert self.path is not None
+        if self._journal is None:
+            self._journal = os.open(journal_path(self.path), os.O_RDWR | os.O_CREAT, 0o644)
+            self._journal_size = os.fstat(self._journal).st_size
+            self._journal_at = self._journal_size  # zero all of what an earlier run left
+        if self._journal_at:
+            os.pwrite(self._journal, bytes(self._journal_at), 0)
+            self._journal_at = 0
+
+    def close(self) -> None:
+        """Close the journal (the ledger stays readable from disk)."""
+        if self._journal is not None:
+            os.close(self._journal)
+            self._journal = None

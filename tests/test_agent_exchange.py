@@ -96,3 +96,29 @@ def test_the_ledger_numbers_the_steps_of_its_deltas_across_restarts(tmp_path):
     old = Ledger("r01", path, deposit_k=2.0)
     assert [(d.first_step, d.last_step) for d in old.outgoing()] == [(1, 3), (4, 5)]
     assert old.next_step == 6
+
+
+def test_the_ledger_journal_keeps_each_deposit_and_survives_a_torn_line(tmp_path):
+    """Deposits between seals go into ledger.journal, one synced line each: a reader takes
+    the consecutive lines after ledger.json's last step, and stops at a torn or stale one."""
+    from robot_agent.ledger import journal_path
+
+    path = tmp_path / "ledger.json"
+    ledger = Ledger("r01", path)
+    for cell in (3, 4, 5):
+        ledger.deposited(cell)
+    assert json.loads(path.read_text())["unsealed"] == [3]  # the first one opens the journal
+    assert Ledger("r01", path).unsealed == [3, 4, 5]
+    ledger.seal(1.0)
+    assert Ledger("r01", path).unsealed == [] and Ledger("r01", path).last_step == 3
+    ledger.deposited(6)
+    ledger.deposited(7)
+    raw = journal_path(path).read_bytes()
+    journal_path(path).write_bytes(raw[:raw.index(b"\n") + 5])  # the second line torn
+    again = Ledger("r01", path)
+    assert again.unsealed == [6] and again.last_step == 4
+    # a journal left from before ledger.json was written (a crash between the two): skipped
+    ledger.seal(1.0)
+    journal_path(path).write_bytes(raw)
+    assert Ledger("r01", path).unsealed == [] and Ledger("r01", path).last_step == 5
+    ledger.close()
