@@ -26,6 +26,7 @@ if _DIR and _module:
     import collections
     import threading
     import time
+    import types
 
     _self_counts: collections.Counter = collections.Counter()
     _cum_counts: collections.Counter = collections.Counter()
@@ -56,7 +57,7 @@ if _DIR and _module:
                 continue
             t = threads.get(ident)
             tid = getattr(t, "native_id", None)
-            if tid is None:
+            if t is None or tid is None:
                 continue
             now = _on_cpu_ns(tid)
             weight = (now - _last_ns.get(tid, now)) // 1000  # microseconds on a CPU since
@@ -68,7 +69,7 @@ if _DIR and _module:
             _thread_counts[t.name] += weight
             _self_counts[_label(frame.f_code, frame.f_lineno)] += weight
             seen = set()
-            f = frame
+            f: types.FrameType | None = frame
             while f is not None:
                 key = _label(f.f_code)
                 if key not in seen:
@@ -77,6 +78,7 @@ if _DIR and _module:
                 f = f.f_back
 
     def _dump() -> None:
+        assert _DIR is not None and _module is not None
         path = os.path.join(_DIR, f"{_module}-{os.getpid()}.txt")
         busy = max(_busy[0], 1)
         lines = [f"CPU {_busy[0] / 1e6:.2f} s over {_busy[1]} samples (weights: us)", "threads:"]
@@ -128,6 +130,7 @@ if _DIR and _module and _THREADS:
             return _run_of(self)
         finally:
             prof.disable()
+            assert _DIR is not None and _module is not None
             safe = "".join(c if c.isalnum() else "_" for c in self.name)[:40]
             prof.dump_stats(os.path.join(_DIR, f"{_module}-{os.getpid()}-{safe}.prof"))
 
