@@ -201,18 +201,6 @@ class Agent:
     def run_mission(self) -> None:
         """The mission loop, after :meth:`start`: until ``stop`` (SIGTERM) or ``max_steps``,
         then hold until ``stop``."""
-        self.recorder.hold_bursts()  # a step's records go to the sinks at once, before the wait
-        try:
-            self._mission_loop()
-        finally:
-            self.recorder.hold_bursts(False)
-
-    def _wait(self) -> bool:
-        """The clock's wait (:meth:`Clock.wait`), the step's records handed to the sinks first."""
-        self.recorder.burst_done()
-        return self.clock.wait()
-
-    def _mission_loop(self) -> None:
         stop = self.stop
         fix = self._trusted_fix(stop, None)
         if fix is None:
@@ -239,7 +227,7 @@ class Agent:
             self.deposit(cell)
             self._detect()
             self.clock.stepped(self.step)
-        while self._wait():  # hold: keep acknowledging the clock until stopped
+        while self.clock.wait():  # hold: keep acknowledging the clock until stopped
             self.beat_s = time.monotonic()
 
     # -- moving ----------------------------------------------------------------------------
@@ -286,7 +274,7 @@ class Agent:
         paused = True  # the leg's clock starts with the first trusted fix
         while not stop.is_set():
             self.beat_s = time.monotonic()
-            if not self._wait():
+            if not self.clock.wait():
                 return None
             status = self.adapter.status()
             if not status.commandable:

@@ -124,7 +124,6 @@ class Recorder:
             rotate_bytes=rotate_bytes, rotate_s=rotate_s, compression=compression,
             namer=namer or self._default_namer, retry_s=retry_s)
         self._workers = [SinkWorker(self._mcap, max_items=queue_items, max_bytes=queue_bytes)]
-        self._held = False
 
     @classmethod
     def for_process(
@@ -158,7 +157,6 @@ class Recorder:
         """Also send every record from now on to ``sink`` (a live publisher), behind its own
         bounded queue and writer thread."""
         worker = SinkWorker(sink, max_items=max_items, max_bytes=max_bytes)
-        worker.hold(self._held)
         with self._lock:
             if self._closed:
                 worker.stop()
@@ -172,22 +170,6 @@ class Recorder:
         with self._lock:
             self._workers = [w for w in self._workers if w is not worker]
         worker.stop()
-
-    def hold_bursts(self, held: bool = True) -> None:
-        """The caller says where its bursts of records end (:meth:`burst_done`): each sink's
-        writer thread wakes once a burst, not at its first record and again after lingering
-        (:meth:`runtime.sinks.SinkWorker.hold`). A robot's agent holds them through its
-        mission loop and ends a burst before it waits for the next tick."""
-        with self._lock:
-            self._held = held
-            workers = self._workers
-        for worker in workers:
-            worker.hold(held)
-
-    def burst_done(self) -> None:
-        """The records since the last burst's end are all there: every sink writes them now."""
-        for worker in self._workers:
-            worker.burst_done()
 
     # -- writing ---------------------------------------------------------------------------
 

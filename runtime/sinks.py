@@ -26,11 +26,7 @@ DEFAULT_QUEUE_BYTES = 64 * 2**20
 DEFAULT_LINGER_S = 0.05
 """How long a writer thread, woken by a record, waits for the rest of the burst before it
 writes: a robot makes five or six records per step; one wake-up for them all, not one each
-(each is a switch of threads and of the GIL, on a machine that runs dozens of processes).
-A producer that knows where its bursts end (a robot's step, :meth:`SinkWorker.hold`) wakes
-the thread once at the end of each instead: no linger, one wake-up a burst."""
-HELD_ITEMS = 64
-"""While bursts are held, a queue this long wakes the writer anyway."""
+(each is a switch of threads and of the GIL, on a machine that runs dozens of processes)."""
 
 
 class RecordingError(RuntimeError):
@@ -116,8 +112,7 @@ class SinkWorker:
                  ) -> None:
         self.sink = sink
         self._linger_s = linger_s
-        self._urgent = False  # a barrier, the stop or a burst's end is queued: no lingering
-        self._held = False  # the producer wakes the thread at each burst's end (burst_done)
+        self._urgent = False  # a barrier or the stop is queued: no lingering
         self._max_items = max_items
         self._max_bytes = max_bytes
         self._queue: deque[Any] = deque()
@@ -141,28 +136,9 @@ class SinkWorker:
                 return False
             self._queue.append(entry)
             self._bytes += len(entry.data)
-            n = len(self._queue)
-            if n == 1 and not self._held or self._held and n == HELD_ITEMS:
-                self._cond.notify()  # else the thread is awake, lingering or held for more
+            if len(self._queue) == 1:  # else the thread is awake, or lingering for more
+                self._cond.notify()
             return True
-
-    def hold(self, held: bool = True) -> None:
-        """While held, a record queued does not wake the writer thread: the producer calls
-        :meth:`burst_done` where its burst of records ends (or the queue reaches
-        :data:`HELD_ITEMS`, or the sink's ``tick_s`` comes). Released: what is queued is
-        written at once."""
-        with self._cond:
-            self._held = held
-            if not held and self._queue:
-                self._urgent = True
-                self._cond.notify()
-
-    def burst_done(self) -> None:
-        """The producer's burst of records ends: write them now, without lingering."""
-        with self._cond:
-            if self._queue:
-                self._urgent = True
-                self._cond.notify()
 
     def barrier(self, timeout_s: float) -> bool:
         """Wait until what was queued before is written and flushed; False on timeout."""
