@@ -293,7 +293,7 @@ class Rehearsal:
         self.session.start()
 
     def poll(self) -> None:
-        from adapters.mavlink import ekf_position_ok
+        from adapters.mavlink_state import ekf_position_ok
 
         session, mavlink = self.session, self._mavlink
         if not self._rates_requested and session.latest("HEARTBEAT") is not None:

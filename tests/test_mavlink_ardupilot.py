@@ -43,7 +43,7 @@ def test_boot_texts_are_demoted_and_warnings_not_repeated(vehicles, adapters, ca
     caplog.set_level(logging.INFO)
     vehicle, adapter = started(vehicles, adapters, "--prearm-failure", "Battery below minimum",
                                allow_arming=False)
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
     shown = [r for r in caplog.records if "says:" in r.getMessage()]
     assert not any("ArduPilot Ready" in r.getMessage() for r in shown)  # INFO: debug log only
     for n in range(1, 4):
@@ -63,7 +63,7 @@ def test_boot_texts_are_demoted_and_warnings_not_repeated(vehicles, adapters, ca
 
 def test_parameters_read_and_set_as_ardupilot_answers(vehicles, adapters):
     _, adapter = started(vehicles, adapters, "--param", "WP_RADIUS=1.5")
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
     assert session.get_param("WP_RADIUS", timeout_s=0.5, retries=1) == 1.5
     assert session.get_param("FS_GCS_TIMEOUT", timeout_s=0.5, retries=1) == 20.0  # FAST_SIM
     assert session.get_param("MAV_GCS_SYSID", timeout_s=0.5, retries=1) == 255.0
@@ -91,7 +91,7 @@ def test_wp_radius_set_when_allowed(vehicles, adapters, caplog):
                                       set_wp_radius=True))
     adapter.start(Startup(accept_radius_m=2.0))
     assert "set WPNAV_RADIUS from 3 m to 1 m" in caplog.text
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
     assert session.get_param("WPNAV_RADIUS", timeout_s=0.5, retries=1) == 100.0  # centimetres
 
 
@@ -122,7 +122,7 @@ def test_undriven_boat_drifts_and_breach_triggers_fence_action(vehicles, adapter
                and "left GUIDED for RTL (a failsafe: fence breach" in caplog.text, 3.0,
                "the journal line")
     assert "an operator" not in caplog.text and "says: Fence Breach" not in caplog.text
-    assert adapter._heartbeat()[1].system_status == mavlink.MAV_STATE_ACTIVE
+    assert adapter._vehicle.heartbeat()[1].system_status == mavlink.MAV_STATE_ACTIVE
     fix = adapter.position()
     assert fix is not None and fix.x_m > 70.0
 
@@ -133,7 +133,7 @@ def test_fence_action_hold(vehicles, adapters):
     status = wait_until(lambda: (s := blocked(adapter)) and s.hold == "failsafe" and s, 10.0,
                         "the fence action")
     assert status.reason.startswith("not in GUIDED: HOLD (a failsafe: fence breach")
-    assert adapter._heartbeat()[1].system_status == mavlink.MAV_STATE_STANDBY  # as Rover's
+    assert adapter._vehicle.heartbeat()[1].system_status == mavlink.MAV_STATE_STANDBY  # as Rover's
 
 
 def test_a_restarted_agent_never_takes_over_a_hold_a_fence_breach_chose(vehicles, adapters,
@@ -151,14 +151,14 @@ def test_a_restarted_agent_never_takes_over_a_hold_a_fence_breach_chose(vehicles
     assert status.reason.startswith("not in GUIDED: HOLD (a failsafe: fence breach")
     assert "vehicle 1 is in HOLD: not taking control (a failsafe: fence breach" in caplog.text
     time.sleep(0.5)
-    assert second.profile.mode_name(second._mode()) == "HOLD"  # left as it was
+    assert second.profile.mode_name(second._vehicle.mode()) == "HOLD"  # left as it was
 
 
 def test_fence_status_is_sent_while_the_fence_is_enabled(vehicles, adapters):
     vehicle = vehicles()
     adapter = adapters(adapter_config(f"udpout:127.0.0.1:{vehicle.port}", upload_fence=False))
     adapter.start()
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
     time.sleep(0.5)
     assert session.latest("FENCE_STATUS") is None  # FENCE_ENABLE 0
     vehicle.control("param FENCE_ENABLE 1")
@@ -170,7 +170,7 @@ def test_target_outside_the_fence_stops_short_of_it(vehicles, adapters):
     """Rover takes targets outside the fence, and its avoidance (AVOID_ENABLE 3) stops the boat
     about FENCE_MARGIN (2 m) inside: no breach. The adapter keeps such targets from it."""
     vehicle, adapter = started(vehicles, adapters)
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
     lon, lat = adapter.frame.to_wgs84(300.0, 0.0)
     session.send(session.mav.set_position_target_global_int_encode(
         0, *session.target, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0xDF8,
@@ -192,7 +192,7 @@ def test_arming_outside_the_fence_is_refused(vehicles, adapters):
     with pytest.raises(CommandRefused, match=r"refused arming: MAV_RESULT_FAILED \(vehicle says: "
                                              r"PreArm: vehicle outside fence\)"):
         adapter.take_control()
-    assert adapter.profile.mode_name(adapter._mode()) == "MANUAL"  # as it was found
+    assert adapter.profile.mode_name(adapter._vehicle.mode()) == "MANUAL"  # as it was found
 
 
 def test_no_takeover_from_a_mode_that_is_not_a_handover_mode(vehicles, adapters, caplog):
@@ -209,7 +209,7 @@ def test_no_takeover_after_a_gcs_failsafe(vehicles, adapters, caplog):
     first.start()
     first.take_control()
     assert first.status().commandable
-    first._require_session().heartbeat_period_s = 1e6  # its heartbeats stop
+    first._vehicle.require_session().heartbeat_period_s = 1e6  # its heartbeats stop
     status = wait_until(lambda: blocked(first), 10.0, "the GCS failsafe")  # 5 simulated s
     assert status.reason.startswith("not in GUIDED: HOLD")
     first.close()
@@ -237,7 +237,7 @@ def test_gcs_failsafe_runs_on_the_vehicle_clock(vehicles, adapters, caplog):
 def test_failsafe_quiet_at_a_rate_for_the_speedup(vehicles, adapters, caplog):
     vehicle, adapter = started(vehicles, adapters, "--profile", "auv", profile="auv")
     assert "FS_GCS_TIMEOUT" not in caplog.text
-    wait_until(lambda: adapter._require_session().latest("SYSTEM_TIME")[1].time_boot_ms > 30_000,
+    wait_until(lambda: adapter._vehicle.require_session().latest("SYSTEM_TIME")[1].time_boot_ms > 30_000,
                5.0, "30 simulated seconds")
     assert adapter.status().commandable
 
@@ -259,7 +259,7 @@ def test_reboot_disables_the_fence_until_it_is_verified_again(vehicles, adapters
     wait_until(lambda: adapter.status() and "fence verified again after the reboot"
                in caplog.text, 8.0, "the fence verified again")
     wait_until(lambda: adapter.status().commandable, 10.0, "commandable again")
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
     assert session.get_param("FENCE_ENABLE", timeout_s=0.5, retries=1) == 1.0  # persistent
     # the rates were requested again: GLOBAL_POSITION_INT at 10 Hz, not the 1 Hz default
     # (four arrivals take at least 3 s at 1 Hz, 0.3 s at 10 Hz)
@@ -281,7 +281,7 @@ def test_reboot_seen_only_by_its_banner_is_recovered(vehicles, adapters, caplog)
     boot that then streams is the new boot's, not a second reboot."""
     caplog.set_level(logging.INFO)
     vehicle, adapter = started(vehicles, adapters, "--boot-s", "0")
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
     since = time.monotonic()
     vehicle.control("reboot quiet")
     wait_until(lambda: session.reboots, 10.0, "the reboot noticed")
@@ -303,7 +303,7 @@ def test_repeated_banner_in_one_boot_is_not_a_reboot(vehicles, adapters, caplog)
     recovery runs once."""
     caplog.set_level(logging.INFO)
     vehicle, adapter = started(vehicles, adapters)
-    session = adapter._require_session()
+    session = adapter._vehicle.require_session()
 
     def banner_again() -> None:
         since = time.monotonic()
@@ -340,9 +340,9 @@ def test_a_fence_that_will_do_nothing_is_a_warning(vehicles, adapters, caplog):
 
 def test_an_armed_vehicle_refuses_to_reboot(vehicles, adapters):
     _, adapter = started(vehicles, adapters)
-    assert adapter._armed()
+    assert adapter._vehicle.armed()
     with pytest.raises(CommandRefused, match="MAV_RESULT_FAILED"):
-        adapter._command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, what="reboot")
+        adapter._vehicle.command(mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, what="reboot")
 
 
 def test_each_tcp_port_serves_one_client_at_a_time(vehicles):

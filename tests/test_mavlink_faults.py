@@ -121,8 +121,8 @@ def test_refused_guided_is_an_error_and_leaves_the_vehicle_as_found(vehicles, ad
     with pytest.raises(CommandRefused, match="vehicle refused MAV_CMD_DO_SET_MODE GUIDED: "
                                              "MAV_RESULT_DENIED"):
         adapter.take_control()
-    hb = adapter._heartbeat()[1]  # armed for GUIDED, disarmed again when GUIDED was refused
-    assert adapter.profile.mode_name(hb.custom_mode) == "MANUAL" and not adapter._armed()
+    hb = adapter._vehicle.heartbeat()[1]  # armed for GUIDED, disarmed again when GUIDED was refused
+    assert adapter.profile.mode_name(hb.custom_mode) == "MANUAL" and not adapter._vehicle.armed()
 
 
 def test_refused_arming_carries_the_vehicle_reason(vehicles, adapters):

@@ -16,11 +16,12 @@ from pydantic import ValidationError
 from shapely.geometry import MultiPoint
 
 from adapters.base import AdapterError
-from adapters.mavlink import MavlinkAdapter, ekf_position_ok
+from adapters.mavlink import MavlinkAdapter
 from adapters.mavlink_config import MavlinkConfig
 from adapters.mavlink_fence import EXCLUSION, INCLUSION, fence_area, fence_items
 from adapters.mavlink_link import Endpoint, LinkError, open_link, parse_endpoint
 from adapters.mavlink_session import PROFILES, BootWatch, Session, mavlink
+from adapters.mavlink_state import ekf_position_ok
 
 
 @pytest.mark.parametrize(("text", "expected"), [

@@ -105,7 +105,7 @@ def test_a_sped_up_vehicles_trn_fix_ages_in_its_seconds(session, vehicles, adapt
     fix = wait_until(adapter.position, 2.0, "a TRN fix through the adapter")
     assert adapter.now_s() - fix.time_s == pytest.approx(20.0, abs=4.0)
     assert "trn fix is" in caplog.text  # stale at once
-    assert adapter._stale_trn().startswith("newest ")
+    assert adapter._fixes.stale_trn().startswith("newest ")
 
 
 def test_an_estimate_old_in_the_vehicles_seconds_is_not_forwarded():
@@ -172,10 +172,10 @@ def test_an_auv_without_gps_takes_guided_targets_only_on_forwarded_trn(
     fix = wait_until(lambda: (f := adapter.position()) and math.hypot(f.x_m - 20, f.y_m + 10)
                      <= 3.0 and f.depth_m > 2.5 and f, 20.0, "arrival at depth on TRN")
     assert (fix.source, fix.accuracy_m) == ("trn", 3.0)
-    gps = adapter._require_session().latest("GPS_RAW_INT")[1]
+    gps = adapter._vehicle.require_session().latest("GPS_RAW_INT")[1]
     assert (gps.fix_type, gps.h_acc) == (3, 3000)  # the autopilot's GPS is the forwarded TRN
     vehicle.control("trn off")
-    wait_until(lambda: not adapter._ekf_ok(), 5.0, "the autopilot's EKF losing its position")
+    wait_until(lambda: not adapter._vehicle.ekf_ok(), 5.0, "the autopilot's EKF losing its position")
     status = wait_until(lambda: (s := adapter.status()).reason.startswith("TRN") and s, 5.0,
                         "not commandable once the estimates stop")
     assert status.reason.startswith("TRN estimates stopped: newest") and not status.commandable
