@@ -12,6 +12,7 @@ from node_server.config import NodeConfig
 from node_server.process import NodeProcess
 from node_server.store import Store, StoreError, mission_fingerprint
 from protocol.config import ConfigError, load_document, load_mission
+from runtime.lean import keep_tls_out
 from runtime.settings import load_settings, zenoh_config
 from runtime.systemd import setup_logging, stop_on_signals
 
@@ -35,6 +36,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
+    keep_tls_out()
     args = parse_args(argv)
     setup_logging(logging.INFO if args.verbose else logging.WARNING)  # journal levels under systemd
     stop = stop_on_signals()

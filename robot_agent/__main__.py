@@ -25,6 +25,7 @@ from protocol.config import ConfigError, load_document, load_mission
 from robot_agent.agent import AgentError
 from robot_agent.config import AgentConfig
 from robot_agent.process import RobotAgentProcess
+from runtime.lean import keep_tls_out
 from runtime.settings import load_settings
 from runtime.systemd import setup_logging, stop_on_signals
 
@@ -46,6 +47,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
+    keep_tls_out()
     args = parse_args(argv)
     setup_logging(logging.DEBUG if args.verbose else logging.INFO)  # journal levels under systemd
     stop = stop_on_signals()

@@ -1,7 +1,13 @@
 """What the field processes (robot agent, node server) keep out of memory (a lean process on the
-vehicle computer). Called first thing by both packages, before any library
-is imported, so that it holds however the process starts (``python -m``, the console
-scripts, the systemd units)."""
+vehicle computer).
+
+:func:`keep_openssl_out` is called first thing by both packages, before any library is
+imported, so that it holds however the process starts (``python -m``, the console scripts,
+the systemd units); hashlib falls back, so any other process importing the packages loses
+nothing. :func:`keep_tls_out` takes ``ssl`` away altogether, so it is called only by the
+processes' ``main()`` (every way of starting them goes through it), never on import: a test
+process or the mission runner imports the packages and then needs ``ssl`` (Dask's TCP, the
+station's WebSocket)."""
 
 from __future__ import annotations
 
@@ -25,8 +31,12 @@ goes through its own libcurl. Keeping it out: about 4 MB resident in a process w
 
 
 def keep_openssl_out() -> None:
-    """Make ``import _hashlib`` and ``import _ssl`` fail (a None in sys.modules, importlib's
-    documented way), so that hashlib and hmac use CPython's built-in hashes and ``ssl`` is
-    not there; a no-op for one that is already loaded."""
-    for name in (OPENSSL_HASHES, OPENSSL_TLS):
-        sys.modules.setdefault(name, None)  # type: ignore[arg-type]
+    """Make ``import _hashlib`` fail (a None in sys.modules, importlib's documented way), so
+    that hashlib and hmac use CPython's built-in hashes; a no-op where it is already loaded."""
+    sys.modules.setdefault(OPENSSL_HASHES, None)  # type: ignore[arg-type]
+
+
+def keep_tls_out() -> None:
+    """Make ``import _ssl`` fail, so that ``ssl`` is not there (before PROJ is first loaded:
+    ``protocol.geo`` imports it when a frame is made); a no-op where it is already loaded."""
+    sys.modules.setdefault(OPENSSL_TLS, None)  # type: ignore[arg-type]

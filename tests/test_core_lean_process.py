@@ -67,6 +67,8 @@ def test_a_field_process_maps_no_openssl_and_hashes_as_with_it(package):
 
     code = textwrap.dedent(f"""
         import {package}.__main__  # first, as when the process starts
+        from runtime.lean import keep_tls_out
+        keep_tls_out()  # what its main() does first
         import hashlib, hmac, json, sys
         import numpy as np
         from node_server.store import delta_digest
@@ -187,3 +189,15 @@ def test_a_field_process_records_foxglove_messages_without_the_sdk(tmp_path):
     schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
     assert schemas["foxglove.LocationFix"]["title"] == "foxglove.LocationFix"
     assert schemas["foxglove.Grid"]["properties"]["cell_size"]["title"] == "foxglove.Vector2"
+
+
+def test_importing_the_field_packages_leaves_ssl_to_the_importer():
+    """Only a field process's main() takes ``ssl`` away: a process that imports the packages
+    (a test, the mission runner) and then Dask or the station's WebSocket keeps it; and the
+    packages import nothing that would load it before main() can."""
+    code = ("import sys, robot_agent.__main__, node_server.__main__; "
+            "assert 'ssl' not in sys.modules and 'pyproj' not in sys.modules, 'loaded early'; "
+            "import ssl; print(ssl.OPENSSL_VERSION)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, cwd=ROOT)
+    assert out.returncode == 0 and "OpenSSL" in out.stdout, out.stderr
