@@ -100,7 +100,7 @@ def endpoint(port: int, proto: str = "tcp", host: str = "127.0.0.1") -> str:
     return f"{proto}/{host}:{port}"
 
 
-def _child_setup(runner_pid: int, netns: Path | None):
+def child_setup(runner_pid: int, netns: Path | None):
     """What a child does between fork and exec: die with the runner, enter its network
     namespace (``netns``, a /run/netns file), if any."""
     def setup() -> None:
@@ -169,7 +169,7 @@ class Prefork:
             self.popen = subprocess.Popen(
                 [sys.executable, "-m", "sim.prefork", str(os.getpid())], stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE, stderr=err, start_new_session=True,
-                preexec_fn=_child_setup(os.getpid(), None))
+                preexec_fn=child_setup(os.getpid(), None))
         assert self.popen.stdin is not None and self.popen.stdout is not None
         self._in: IO[bytes] = self.popen.stdin
         self._out: IO[bytes] = self.popen.stdout
@@ -271,7 +271,7 @@ class ProcessGroup:
         with open(log_path, "ab") as out:
             popen = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True,
-                                     preexec_fn=_child_setup(os.getpid(), netns))
+                                     preexec_fn=child_setup(os.getpid(), netns))
         child = Child(name, argv, log_path, popen, netns)
         self.children[name] = child
         return child

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from helpers_procs import dies_with_us
 
 from adapters.mavlink import MavlinkAdapter
 from adapters.mavlink_config import MavlinkConfig
@@ -78,7 +79,7 @@ class VehicleProcess:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "sim.mavlink_vehicle", "--listen", listen, *args],
             cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True,
-            start_new_session=True, env=os.environ | {"PYTHONUNBUFFERED": "1"})
+            start_new_session=True, preexec_fn=dies_with_us(), env=os.environ | {"PYTHONUNBUFFERED": "1"})
         self._lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
         try:

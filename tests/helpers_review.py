@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from helpers_procs import dies_with_us
 from helpers_synthetic import EPOCH_NS, mission_doc
 from pydantic import BaseModel
 
@@ -169,7 +170,7 @@ def killed_recording(directory: Path) -> tuple[Path, int]:
         [sys.executable, str(SYNTHETIC), "record-loop", str(directory)],
         stdout=subprocess.PIPE,
         text=True,
-        start_new_session=True,
+        start_new_session=True, preexec_fn=dies_with_us(),
     )
     assert proc.stdout is not None
     try:

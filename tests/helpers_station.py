@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from helpers_procs import dies_with_us
+
 from station.probe import SUBPROTOCOL, FoxgloveClient, Received
 
 __all__ = ["SUBPROTOCOL", "FoxgloveClient", "Received", "StationProcess", "connect_station",
@@ -36,7 +38,7 @@ class StationProcess:
         for ep in self.connect:
             argv += ["--connect", ep]
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, start_new_session=True)
+                                     text=True, start_new_session=True, preexec_fn=dies_with_us())
         try:
             assert self.proc.stdout is not None
             line = self.proc.stdout.readline()  # the readiness line (or EOF if it failed)

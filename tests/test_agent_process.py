@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from helpers_mavlink import REPO, mission, vehicles
+from helpers_procs import dies_with_us
 
 from runtime.lifecycle import EXIT_STAGE_DIED
 from runtime.settings import zenoh_config
@@ -101,7 +102,7 @@ def start_agent(toml: Path, tmp_path: Path, notify: Notify | None = None,
     return subprocess.Popen(command, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL,
                             stderr=open(tmp_path / "agent.err", "w"),  # noqa: SIM115
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=dies_with_us())
 
 
 def stopped(proc: subprocess.Popen, timeout_s: float = 30.0) -> int:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers_procs import dies_with_us
 
 ROOT = Path(__file__).resolve().parents[1]
 PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN = 65, 1  # linux/prctl.h, Linux 6.3+
@@ -104,7 +105,8 @@ def test_a_mission_runs_under_memory_deny_write_execute(tmp_path):
         [sys.executable, "-c", MDWE_LAUNCHER, "sim.mission", "--robots", "2", "--nodes", "1",
          "--steps", "80", "--law", "global", "--t-back", "dynamic", "--width-cells", "20",
          "--height-cells", "20", "--out", str(tmp_path), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True, preexec_fn=dies_with_us())
     try:
         out, err = proc.communicate(timeout=120)
     finally:

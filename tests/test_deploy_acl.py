@@ -23,6 +23,7 @@ from typing import Any
 
 import pytest
 import zenoh
+from helpers_procs import dies_with_us
 from test_deploy_security import wait_for
 
 from protocol import keys
@@ -149,7 +150,8 @@ def start_node(tmp: Path, auth: str) -> Iterator[SecuredNode]:
     log = open(log_path, "wb")  # noqa: SIM115 - closed in finally
     proc = subprocess.Popen([sys.executable, "-m", "node_server", "--config", str(tmp / "node-n1.toml")],
                             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
+                            env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            start_new_session=True, preexec_fn=dies_with_us())
     witness = None
     # The witness: n2's identity without n2's own ACL (which would filter what n1 forwards).
     witness_conf = read_json5(creds / "n2" / "zenoh-n2.json5")

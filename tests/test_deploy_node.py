@@ -14,6 +14,7 @@ import threading
 from pathlib import Path
 
 import pytest
+from helpers_procs import dies_with_us
 
 from protocol.messages import StatusReply, StatusRequest, decode, encode
 from runtime.fleet import FleetFile, FleetNode
@@ -49,7 +50,8 @@ def secured_node(tmp_path):
     log = open(tmp_path / "node.log", "wb")  # noqa: SIM115 - closed in finally
     proc = subprocess.Popen([sys.executable, "-m", "node_server", "--config", str(tmp_path / "node-n1.toml"),
                              "-v"], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            start_new_session=True, preexec_fn=dies_with_us())
     try:
         yield endpoint, creds, proc, tmp_path / "node.log"
     finally:

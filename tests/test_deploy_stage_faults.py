@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers_procs import dies_with_us
 from helpers_systemd import FakeSystemd
 
 from runtime.lifecycle import EXIT_STAGE_DIED
@@ -40,7 +41,8 @@ def _start(argv: list[str], fake: FakeSystemd | None) -> subprocess.Popen:
         env.pop("NOTIFY_SOCKET", None)
     return subprocess.Popen([sys.executable, *argv], cwd=ROOT, env=env,
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=dies_with_us())
 
 
 def _stop(proc: subprocess.Popen) -> None:

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers_procs import dies_with_us
 from helpers_systemd import FakeSystemd
 
 from runtime.systemd import (
@@ -156,7 +157,7 @@ def test_a_real_process_notifies_and_logs_for_the_journal(systemd, tmp_path):
                "WATCHDOG_USEC": "10000000", "PYTHONPATH": str(ROOT)}
         env.pop("WATCHDOG_PID", None)
         child = subprocess.Popen([sys.executable, "-c", CHILD], stderr=err, env=env,
-                                 start_new_session=True)
+                                 start_new_session=True, preexec_fn=dies_with_us())
         try:
             got = [systemd.receive() for _ in range(3)]
             assert child.wait(timeout=30) == 0
@@ -190,7 +191,7 @@ def test_node_server_tells_systemd_ready_feeds_the_watchdog_and_says_stopping(tm
     env.pop("WATCHDOG_PID", None)
     proc = subprocess.Popen([sys.executable, "-m", "node_server", "--config", str(tmp_path / "node.toml")],
                             cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, start_new_session=True)
+                            stderr=subprocess.PIPE, start_new_session=True, preexec_fn=dies_with_us())
     try:
         seen: list[str] = []
         while "READY=1" not in seen:

@@ -25,6 +25,7 @@ from helpers_mavlink import (
     vehicles,
     wait_until,
 )
+from helpers_procs import dies_with_us
 
 from adapters.base import Waypoint
 from protocol.config import load_mission
@@ -84,7 +85,7 @@ def payload(tmp_path, router):
              "--mission-file", str(mission_file), "--connect", router.endpoint, "-v", *args],
             cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=open(tmp_path / f"payload{len(started)}.log", "w"),  # noqa: SIM115
-            start_new_session=True, env=os.environ | {"PYTHONUNBUFFERED": "1"})
+            start_new_session=True, preexec_fn=dies_with_us(), env=os.environ | {"PYTHONUNBUFFERED": "1"})
         started.append(proc)
         assert proc.stdout is not None
         ready = proc.stdout.readline().decode()  # its readiness line, once its inputs listen

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers_procs import dies_with_us
 
 from sim.cli import main
 from sim.sweep import ResultLog
@@ -70,7 +71,8 @@ class Cluster:
 
     def _start(self, argv: list[str], name: str) -> subprocess.Popen:
         log = (self.tmp / f"{name}.log").open("w")
-        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True, preexec_fn=dies_with_us())
         self.procs.append(proc)
         return proc
 
@@ -131,7 +133,7 @@ def test_worker_killed_mid_sweep_loses_nothing(cluster, tmp_path, capsys):
     assert main(["sweep", *LONGER, "--workers", "1", "--out", str(whole)]) == 0
     sweep = subprocess.Popen([sys.executable, "-m", "sim.cli", "sweep", *LONGER, "--cluster", cluster.address,
                               "--out", str(cut)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             start_new_session=True)
+                              start_new_session=True, preexec_fn=dies_with_us())
     try:
         log = cut / ResultLog.NAME
         _wait_for(lambda: log.exists() and log.read_bytes().count(b"\n") >= 5, "5 worlds done",

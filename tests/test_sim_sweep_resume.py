@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+from helpers_procs import dies_with_us
+
 from sim.cli import main
 from sim.study import PAPER_STUDY, apply_overrides, load_study, parse_study
 from sim.sweep import ResultLog, run_sweep
@@ -48,7 +50,7 @@ def test_killed_sweep_resumes_to_the_uninterrupted_outputs(tmp_path, capsys):
 
     proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "sweep", *SWEEP, "--workers", "2",
                              "--out", str(cut)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=dies_with_us())
     try:
         deadline = time.monotonic() + 120
         while _lines(cut / ResultLog.NAME) < 10:  # readiness: worlds on disk
