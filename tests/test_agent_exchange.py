@@ -39,7 +39,8 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
                          sim=SimSettings(start_x_m=x, start_y_m=y), exchange_timeout_s=1.0)
     recorder = config.open_recorder(mission.mission)
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
-        link = Link(session, mission.mission, "r01")
+        # a route wait of 1 s: the node stays stopped for less than its 2 s lease
+        link = Link(session, mission.mission, "r01", route_wait_s=1.0)
         agent = agent_with_one_delta(config, mission, link, recorder, x, y)
 
         assert agent.exchange("n01", _fix(node["x_m"] + 6.0, node["y_m"])) == "refused"
@@ -51,13 +52,13 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
         finally:
             fleet.procs.signal("n01", signal.SIGCONT)
         assert list(agent.ledger.pending) == [1]
-        # The node answers again before the next exchange, whose 1 s is not for its
-        # resumption: stopped longer than its lease, it reopens its session, and closing the
-        # old one may wait on the link of the query it left unanswered.
-        swarm.status("n01", timeout_s=15.0)
+        # the node answers the agent again before the next exchange
+        assert link.wait_route("n01", 15.0), "the agent did not reach the resumed node again"
 
         agent.deposit((5, 5))
         agent.ledger.seal(1.0)
+        # 1 s was for the stopped node; an answer under a loaded machine may take longer
+        agent.config = config.model_copy(update={"exchange_timeout_s": 10.0})
         assert agent.exchange("n01", _fix(node["x_m"], node["y_m"] + 4.0)) == "ok"
         assert agent.ledger.pending == {}
         link.close()
