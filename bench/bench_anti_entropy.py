@@ -20,7 +20,6 @@ tree run in turn with this one (docs/PERFORMANCE.md, "The nodes' anti-entropy").
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -32,17 +31,11 @@ try:  # the tree on the path (PYTHONPATH=. in another checkout: that one), else 
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench_mission import cpu_s  # noqa: E402  (bench/ is the script's directory)
+
 from sim.mission import PAPER_SCALE  # noqa: E402
 from sim.mission_fleet import Fleet  # noqa: E402
 from sim.mission_scenario import Scenario  # noqa: E402
-
-TICK_S = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
-    return (int(fields[11]) + int(fields[12])) / TICK_S
 
 
 def idle(seconds: float, anti_entropy_s: float | None) -> None:
