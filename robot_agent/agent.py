@@ -33,16 +33,11 @@ from adapters.base import (
 from pheromone.errors import InvalidGrid
 from protocol.config import MissionConfig
 from protocol.foxglove_records import map_grid
-from protocol.limits import MAX_CALLER_TIMEOUT_S
 from protocol.messages import (
-    Code,
     ExchangeReply,
     ExchangeRequest,
     Fix,
     TargetReport,
-    WireError,
-    decode,
-    encode,
 )
 from protocol.records import (
     AlertKind,
@@ -50,7 +45,6 @@ from protocol.records import (
     DecisionRecord,
     DepositRecord,
     DetectionRecord,
-    ExchangeEnd,
     ExchangeRecord,
     FixRecord,
     HoldKind,
@@ -60,6 +54,7 @@ from protocol.records import (
     topic,
 )
 from robot_agent.config import AgentConfig
+from robot_agent.exchange import ask
 from robot_agent.fsm import REPORT, SEARCH, Brain, Plan
 from robot_agent.ledger import Ledger
 from robot_agent.link import Link
@@ -73,7 +68,6 @@ GOTO_RETRY_S = 1.0
 
 
 FsmState = Literal["search", "visit", "report"]
-Outcome = Literal["ok", "refused", "error", "timeout"]
 
 
 class Clock(Protocol):
@@ -433,68 +427,25 @@ class Agent:
                     age_s=max(0.0, self.adapter.now_s() - fix.time_s)),
             have=self.ledger.have.to_wire(), deltas=self.ledger.outgoing(), targets=sent_targets,
             t_back=self.brain.t_back if self.brain.swarm else None)
-        t0 = time.monotonic()
-        deadline = t0 + self.config.exchange_timeout_s
-        backoff_s = 0.05
-        busy = probes = 0
-        route_wait_s = 0.0
-        token_wait_s: float | None = None
-        while True:
-            # The node learns how long this attempt waits (the rest of the exchange timeout):
-            # a query still queued there after that is dropped, not executed unseen.
-            timeout_s = min(max(0.1, deadline - time.monotonic()), MAX_CALLER_TIMEOUT_S)
-            payload = encode(req.model_copy(update={"timeout_s": round(timeout_s, 3)}))
-            attempt = self.link.exchange(node_id, payload, timeout_s)
-            route_wait_s += attempt.route.wait_s
-            probes += attempt.route.probes
-            if token_wait_s is None and attempt.route.token_s is not None:
-                token_wait_s = route_wait_s - attempt.route.wait_s + attempt.route.token_s
-            raw = attempt.reply
-            reply: ExchangeReply | None = None
-            outcome: Outcome
-            reason = ""
-            ended: ExchangeEnd
-            if raw is None:
-                # before the timeout when the route died in flight (Link.exchange)
-                assert attempt.ended != "reply", "a reply without a payload"
-                ended = attempt.ended
-                outcome, reason = "timeout", (f"no reply after {time.monotonic() - t0:.1f} s "
-                                              f"(timeout {self.config.exchange_timeout_s:g} s): "
-                                              f"{ended.replace('_', ' ')}")
-            else:
-                try:
-                    reply = decode(raw, ExchangeReply)
-                    outcome, reason = reply.outcome, reply.reason
-                    ended = ("acked" if outcome == "ok" else
-                             "busy" if reply.code == Code.BUSY else cast(ExchangeEnd, outcome))
-                except WireError as exc:
-                    outcome, reason, ended = "error", f"unreadable reply: {exc}", "error"
-            # "busy" (the node's queue is full, or it is still on this robot's previous,
-            # timed-out query) is the node asking to be asked again: the same request, with
-            # the same identity, so that it is applied at most once whichever attempt lands.
-            if reply is None or reply.code != Code.BUSY or time.monotonic() + backoff_s >= deadline:
-                break
-            busy += 1
-            if self.stop.wait(backoff_s):
-                break
-            backoff_s = min(2 * backoff_s, 0.4)
-        latency_s = time.monotonic() - t0
+        asked = ask(self.link, node_id, req, self.config.exchange_timeout_s, self.stop)
+        reply, attempt = asked.reply, asked.last
         self.recorder.record(self._topic("exchange"), ExchangeRecord(
             side="robot", robot_id=self.robot_id, node_id=node_id, exchange_id=req.exchange_id,
-            outcome=outcome, reason=reason, request=req.model_dump(mode="json"),
+            outcome=asked.outcome, reason=asked.reason, request=req.model_dump(mode="json"),
             reply=reply.model_dump(mode="json") if reply is not None else None,
-            bytes_up=len(payload), bytes_down=len(raw or b""), latency_s=latency_s,
-            map_version=reply.map_version if reply is not None else None, ended=ended,
-            route_wait_s=round(route_wait_s, 4),
-            token_wait_s=None if token_wait_s is None else round(token_wait_s, 4),
-            probes=probes,
+            bytes_up=len(asked.payload), bytes_down=len(attempt.reply or b""),
+            latency_s=asked.latency_s,
+            map_version=reply.map_version if reply is not None else None, ended=asked.ended,
+            route_wait_s=round(asked.route_wait_s, 4),
+            token_wait_s=None if asked.token_wait_s is None else round(asked.token_wait_s, 4),
+            probes=asked.probes,
             in_flight_s=None if attempt.in_flight_s is None else round(attempt.in_flight_s, 4),
-            busy_replies=busy))
-        if reply is not None and outcome == "ok":
+            busy_replies=asked.busy))
+        if reply is not None and asked.outcome == "ok":
             self._settle(reply)
             for t in sent_targets:
                 self.unreported.pop(t.target_id, None)
-        return outcome
+        return asked.outcome
 
     def _settle(self, reply: ExchangeReply) -> None:
         before = self.brain.map
