@@ -94,17 +94,33 @@ class Link:
         self.last_seen: dict[str, float] = {}
         """Node id -> when its token was last seen (monotonic s); ``inf`` while it is."""
         self._cond = threading.Condition()
-        self._step_pub = self.control.declare_publisher(
-            keys.robot_step(mission, robot_id), congestion_control=zenoh.CongestionControl.BLOCK)
-        self._position_pub = (self.control.declare_publisher(
-            keys.robot_position(mission, robot_id),
-            congestion_control=zenoh.CongestionControl.BLOCK)
-            if control is not None else None)
-        self._nodes = session.liveliness().declare_subscriber(
-            keys.node_alive(mission, keys.ANY), self._on_node, history=True)
+        self._has_position = control is not None
+        self._step_pub: zenoh.Publisher | None = None
+        self._position_pub: zenoh.Publisher | None = None
+        self._nodes: zenoh.Subscriber | None = None
         self._tokens: list[zenoh.LivelinessToken] = []
         self.route: RouteWait | None = None
         """How the latest :meth:`wait_route` went (for the exchange record)."""
+
+    def open(self) -> Link:
+        """Declare what the link uses on its sessions: the step and position publishers and
+        the subscriber to the nodes' tokens (whose history fills :attr:`last_seen`). Building
+        a Link declares nothing; its owner opens it and :meth:`close` undeclares it all."""
+        block = zenoh.CongestionControl.BLOCK
+        self._step_pub = self.control.declare_publisher(
+            keys.robot_step(self.mission, self.robot_id), congestion_control=block)
+        if self._has_position:
+            self._position_pub = self.control.declare_publisher(
+                keys.robot_position(self.mission, self.robot_id), congestion_control=block)
+        self._nodes = self.session.liveliness().declare_subscriber(
+            keys.node_alive(self.mission, keys.ANY), self._on_node, history=True)
+        return self
+
+    def __enter__(self) -> Link:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def _on_node(self, sample: zenoh.Sample) -> None:
         node_id = keys.id_in(str(sample.key_expr), "node")
@@ -198,15 +214,20 @@ class Link:
         return Attempt(None, "route_died" if early else "no_reply", route, in_flight_s)
 
     def progress(self, step: int) -> None:
-        self._step_pub.put(encode(StepDone(robot_id=self.robot_id, step=step)))
+        """Say the agent finished ``step`` (to a simulated mission's runner); nothing once
+        closed (a repeated tick's answer may race the shutdown)."""
+        if self._step_pub is not None:
+            self._step_pub.put(encode(StepDone(robot_id=self.robot_id, step=step)))
 
     def close(self) -> None:
+        """Undeclare what :meth:`open` and :meth:`announce` declared, in reverse order."""
         for token in self._tokens:
             token.undeclare()
-        self._nodes.undeclare()
-        self._step_pub.undeclare()
-        if self._position_pub is not None:
-            self._position_pub.undeclare()
+        self._tokens = []
+        for declared in (self._nodes, self._position_pub, self._step_pub):
+            if declared is not None:
+                declared.undeclare()
+        self._nodes = self._position_pub = self._step_pub = None
 
 
 def _listened(pub: zenoh.Publisher) -> bool:
@@ -256,7 +277,19 @@ class SteppedClock:
         self._taken = -1  # the tick the agent works on
         self._acked = -1  # the latest tick it finished
         self._cond = threading.Condition()
-        self._sub = link.control.declare_subscriber(keys.clock(link.mission), self._on_tick)
+        self._sub: zenoh.Subscriber | None = None
+
+    def open(self) -> SteppedClock:
+        """Subscribe to the runner's ticks (building the clock declares nothing)."""
+        self._sub = self.link.control.declare_subscriber(keys.clock(self.link.mission),
+                                                         self._on_tick)
+        return self
+
+    def __enter__(self) -> SteppedClock:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def _on_tick(self, sample: zenoh.Sample) -> None:
         try:
@@ -290,4 +323,6 @@ class SteppedClock:
         """Progress is acknowledged tick by tick in :meth:`wait`."""
 
     def close(self) -> None:
-        self._sub.undeclare()
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None

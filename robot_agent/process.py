@@ -103,8 +103,8 @@ class RobotAgentProcess(Lifecycle):
         self.stages.watch(MCAP_STAGE, mcap.thread)  # its thread is named after the file
         for worker in live:
             self.stages.watch(worker.thread.name, worker.thread)
-        link = Link(session, mission.mission, cfg.robot_id, control=control)
-        self.parts.callback(link.close)
+        link = self.parts.enter_context(Link(session, mission.mission, cfg.robot_id,
+                                             control=control))
         clock, adapter = self._vehicle(link, session)
         self.parts.callback(adapter.close)
         self.agent = Agent(cfg, mission, adapter, link, clock, recorder, stop=self.stop)
@@ -125,8 +125,8 @@ class RobotAgentProcess(Lifecycle):
         s = cfg.sim
         assert s is not None, "checked at load"
         if cfg.clock == "stepped":
-            stepped = SteppedClock(link, step_s(mission, s.speed_m_s), self.stop)
-            self.parts.callback(stepped.close)
+            stepped = self.parts.enter_context(
+                SteppedClock(link, step_s(mission, s.speed_m_s), self.stop))
             return stepped, sim_vehicle(cfg, stepped.now_s)
         return (RealTimeClock(link, cfg.poll_s, self.stop),
                 sim_vehicle(cfg, ScaledClock(s.time_scale, time.monotonic)))

@@ -224,7 +224,7 @@ def run_agent(config, mission: MissionConfig, make_adapter: Callable[[object], M
     try:
         with open_session(zenoh_config("client", [], config.connect), "test") as session:
             adapter = make_adapter(session)
-            link = Link(session, mission.mission, config.robot_id)
+            link = Link(session, mission.mission, config.robot_id).open()
             agent = Agent(config, mission, adapter, link, RealTimeClock(link, 0.02, stop),
                           recorder)
 

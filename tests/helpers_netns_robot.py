@@ -39,7 +39,7 @@ def main(args: dict) -> None:
         started_unix_s=time.time()))
     conf = zenoh_config("client", [], config.connect, Path(args["zenoh_config"]))
     with node_session(conf, "robot r01") as session:
-        link = Link(session, mission.mission, "r01", route_wait_s=args["route_wait_s"])
+        link = Link(session, mission.mission, "r01", route_wait_s=args["route_wait_s"]).open()
         route_to = link.wait_route
         paused: list[str] = []
 

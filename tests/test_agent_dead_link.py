@@ -67,7 +67,7 @@ def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
     recorder = _recorder(config, fleet, mission)
     killer: list[threading.Timer] = []
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
-        link = Link(session, mission.mission, "r01")
+        link = Link(session, mission.mission, "r01").open()
         route_to = link.wait_route
 
         def route_then_freeze(node_id: str, timeout_s: float) -> bool:
@@ -139,7 +139,7 @@ def test_a_robot_notices_a_frozen_node_within_its_exchange_bounds_and_goes_to_an
     x, y = SCENARIO.start_xy_m()
     recorder = _recorder(config, fleet, mission)
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
-        link = Link(session, mission.mission, "r01")
+        link = Link(session, mission.mission, "r01").open()
         assert link.wait_route("n02", 20.0), "no route to n02 before the freeze"
         assert [str(k.dst) for k in session.info.links()] == [config.connect[0]]  # n01's
         agent = agent_with_one_delta(config, mission, link, recorder, x, y)

@@ -40,7 +40,7 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
     recorder = config.open_recorder(mission.mission)
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
         # a route wait of 1 s: the node stays stopped for less than its 2 s lease
-        link = Link(session, mission.mission, "r01", route_wait_s=1.0)
+        link = Link(session, mission.mission, "r01", route_wait_s=1.0).open()
         agent = agent_with_one_delta(config, mission, link, recorder, x, y)
 
         assert agent.exchange("n01", _fix(node["x_m"] + 6.0, node["y_m"])) == "refused"
