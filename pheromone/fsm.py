@@ -14,7 +14,9 @@ One step of one robot, docs/SPEC.md "Simulation semantics" 5-7:
    far view (Algorithm 3, or another view of :mod:`pheromone.views`) and moves to the cell
    the law picks (eq. 21-24, Algorithm 4); VISIT moves one 8-connected step toward the node
    by water (:mod:`pheromone.waterpaths`);
-   REPORT stays.
+   REPORT stays. The batch kernel, which keeps the map's sums in trees of its own, makes
+   the same SEARCH step from plan_step's parts: :func:`near_views`, its own sums,
+   :func:`means_view`, :func:`search_move`.
 2. The caller exchanges with the node (its own business: the simulator's log, the agent's
    Zenoh link), then :func:`reported` closes marker (3) of Table 1, with the exchange
    acknowledged or failed: acknowledged, eq. 31-33 move t_back (if dynamic) and the report
@@ -37,7 +39,14 @@ from pheromone._jit import kernel, kernel_no_alloc
 from pheromone.fenwick import fen_build
 from pheromone.laws import VIEW_FRONTIER, VIEW_MEANS, VIEW_SECTOR, VIEW_STEER, choose
 from pheromone.tback import evolve_one, evolve_swarm, p_back_from_counts, stale_t_back
-from pheromone.views import frontier_view, global_means, global_means_finite, sector_view, steer_view
+from pheromone.views import (
+    finite_means_from_sums,
+    frontier_view,
+    global_sums,
+    means_from_sums,
+    sector_view,
+    steer_view,
+)
 from pheromone.waterpaths import nearest_by_water, on_course, visit_step, way_steps
 
 
@@ -174,31 +183,63 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, ope
     if state == VISIT:
         ni, nj = visit_step(i, j, ints[r, TARGET], nodes, accessible, open_water, dist, label)
         return state, ni, nj, -1, False
+    far, needs_sums = near_views(view, ints, floats, r, i, j, accessible, cell_id, values,
+                                 nodes, open_water, dist, label, sector, own, p_local, p_global)
+    if needs_sums:
+        if stale[r]:
+            refresh_trees(accessible, id_cell, n_ids, values, r, tree, rows, cols, dense)
+            stale[r] = False
+        global_sums(tree[r], rows[r], cols[r], totals[r], i, j, p_global)
+        means_view(view, tree.shape[1] - 1, tree.shape[2] - 1, acc, i, j, p_local, p_global)
+    k, ni, nj = search_move(law, ints, r, i, j, p_local, p_global, u)
+    return state, ni, nj, k, far
+
+
+@kernel_no_alloc
+def near_views(view, ints, floats, r, i, j, accessible, cell_id, values, nodes, open_water,
+               dist, label, sector, own, p_local, p_global):
+    """A SEARCH step's views, up to Algorithm 3: ``P_local`` (eq. 36) into ``p_local``, and
+    the law's far view into ``p_global`` where it reads one without the map's sums (frontier,
+    steer, sector: :mod:`pheromone.views`). Returns ``(far, needs_sums)``: whether the step
+    reads a far view (Algorithm 4 reads it only when no neighbour is at 0, ``steer`` and
+    ``sector`` always), and whether that view is still to be made from Algorithm 3's sums
+    (``pheromone.views.global_sums`` into ``p_global``, then :func:`means_view`). The sums
+    come from the caller's own store of the map: the Brain's trees, the batch kernel's
+    incremental or network trees."""
     has_zero = local_block(accessible, cell_id, values, r, i, j, p_local)
-    far = view in (VIEW_STEER, VIEW_SECTOR) or (view != 0 and not has_zero)
-    if far:
-        found = False
-        if view == VIEW_FRONTIER:
-            found = frontier_view(accessible, cell_id, values, r, i, j, p_local, p_global)
-        elif view == VIEW_STEER:
-            left = floats[r, T_BACK] - ints[r, COUNT] - 1
-            found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, open_water,
-                               dist, label, has_zero, p_local, p_global)
-        elif view == VIEW_SECTOR:
-            found = sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero,
-                                p_local, p_global)
-        if not found:
-            if stale[r]:
-                refresh_trees(accessible, id_cell, n_ids, values, r, tree, rows, cols, dense)
-                stale[r] = False
-            if view == VIEW_MEANS:
-                global_means(tree[r], rows[r], cols[r], totals[r], i, j, p_local, p_global)
-            else:  # VIEW_MEANS_FINITE, and the frontier's fallback
-                global_means_finite(tree[r], rows[r], cols[r], totals[r], acc, i, j, p_local,
-                                    p_global)
+    if not (view in (VIEW_STEER, VIEW_SECTOR) or (view != 0 and not has_zero)):
+        return False, False
+    found = False
+    if view == VIEW_FRONTIER:
+        found = frontier_view(accessible, cell_id, values, r, i, j, p_local, p_global)
+    elif view == VIEW_STEER:
+        left = floats[r, T_BACK] - ints[r, COUNT] - 1
+        found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, open_water,
+                           dist, label, has_zero, p_local, p_global)
+    elif view == VIEW_SECTOR:
+        found = sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero,
+                            p_local, p_global)
+    return True, not found
+
+
+@kernel_no_alloc
+def means_view(view, m, n, acc, i, j, p_local, p_global):
+    """Algorithm 3 after its sums (in ``p_global``, an ``m x n`` map): the means of
+    :data:`VIEW_MEANS`, or per AOI cell (``acc``: ``pheromone.views.accessible_prefix``) for
+    ``global-finite`` and the frontier's fallback."""
+    if view == VIEW_MEANS:
+        means_from_sums(m, n, i, j, p_local, p_global)
+    else:
+        finite_means_from_sums(acc, i, j, p_local, p_global)
+
+
+@kernel_no_alloc
+def search_move(law, ints, r, i, j, p_local, p_global, u):
+    """The law's choice ``k`` (eq. 21-24, Algorithm 4) with uniform ``u``, one more search step
+    counted; returns ``(k, ni, nj)``, the cell it moves to."""
     k = choose(law, p_local, p_global, u)
     ints[r, COUNT] += 1
-    return state, i + k // 3 - 1, j + k % 3 - 1, k, far
+    return k, i + k // 3 - 1, j + k % 3 - 1
 
 
 @kernel

@@ -128,7 +128,7 @@ ANY_SECTOR = -1
 """``own`` of :func:`ring_scan` for targets in every sector (its ``sector`` unread)."""
 
 
-@kernel
+@kernel_no_alloc
 def frontier_view(accessible, cell_id, values, r, i, j, p_local, out):
     """The frontier law's far view into ``out``: for each neighbour, the Chebyshev distance
     to the nearest cells without pheromone (in the robot's map), searched ring by ring
@@ -150,7 +150,7 @@ def frontier_view(accessible, cell_id, values, r, i, j, p_local, out):
     return False
 
 
-@kernel
+@kernel_no_alloc
 def ring_scan(accessible, cell_id, values, r, i, j, d, sector, own, p_local, out):
     """Ring ``d`` (Chebyshev) around (i, j): each neighbour's distance to the ring's cells
     without pheromone in sector ``own`` of the table ``sector`` (:func:`sector_table`; every
@@ -187,7 +187,7 @@ STEER_LATE = 1000.0
 left: taken only when no free neighbour is in time, nearest the node first."""
 
 
-@kernel
+@kernel_no_alloc
 def way_back(a, b, nodes, accessible, open_water, dist, label):
     """Steps (8-connected) from cell (a, b) to the node nearest by water, the VISIT state's
     way (``pheromone.waterpaths``); +inf where no node is reachable."""
@@ -196,7 +196,7 @@ def way_back(a, b, nodes, accessible, open_water, dist, label):
     return np.inf if way < 0 else float(way)
 
 
-@kernel
+@kernel_no_alloc
 def steer_view(accessible, cell_id, values, r, i, j, left, nodes, open_water, dist, label,
                has_zero, p_local, out):
     """``steer``'s far view into ``out``: ``frontier``'s, with free cells chosen so that the
@@ -249,7 +249,7 @@ NO_SECTORS.setflags(write=False)
 the batch simulator compiles one world and the Brain calls one ``plan_step``."""
 
 
-@kernel
+@kernel_no_alloc
 def sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero, p_local, out):
     """``sector``'s far view into ``out``: robot ``r`` prefers the cells of its own sector
     ``own`` (of :func:`sector_table`). Always True: it always has a view.

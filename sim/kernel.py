@@ -29,28 +29,18 @@ from pheromone.fsm import (
     TARGET,
     VISIT,
     count_overlap_marked,
-    local_block,
+    means_view,
+    near_views,
     new_robots,
     reported,
+    search_move,
     stale_reported,
     swarm_reported,
     transition,
 )
-from pheromone.laws import (
-    VIEW_FRONTIER,
-    VIEW_MEANS,
-    VIEW_SECTOR,
-    VIEW_STEER,
-    choose,
-)
 from pheromone.tback import swarm_gain
 from pheromone.views import (
-    finite_means_from_sums,
-    frontier_view,
     global_sums,
-    means_from_sums,
-    sector_view,
-    steer_view,
     sums_from_prefixes,
 )
 from pheromone.waterpaths import visit_step
@@ -149,38 +139,22 @@ def _run_world(w):
                                    dist, label)
             ni, nj = i, j
             if state == SEARCH:
-                # P_local (eq. 36); a law that keeps no map has no cell ids: all 0
-                has_zero = local_block(accessible, cell_id, maps, r, i, j, p_local)
-                # Algorithm 4 needs a far view only then; steer and sector always
-                if view in (VIEW_STEER, VIEW_SECTOR) or (needs_global and not has_zero):
-                    found = False
-                    if view == VIEW_FRONTIER:
-                        found = frontier_view(accessible, cell_id, maps, r, i, j, p_local,
-                                              p_global)
-                    elif view == VIEW_STEER:
-                        left = floats[r, T_BACK] - ints[r, COUNT] - 1
-                        found = steer_view(accessible, cell_id, maps, r, i, j, left, nodes,
-                                           open_water, dist, label, has_zero, p_local,
-                                           p_global)
-                    elif view == VIEW_SECTOR:
-                        found = sector_view(accessible, cell_id, maps, r, i, j, sector, r,
-                                            has_zero, p_local, p_global)
-                    if not found and far_scan:
-                        _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, synced[r],
-                                   log_len, trace_row[r], trace_col[r], 0, trace_len[r],
-                                   totals[r], i, j, p_global)
-                    elif not found:
-                        _deposits_into_trees(tree[r], rows[r], cols[r], trace_row[r],
-                                             trace_col[r], in_tree[r], trace_len[r])
-                        in_tree[r] = trace_len[r]
-                        global_sums(tree[r], rows[r], cols[r], totals[r], i, j, p_global)
-                    if not found and view == VIEW_MEANS:
-                        means_from_sums(m, n, i, j, p_local, p_global)
-                    elif not found:  # VIEW_MEANS_FINITE, and the frontier's fallback
-                        finite_means_from_sums(acc, i, j, p_local, p_global)
-                k = choose(law, p_local, p_global, u)
-                ints[r, COUNT] += 1
-                ni, nj = i + k // 3 - 1, j + k % 3 - 1
+                # A law that keeps no map has no cell ids: its P_local is all 0.
+                far, needs_sums = near_views(view, ints, floats, r, i, j, accessible, cell_id,
+                                             maps, nodes, open_water, dist, label, sector, r,
+                                             p_local, p_global)
+                if needs_sums and far_scan:
+                    _scan_sums(net_tree, net_rows, net_cols, log_row, log_col, synced[r],
+                               log_len, trace_row[r], trace_col[r], 0, trace_len[r],
+                               totals[r], i, j, p_global)
+                elif needs_sums:
+                    _deposits_into_trees(tree[r], rows[r], cols[r], trace_row[r],
+                                         trace_col[r], in_tree[r], trace_len[r])
+                    in_tree[r] = trace_len[r]
+                    global_sums(tree[r], rows[r], cols[r], totals[r], i, j, p_global)
+                if needs_sums:
+                    means_view(view, m, n, acc, i, j, p_local, p_global)
+                _, ni, nj = search_move(law, ints, r, i, j, p_local, p_global, u)
             elif state == VISIT:
                 ni, nj = visit_step(i, j, ints[r, TARGET], nodes, accessible, open_water, dist,
                                     label)
