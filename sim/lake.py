@@ -74,9 +74,9 @@ def run_lake(scenario: LakeScenario, law: str, reps: int, seed: int, reading: st
 def plot_lake(world: World, results: dict[str, RunResult], path: Path) -> Path:
     """Figure 11: deposits per cell after one trial of each law; the darker, the denser;
     the +inf border black; the node a red star."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from sim.figures import pyplot, save_png
+
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 4.2), squeeze=False)
     acc = world.grid.accessible
@@ -94,6 +94,4 @@ def plot_lake(world: World, results: dict[str, RunResult], path: Path) -> Path:
         ax.set_yticks([])
     fig.suptitle("Pheromone distribution in the lake scenario (cf. Figure 11)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_png(fig, path)

@@ -290,14 +290,12 @@ def _report_md(report: dict[str, Any]) -> str:
 
 def _plot(mission: MissionConfig, start: tuple[int, int], allowed: np.ndarray, evals: dict,
           setting: Any, world: Any, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
+    from sim.figures import pyplot, save_png
     from sim.plan import Scorer, run_placement
 
+    plt = pyplot()
     grid = mission.grid
     m, n = grid.shape
     extent = (grid.origin_x_m, grid.origin_x_m + m * grid.cell_m,
@@ -334,5 +332,4 @@ def _plot(mission: MissionConfig, start: tuple[int, int], allowed: np.ndarray, e
                      f"{res.coverage:.3f}; mean {e.coverage.mean:.3f})", fontsize=9)
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.suptitle(f"{mission.mission}: {setting.label}, {setting.steps} steps")
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_png(fig, path, dpi=90)

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sim.batch import RunResult, Setting
+from sim.figures import pyplot, save_png
 
 if TYPE_CHECKING:
     from sim.study import Study
@@ -97,9 +98,7 @@ def _label(t_back: float | str) -> str:
 
 def plot_figure6(table: Table, path: Path) -> Path:
     """Figure 6: coverage against swarm size, one panel per t_back, one line per law."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     n = len(table.t_backs)
     cols = min(3, n)
@@ -123,17 +122,13 @@ def plot_figure6(table: Table, path: Path) -> Path:
     axes[0, 0].legend(loc="lower right", fontsize=8)
     fig.suptitle("Coverage against swarm size (cf. Figure 6)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
 
 
 def plot_t_back(table: Table, results: list[RunResult], law: str, path: Path, figure: int) -> Path:
     """Figures 8 and 9: coverage against t_back per swarm size, with dynamic t_back beside
     (red box), the black line linking the means of the fixed values."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, len(table.robots), figsize=(3.6 * len(table.robots), 3.4), squeeze=False)
     for ax, n_r in zip(axes[0], table.robots, strict=True):
@@ -159,9 +154,7 @@ def plot_t_back(table: Table, results: list[RunResult], law: str, path: Path, fi
     axes[0, 0].set_ylabel("coverage")
     fig.suptitle(f"Effect of t_back on f_{law} (cf. Figure {figure}); red: dynamic t_back")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
 
 
 @dataclass(frozen=True)
@@ -361,9 +354,7 @@ def _metric_lines(study: Study, results: list[RunResult], metric: str) -> list[s
 def plot_metric(study: Study, results: list[RunResult], metric: str, path: Path) -> Path:
     """A metric against the study's first numeric axis (or its first axis), one line (mean,
     standard-error bars) per combination of the other axes."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     axes = list(study.axes)
 
@@ -394,9 +385,7 @@ def plot_metric(study: Study, results: list[RunResult], metric: str, path: Path)
     ax.legend(fontsize=6, loc="center left", bbox_to_anchor=(1.01, 0.5), ncol=1 + len(series) // 24)
     ax.set_title(f"{study.name}: {metric} (mean, standard error)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_png(fig, path, bbox_inches="tight")
 
 
 def write_outputs(study: Study, results: list[RunResult], meta: dict, out_dir: Path

@@ -79,8 +79,12 @@ def iter_results(tasks: Sequence[Task], workers: int | None = None, cluster: str
             yield run_task(t, world)
         return
     by_cost = sorted(tasks, key=lambda t: -cost(t.setting))
+    # Worlds go out in chunks, about 32 per worker: a world of the paper's sweep takes 18 ms
+    # on average, and a round trip to a worker per world cost the parent 0.5 s of CPU there.
+    # The chunks follow the cost order, so the last ones to finish are the cheapest.
+    chunk = max(1, len(by_cost) // (32 * workers))
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        yield from pool.map(_pool_task, [(t, world) for t in by_cost], chunksize=1)
+        yield from pool.map(_pool_task, [(t, world) for t in by_cost], chunksize=chunk)
 
 
 def in_plan_order(tasks: Sequence[Task], results: Iterable[RunResult]) -> list[RunResult]:
