@@ -63,3 +63,13 @@ def idleness_from_sums(covered: int, last_sum: int, last_least: int, cells: int,
     mean = (cells * now - last_sum) / cells
     worst = now - (last_least if covered == cells else 0)
     return float(mean), float(worst)
+
+
+def mission_idleness_from_sums(last_sums: int, cells: int, steps: int) -> float:
+    """The mean idleness averaged over the mission, steps 1 to ``steps``: the mean over the
+    steps of :func:`idleness`'s mean, from ``last_sums``, the sum over the steps of the cells'
+    last-visit sum after each (a cell never visited counts 0: idle since time 0). Closed form
+    of ``sum over t of (cells * t - last_sum(t)) / (cells * steps)``. Where every placement
+    or law covers the whole area, this still tells how soon and how often the cells are seen
+    again; the idleness at the last step is a snapshot, and noisier."""
+    return float((cells * steps * (steps + 1) // 2 - last_sums) / (cells * steps))

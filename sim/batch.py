@@ -24,7 +24,11 @@ import numpy as np
 from pheromone.errors import InvalidGrid
 from pheromone.grid import Grid, lattice_nodes, rectangle_grid
 from pheromone.laws import LAWS, VIEW_FRONTIER, VIEW_MEANS_FINITE, VIEW_SECTOR, VIEW_STEER
-from pheromone.metrics import density_mse_from_sums, idleness_from_sums
+from pheromone.metrics import (
+    density_mse_from_sums,
+    idleness_from_sums,
+    mission_idleness_from_sums,
+)
 from pheromone.readings import reading
 from pheromone.tback import ADAPTIVE, STALE_SHARE, AdaptiveKind
 from pheromone.views import NO_SECTORS, accessible_prefix, sector_table
@@ -190,6 +194,9 @@ class RunResult:
     visits_max: float
     reports: int
     t_back_final_mean: float
+    idle_mission: float = math.nan
+    """The mean idleness averaged over every step of the mission
+    (``pheromone.metrics.mission_idleness_from_sums``); NaN in a log written without it."""
     visits: np.ndarray | None = field(default=None, repr=False, compare=False)
     network: np.ndarray | None = field(default=None, repr=False, compare=False)
 
@@ -320,7 +327,7 @@ def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool
         buf[covered] = 0  # every cell the world wrote
     for name, buf in zip(names, bufs, strict=True):  # not on an exception: left as they were
         _buffers.give(name, buf)
-    covered, last_sum, last_least, total, sum_sq, most = (int(x) for x in counts)
+    covered, last_sum, last_least, total, sum_sq, most, last_sums = (int(x) for x in counts)
     cells = world.interior_cells
     idle_mean, idle_max = idleness_from_sums(covered, last_sum, last_least, cells, setting.steps)
     return RunResult(
@@ -336,6 +343,7 @@ def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool
         visits_max=float(most),
         reports=int(reports.sum()),
         t_back_final_mean=float(np.mean(t_back)),
+        idle_mission=mission_idleness_from_sums(last_sums, cells, setting.steps),
         visits=maps[0] if maps else None,
         network=maps[1] if maps else None,
     )

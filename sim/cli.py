@@ -164,10 +164,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-RUN_METRICS = ("coverage", "mse", "mse_network", "idle_mean", "idle_max")
+RUN_METRICS = ("coverage", "mse", "mse_network", "idle_mean", "idle_max", "idle_mission")
 """What ``swarm-sim run`` sums up over its repetitions (RunResult fields). ``idle_mean`` and
 ``idle_max`` are the persistent-monitoring metrics: at the last step, how long each cell
-has waited since its last visit, a never-visited cell since step 0 (pheromone.metrics)."""
+has waited since its last visit, a never-visited cell since step 0 (pheromone.metrics);
+``idle_mission`` is that mean averaged over every step of the run."""
 
 
 def _run_summary(results: list[RunResult]) -> dict[str, dict[str, float]]:
@@ -188,7 +189,8 @@ def _format_run_summary(summary: dict[str, dict[str, float]], reps: int, steps: 
         f"  coverage {ms('coverage', '.4f')}  mse {ms('mse', '.4f')}  "
         f"network mse {ms('mse_network', '.4f')}",
         f"  idleness at step {steps}: mean {ms('idle_mean', '.1f')} steps, "
-        f"max {ms('idle_max', '.1f')} steps",
+        f"max {ms('idle_max', '.1f')} steps; averaged over the run: mean "
+        f"{ms('idle_mission', '.1f')} steps",
     ])
 
 

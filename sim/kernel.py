@@ -52,7 +52,8 @@ def _run_world(w):
     """Step one world (:class:`sim.world_args.WorldArgs`); returns ``(reports, t_back, counts,
     network_sums, covered)``: reports per robot, final t_back per robot, ``counts`` (int64:
     covered cells, sum of their last-visit steps, the least of those, deposits, sum of
-    squared deposits per cell, most deposits on one cell), ``network_sums`` (its sum and sum
+    squared deposits per cell, most deposits on one cell, and the sum over the steps of the
+    last-visit sum after each), ``network_sums`` (its sum and sum
     of squares) and the covered cells (flat; every cell written in ``visits``, ``seen``,
     ``network``)."""
     accessible, nodes, n_robots, steps = w.accessible, w.nodes, w.n_robots, w.steps
@@ -123,6 +124,7 @@ def _run_world(w):
     covered[0] = start_i * n + start_j
     seen[start_i * n + start_j] = 1
     seen_sum = 1
+    last_sums = 0  # the last-visit sums after each step, summed (idleness over the mission)
     sq_sum = 0
     most = 0
 
@@ -225,6 +227,7 @@ def _run_world(w):
             seen[e] = t + 2
             if visit_log.size:
                 visit_log[t * n_robots + r] = e
+        last_sums += seen_sum - n_covered
 
     least_seen = seen[covered[0]]
     for x in range(n_covered):
@@ -232,7 +235,7 @@ def _run_world(w):
     for x in range(n_ids):  # the caller's cell_id is all -1 again
         cell_id[id_cell[x]] = -1
     counts = np.array([n_covered, seen_sum - n_covered, least_seen - 1, n_robots * steps,
-                       sq_sum, most], dtype=np.int64)
+                       sq_sum, most, last_sums], dtype=np.int64)
     return ints[:, REPORTS].copy(), floats[:, T_BACK].copy(), counts, net_sums, covered[:n_covered]
 
 

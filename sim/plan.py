@@ -198,8 +198,16 @@ def freshness(result: RunResult) -> float:
     return -result.idle_mean
 
 
+def mission_freshness(result: RunResult) -> float:
+    """Minus the mean idleness averaged over the whole mission, in steps (higher is better):
+    where every placement covers the whole AOI, how soon and how often the cells are seen
+    again, with less noise from world to world than the last step's snapshot."""
+    return -result.idle_mission
+
+
 OBJECTIVES: dict[str, Callable[[RunResult], float]] = {"coverage": coverage,
-                                                       "idleness": freshness}
+                                                       "idleness": freshness,
+                                                       "mission-idleness": mission_freshness}
 """What the search maximises, by name (``--objective``)."""
 
 
@@ -412,6 +420,7 @@ class Evaluation:
     coverage: Stat
     mse: Stat
     idle_mean: Stat
+    idle_mission: Stat
     vs_baseline: Stat | None
     """The objective minus the baseline's, seed by seed (None for the baseline itself)."""
     coverage_vs_baseline: Stat | None
@@ -445,6 +454,7 @@ def evaluate_plan(runner: Runner, placements: dict[str, np.ndarray], baseline: s
         out[name] = Evaluation(
             name=name, placement=placements[name], coverage=Stat.of(cov),
             mse=Stat.of([r.mse for r in got]), idle_mean=Stat.of([r.idle_mean for r in got]),
+            idle_mission=Stat.of([r.idle_mission for r in got]),
             vs_baseline=None if name == baseline else Stat.of(obj - base),
             coverage_vs_baseline=None if name == baseline else Stat.of(cov - base_cov),
             results=got)

@@ -26,6 +26,12 @@ if TYPE_CHECKING:
 DEFAULT_ROBOTS = 10
 
 
+OBJECTIVE_TEXT = {"coverage": "coverage", "idleness": "minus the mean idleness at the end",
+                  "mission-idleness": "minus the mean idleness over the mission"}
+"""The search's objectives (``sim.plan.OBJECTIVES``, which imports the simulator) as the
+report names them."""
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from pheromone.laws import LAWS
     from sim.cli import _positive_int, _t_back
@@ -45,9 +51,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="held-out worlds per placement in the report")
     p.add_argument("--max-evaluations", type=_positive_int, default=160,
                    help="placements the search may score")
-    p.add_argument("--objective", choices=["coverage", "idleness"], default="coverage",
+    p.add_argument("--objective", choices=list(OBJECTIVE_TEXT), default="coverage",
                    help="what the search maximises: coverage, or (where every placement covers "
-                   "the whole area) the least mean idleness at the last step")
+                   "the whole area) the least mean idleness at the last step (idleness) or "
+                   "averaged over the mission (mission-idleness)")
     p.add_argument("--accept-se", type=float, default=None, metavar="Z",
                    help="take a move only if it beats the placement by Z standard errors of the "
                    "per-world differences (default 1)")
@@ -225,7 +232,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         "placements": {name: {
             "cells": [[int(c[0]), int(c[1])] for c in e.placement],
             "coverage": e.coverage.as_dict(), "mse": e.mse.as_dict(),
-            "idle_mean": e.idle_mean.as_dict(),
+            "idle_mean": e.idle_mean.as_dict(), "idle_mission": e.idle_mission.as_dict(),
             "vs_file": None if e.vs_baseline is None else {**e.vs_baseline.as_dict(),
                                                           "margin_se": e.margin_se},
             "coverage_vs_file": None if e.coverage_vs_baseline is None
@@ -253,7 +260,8 @@ def _summary(report: dict[str, Any]) -> str:
     for name, p in report["placements"].items():
         line = (f"  {name:9} coverage {p['coverage']['mean']:.4f} ({p['coverage']['sem']:.4f})  "
                 f"mse {p['mse']['mean']:.3f} ({p['mse']['sem']:.3f})  "
-                f"idle {p['idle_mean']['mean']:.0f} ({p['idle_mean']['sem']:.0f})")
+                f"idle {p['idle_mean']['mean']:.0f} ({p['idle_mean']['sem']:.0f}), "
+                f"over the mission {p['idle_mission']['mean']:.0f} ({p['idle_mission']['sem']:.0f})")
         if p["vs_file"] is not None:
             d = p["vs_file"]
             line += (f"  {report['objective']} vs file {d['mean']:+.4f} ({d['sem']:.4f}, "
@@ -264,15 +272,17 @@ def _summary(report: dict[str, Any]) -> str:
 
 
 def _report_md(report: dict[str, Any]) -> str:
-    objective = "coverage" if report["objective"] == "coverage" else "minus mean idleness"
-    rows = [f"| nodes | coverage (SE) | MSE (SE) | mean idleness (SE) | {objective} vs the file's "
-            "(SE of the difference) |", "|---|---|---|---|---|"]
+    objective = OBJECTIVE_TEXT[report["objective"]]
+    rows = [f"| nodes | coverage (SE) | MSE (SE) | mean idleness at the end (SE) | mean idleness "
+            f"over the mission (SE) | {objective} vs the file's (SE of the difference) |",
+            "|---|---|---|---|---|---|"]
     for name, p in report["placements"].items():
         d = p["vs_file"]
         vs = "-" if d is None else f"{d['mean']:+.4f} ({d['sem']:.4f}; {d['margin_se']:+.1f} SE)"
         rows.append(f"| {name} | {p['coverage']['mean']:.4f} ({p['coverage']['sem']:.4f}) | "
                     f"{p['mse']['mean']:.3f} ({p['mse']['sem']:.3f}) | "
-                    f"{p['idle_mean']['mean']:.1f} ({p['idle_mean']['sem']:.1f}) | {vs} |")
+                    f"{p['idle_mean']['mean']:.1f} ({p['idle_mean']['sem']:.1f}) | "
+                    f"{p['idle_mission']['mean']:.1f} ({p['idle_mission']['sem']:.1f}) | {vs} |")
     return "\n".join([
         f"# Node plan for {report['mission']}", "",
         f"{report['nodes']} nodes; {report['setting']}, {report['steps']} steps. The search "

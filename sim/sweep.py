@@ -163,7 +163,8 @@ class ResultLog:
             if task is None or task.seed != doc.get("seed"):
                 raise ConfigError(f"{self.path}:{n}: world {doc['key']} rep {doc['rep']} is not "
                                   "one of this sweep's (another study or seed)")
-            results[task_id] = RunResult(task.setting, **{k: doc[k] for k in _RESULT_FIELDS})
+            results[task_id] = RunResult(task.setting, **{k: doc[k] for k in _RESULT_FIELDS
+                                                          if k in doc})
             kept.append(line if line.endswith("\n") else line + "\n")
         tmp = self.path.with_suffix(".tmp")
         tmp.write_text("".join(kept))

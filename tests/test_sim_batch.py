@@ -406,3 +406,30 @@ def test_a_fleet_s_sector_table_is_built_once_per_world_and_fleet_size():
     assert set(np.unique(table[a.world().grid.accessible])) == set(range(7))
     other = Setting(law="global", robots=7, t_back=50, width=30, height=20, nodes=4)
     assert kernel_args(other, other.world(), 1).sector.shape == (1, 1)  # no table without sector
+
+
+@pytest.mark.parametrize("fields", [
+    dict(law="global", robots=4, t_back=30, width=12, height=9, nodes=4, steps=300),
+    dict(law="sector", robots=5, t_back=40, width=15, height=10, nodes=4, steps=250),
+    dict(law="random", robots=3, t_back=math.inf, width=20, height=20, nodes=4, steps=60),
+], ids=["global", "sector", "random-uncovered"])
+def test_the_idleness_over_the_mission_is_the_mean_of_every_step_s_idleness(fields):
+    """The kernel's closed form (one sum a step) against the idleness recomputed at every
+    step from the cells each robot entered (the visit log): a cell never visited is idle
+    since time 0, the start cell too until a robot enters it again."""
+    setting = Setting(**fields)
+    world = setting.world()
+    seed = world_seed(7, setting.key(), 0)
+    log = np.zeros(setting.steps * setting.robots, dtype=np.int32)
+    from sim.kernel import run_world
+
+    run_world(kernel_args(setting, world, seed, visit_log=log))
+    acc = np.flatnonzero(world.grid.accessible.ravel())
+    last = np.zeros(world.grid.accessible.size, dtype=np.int64)
+    total = 0.0
+    for step in range(1, setting.steps + 1):
+        last[log[(step - 1) * setting.robots:step * setting.robots]] = step
+        total += float((step - last[acc]).mean())
+    got = run_one(setting, world, 0, seed)
+    assert got.idle_mission == pytest.approx(total / setting.steps, rel=1e-12)
+    assert fields["law"] != "random" or got.coverage < 1.0  # the never-visited case is in it

@@ -54,7 +54,7 @@ def test_run_reports_idleness_mean_and_standard_error_over_reps(capsys):
     assert main([*argv, "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     runs, summary = doc["runs"], doc["summary"]
-    for metric in ("coverage", "mse", "mse_network", "idle_mean", "idle_max"):
+    for metric in ("coverage", "mse", "mse_network", "idle_mean", "idle_max", "idle_mission"):
         values = [r[metric] for r in runs]
         assert summary[metric]["mean"] == pytest.approx(statistics.fmean(values))
         assert summary[metric]["sem"] == pytest.approx(statistics.stdev(values) / math.sqrt(3))
@@ -62,12 +62,15 @@ def test_run_reports_idleness_mean_and_standard_error_over_reps(capsys):
     for r in runs:  # 30 x 30 is not covered in 150 steps: a never-visited cell idles since 0
         assert r["coverage"] < 1 and r["idle_max"] == 150
         assert 0 < r["idle_mean"] < 150
+        assert 0 < r["idle_mission"] < r["idle_mean"]  # idleness grows over the run
     assert len({r["idle_mean"] for r in runs}) > 1  # seeded apart: a real standard error
     assert main(argv) == 0
     text = capsys.readouterr().out
     idle = summary["idle_mean"]
     assert (f"idleness at step 150: mean {idle['mean']:.1f} ({idle['sem']:.1f}) steps, "
             f"max 150.0 (0.0) steps") in text
+    mission = summary["idle_mission"]
+    assert f"averaged over the run: mean {mission['mean']:.1f} ({mission['sem']:.1f})" in text
     assert f"coverage {summary['coverage']['mean']:.4f} ({summary['coverage']['sem']:.4f})" in text
 
 

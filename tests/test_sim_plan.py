@@ -184,3 +184,10 @@ def test_on_a_large_grid_the_geometric_start_is_computed_coarse_and_lands_on_all
     # the three free nodes share the square with the fixed one: one near each other quadrant
     quadrants = {(int(c[0] > side // 2), int(c[1] > side // 2)) for c in medoids.tolist()}
     assert quadrants == {(0, 0), (0, 1), (1, 0), (1, 1)}
+
+
+def test_the_cli_offers_every_objective_the_search_knows():
+    from sim.plan import OBJECTIVES
+    from sim.plan_cli import OBJECTIVE_TEXT
+
+    assert list(OBJECTIVE_TEXT) == list(OBJECTIVES)
