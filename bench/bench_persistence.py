@@ -8,7 +8,8 @@ Each run records the cell every robot enters at every step (``sim.kernel.run_wor
 visit log); from it, per AOI cell, the gaps between visits:
 
 - idle mean: the time-average over the run of the mean idleness (time since the last visit,
-  since t = 0 for a cell not yet visited) over the AOI's cells;
+  since t = 0 for a cell not yet visited) over the AOI's cells, the kernel's own count
+  (``RunResult.idle_mission``);
 - idle max: the longest any cell waited (between visits, before the first, or at the end);
 - detection: targets appear at uniformly random (AOI cell, step); the delay to the first
   visit at or after that step; ``missed`` is the share not found by the last step.
@@ -27,6 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pheromone.metrics import mission_idleness_from_sums  # noqa: E402
 from sim.batch import Setting, kernel_args, world_seed  # noqa: E402
 from sim.kernel import run_world  # noqa: E402
 
@@ -42,14 +44,12 @@ def long_run_metrics(log: np.ndarray, robots: int, steps: int, accessible: np.nd
     first[1:] = c[1:] != c[:-1]
     prev = np.where(first, 0, np.concatenate([[0], t[:-1]]))
     gaps = t - prev
-    closed = (gaps * (gaps - 1) // 2).sum()
     last_of = np.ones(keys.size, dtype=bool)
     last_of[:-1] = c[:-1] != c[1:]
     acc_flat = np.flatnonzero(accessible.ravel())
     last = np.zeros(accessible.size, dtype=np.int64)
     last[c[last_of]] = t[last_of]
     open_gaps = steps - last[acc_flat]
-    idle_integral = closed + (open_gaps * (open_gaps + 1) // 2).sum()
     idle_max = max(int(gaps.max(initial=0)), int(open_gaps.max(initial=0)))
     tc = rng.choice(acc_flat, size=targets)
     tt = rng.integers(0, steps, size=targets)
@@ -58,7 +58,6 @@ def long_run_metrics(log: np.ndarray, robots: int, steps: int, accessible: np.nd
     hit[hit] = c[idx[hit]] == tc[hit]
     delay = np.where(hit, t[np.minimum(idx, keys.size - 1)] - tt, steps - tt)
     return {
-        "idle_mean": float(idle_integral / (acc_flat.size * steps)),
         "idle_max": float(idle_max),
         "detect_mean": float(delay[hit].mean()) if hit.any() else math.nan,
         "detect_median": float(np.median(np.where(hit, delay, np.inf))),
@@ -94,7 +93,9 @@ def main() -> int:
             walls.append(time.perf_counter() - t0)
             m = long_run_metrics(log, args.robots, args.steps, world.grid.accessible,
                                  args.targets, np.random.default_rng(seed))
-            m["coverage"] = float(counts[0] / world.grid.interior_cells)
+            cells = world.grid.interior_cells
+            m["coverage"] = float(counts[0] / cells)
+            m["idle_mean"] = mission_idleness_from_sums(int(counts[6]), cells, args.steps)
             rows.append(m)
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
         print(f"{law:14} {med['idle_mean']:9.0f} {med['idle_max']:9.0f} {med['detect_mean']:11.0f} "
