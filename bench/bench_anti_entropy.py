@@ -20,6 +20,7 @@ tree run in turn with this one (docs/PERFORMANCE.md, "The nodes' anti-entropy").
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -31,7 +32,7 @@ try:  # the tree on the path (PYTHONPATH=. in another checkout: that one), else 
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_mission import cpu_s  # noqa: E402  (bench/ is the script's directory)
+from procfs import cpu_s  # noqa: E402  (bench/ is the script's directory)
 
 from sim.mission import PAPER_SCALE  # noqa: E402
 from sim.mission_fleet import Fleet  # noqa: E402
@@ -53,16 +54,16 @@ def idle(seconds: float, anti_entropy_s: float | None) -> None:
             time.sleep(10.0)  # past the start-up's imports and first links
             pids = [fleet.procs.children[n].popen.pid for n in sc.node_ids]
             asked0 = sum(client.status(n).sync_asked for n in sc.node_ids)
-            cpu0, t0 = sum(cpu_s(p) for p in pids), time.monotonic()
+            cpu0, t0 = sum(cpu_s(p) or 0.0 for p in pids), time.monotonic()
             time.sleep(seconds)
-            cpu1, t1 = sum(cpu_s(p) for p in pids), time.monotonic()
+            cpu1, t1 = sum(cpu_s(p) or 0.0 for p in pids), time.monotonic()
             asked1 = sum(client.status(n).sync_asked for n in sc.node_ids)
         finally:
             fleet.close(grace_s=5.0)
     tree = Path(sim.mission.__file__).parents[1]
     print(f"{tree}: {len(pids)} idle nodes, {(cpu1 - cpu0) / (t1 - t0):.3f} cores, "
           f"{(asked1 - asked0) / (t1 - t0):.1f} sync queries a second "
-          f"(load average {' '.join(Path('/proc/loadavg').read_text().split()[:3])})")
+          f"(load average {os.getloadavg()[0]:.1f})")
 
 
 def lag(out_dir: Path) -> None:

@@ -59,13 +59,13 @@ from pathlib import Path
 from typing import Any
 
 from bench_sim import ROOT, base_worktree, remove_worktree
+from procfs import cpu_s, smaps_mb, started_s, status_mb
 
 KINDS = ("robot-agent", "node-server")
 TARGET_MB = 90.0
 """The field target: RssAnon + RssFile of each process, the most through the mission."""
 MAVLINK_ARGS = ("--vehicle", "mavlink", "--clock", "realtime", "--steps", "20")
 """``--mavlink``: what goes before the mission arguments (later ones win)."""
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 @dataclass(frozen=True)
@@ -98,46 +98,14 @@ class Proc:
 
 def status_rss(pid: int) -> Rss | None:
     """RssAnon and RssFile of ``pid``; None once it is gone."""
-    try:
-        text = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return None
-    kb = {k: int(v.split()[0]) for k, v in (ln.split(":", 1) for ln in text.splitlines())
-          if k in ("RssAnon", "RssFile")}
-    return Rss(kb.get("RssAnon", 0) / 1024, kb.get("RssFile", 0) / 1024)
+    mb = status_mb(pid)
+    return None if mb is None else Rss(mb.get("RssAnon", 0.0), mb.get("RssFile", 0.0))
 
 
 def pss_mb(pid: int) -> tuple[float, float]:
     """(Pss, Pss_Shmem) of ``pid``, MB; zeros once it is gone."""
-    pss = shmem = 0.0
-    try:
-        for ln in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-            if ln.startswith("Pss:"):
-                pss = int(ln.split()[1]) / 1024
-            elif ln.startswith("Pss_Shmem:"):
-                shmem = int(ln.split()[1]) / 1024
-    except OSError:
-        pass
-    return pss, shmem
-
-
-def cpu_s(pid: int) -> float | None:
-    """User + system CPU time of ``pid`` so far, all its threads (fields 14-15 of /proc/PID/stat)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = stat.rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
-
-
-def started_s(pid: int) -> float | None:
-    """The process's start, seconds since boot (field 22 of /proc/PID/stat)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    return int(stat.rsplit(")", 1)[1].split()[19]) / CLK_TCK
+    mb = smaps_mb(pid) or {}
+    return mb.get("Pss", 0.0), mb.get("Pss_Shmem", 0.0)
 
 
 def kind_of(pid: int) -> str | None:

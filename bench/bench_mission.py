@@ -32,50 +32,11 @@ try:  # the tree on the path (PYTHONPATH=. in another checkout: that one), else 
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from procfs import cpu_s, smaps_mb, thread_cpu_s  # noqa: E402
+
 import sim.mission  # noqa: E402
 from sim.mission import PAPER_SCALE, MissionRunner  # noqa: E402
 from sim.mission_scenario import Scenario  # noqa: E402
-
-TICK_S = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far (0 once it is gone)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / TICK_S
-
-
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """User + system CPU seconds of each thread of ``pid`` so far, summed by thread name
-    (digits dropped: ``rx-3`` counts as ``rx-``)."""
-    out: dict[str, float] = {}
-    try:
-        tasks = list(Path(f"/proc/{pid}/task").iterdir())
-    except OSError:
-        return out
-    for task in tasks:
-        try:
-            raw = (task / "stat").read_text()
-        except OSError:
-            continue
-        name = raw[raw.index("(") + 1:raw.rindex(")")].rstrip("0123456789")
-        fields = raw.rpartition(")")[2].split()
-        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICK_S
-    return out
-
-
-def pss_mb(pid: int) -> float:
-    """Proportional set size of ``pid`` (its private pages and its share of shared ones)."""
-    try:
-        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-            if line.startswith("Pss:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return 0.0
 
 
 class Probe:
@@ -99,11 +60,11 @@ class Probe:
         return pids
 
     def snapshot(self, fleet) -> dict[str, float]:
-        by_kind = {"robots": 0.0, "nodes": 0.0, "runner": cpu_s(os.getpid())}
+        by_kind = {"robots": 0.0, "nodes": 0.0, "runner": cpu_s(os.getpid()) or 0.0}
         for name, pid in self.pids(fleet).items():
             if name in ("runner", "prefork"):
                 continue
-            by_kind["robots" if name in self.robots else "nodes"] += cpu_s(pid)
+            by_kind["robots" if name in self.robots else "nodes"] += cpu_s(pid) or 0.0
         return by_kind
 
     def thread_snapshot(self, fleet) -> dict[str, dict[str, float]]:
@@ -124,7 +85,8 @@ class Probe:
             self.cpu[1], self.t_first = self.snapshot(fleet), time.monotonic()
             self.threads[1] = self.thread_snapshot(fleet)
         if step == max(1, self.steps // 2):
-            self.pss_mb = {name: pss_mb(pid) for name, pid in self.pids(fleet).items()}
+            self.pss_mb = {name: (smaps_mb(pid) or {}).get("Pss", 0.0)
+                           for name, pid in self.pids(fleet).items()}
         if step == self.steps:
             self.cpu[self.steps], self.t_last = self.snapshot(fleet), time.monotonic()
             self.threads[self.steps] = self.thread_snapshot(fleet)

@@ -29,6 +29,7 @@ from collections import Counter
 from pathlib import Path
 
 import zenoh
+from procfs import status_mb
 
 from protocol import keys
 from protocol.messages import ExchangeRequest, Fix, WireDelta, encode
@@ -44,10 +45,7 @@ CELL = 5 * 12 + 5
 
 def rss_mib(pid: int, field: str = "VmRSS") -> float:
     """The node's resident memory (``VmRSS``), or a part of it (``RssAnon``: its own heap)."""
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+    return (status_mb(pid) or {}).get(field, float("nan"))
 
 
 def remote_client(port: int) -> zenoh.Session:

@@ -25,6 +25,8 @@ import threading
 import time
 from pathlib import Path
 
+from procfs import cpu_s
+
 from protocol import keys
 from protocol.messages import StatusRequest, encode
 from runtime.fleet import FleetFile, FleetNode
@@ -37,9 +39,10 @@ ROOT = Path(__file__).resolve().parents[1]
 M = "tbench"
 
 
-def cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+def node_cpu_s(pid: int) -> float:
+    cpu = cpu_s(pid)
+    assert cpu is not None, "the node died"
+    return cpu
 
 
 def run(src: Path, queries: int) -> dict[str, float]:
@@ -72,17 +75,17 @@ def run(src: Path, queries: int) -> dict[str, float]:
                 for _ in range(20):  # warm up
                     list(r1.get(status, payload=payload, timeout=5))
                 lat = []
-                c0 = cpu_s(node.pid)
+                c0 = node_cpu_s(node.pid)
                 for _ in range(queries):
                     t0 = time.perf_counter()
                     assert list(r1.get(status, payload=payload, timeout=5))
                     lat.append(time.perf_counter() - t0)
-                c1 = cpu_s(node.pid)
+                c1 = node_cpu_s(node.pid)
                 denied = keys.exchange(M, "n1", "r2")
                 for _ in range(queries):
                     list(r1.get(denied, payload=b"{}", timeout=1))
                 time.sleep(0.5)  # the node reads its log on its own thread
-                c2 = cpu_s(node.pid)
+                c2 = node_cpu_s(node.pid)
                 r1.close()
             finally:
                 os.killpg(node.pid, signal.SIGTERM)

@@ -21,6 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from procfs import status_mb  # noqa: E402
+
 from protocol import keys  # noqa: E402
 from protocol.messages import StatusReply, StatusRequest, decode, encode  # noqa: E402
 from runtime.settings import zenoh_config  # noqa: E402
@@ -30,12 +32,9 @@ from sim.mission_scenario import Scenario  # noqa: E402
 
 
 def memory_mb(pid: int) -> dict[str, float]:
-    fields = {}
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        name, _, value = line.partition(":")
-        if name in ("VmRSS", "RssShmem"):
-            fields[name] = int(value.split()[0]) / 1024
-    return {"rss_mb": fields["VmRSS"], "private_mb": fields["VmRSS"] - fields["RssShmem"]}
+    mb = status_mb(pid)
+    assert mb is not None, f"process {pid} is gone"
+    return {"rss_mb": mb["VmRSS"], "private_mb": mb["VmRSS"] - mb["RssShmem"]}
 
 
 def main(argv: list[str] | None = None) -> int:

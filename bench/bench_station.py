@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
 import threading
@@ -21,6 +20,8 @@ import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
+
+from procfs import cpu_s, status_mb
 
 from protocol import keys
 from review.reader import open_log
@@ -31,16 +32,11 @@ from station.probe import FoxgloveClient
 
 
 def _proc(pid: int) -> dict[str, float]:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    tick = os.sysconf("SC_CLK_TCK")
-    status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines())
-    def mb(name: str) -> float:
-        return int(status[name].split()[0]) / 1024
-
+    cpu, mb = cpu_s(pid), status_mb(pid)
+    assert cpu is not None and mb is not None, f"process {pid} is gone"
     # VmRSS counts shared pages too (libraries, Zenoh's shared-memory pools): split it
-    return {"cpu_s": (int(fields[11]) + int(fields[12])) / tick, "hwm_mb": mb("VmHWM"),
-            "rss_mb": mb("VmRSS"), "anon_mb": mb("RssAnon"), "file_mb": mb("RssFile"),
-            "shmem_mb": mb("RssShmem")}
+    return {"cpu_s": cpu, "hwm_mb": mb["VmHWM"], "rss_mb": mb["VmRSS"], "anon_mb": mb["RssAnon"],
+            "file_mb": mb["RssFile"], "shmem_mb": mb["RssShmem"]}
 
 
 def _connect(url: str, timeout_s: float = 30.0) -> FoxgloveClient:
