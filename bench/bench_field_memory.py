@@ -219,7 +219,7 @@ def measure(args: argparse.Namespace, tree: Path | None) -> Run:
     if tree is not None:
         env["PYTHONPATH"] = str(tree)
     runner = subprocess.Popen(
-        [sys.executable, "-m", "sim.mission", "--out", str(tmp / "out"), *args.mission_args],
+        [sys.executable, "-m", "sim.mission_cli", "--out", str(tmp / "out"), *args.mission_args],
         env=env, cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     pss_peak: dict[str, list[tuple[float, float]]] = {}
     """At the moment of the most summed PSS: per kind of process, (Pss, Pss_Shmem) of each."""

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import os
 import sys
 import time
@@ -13,64 +12,21 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from pheromone.errors import PheromoneError
-from pheromone.tback import ADAPTIVE
 from protocol.errors import ConfigError
+from sim.cli_args import (
+    int_list,
+    parse_xy,
+    positive_float,
+    positive_int,
+    t_back,
+    t_back_list,
+)
 
 if TYPE_CHECKING:
     from distributed import Client
 
     from sim.batch import RunResult
     from sim.study import Study
-
-
-def _t_back(text: str) -> float | str:
-    if text in (*ADAPTIVE, "inf"):  # pheromone.tback: evolve_one, evolve_swarm, stale_t_back
-        return math.inf if text == "inf" else text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"t_back={text!r}: not a number, 'inf', 'dynamic', 'swarm' or 'stale'") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"t_back={text!r}: must be positive")
-    return value
-
-
-def _int_list(text: str) -> list[int]:
-    try:
-        values = [int(x) for x in text.split(",") if x]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected whole numbers separated by commas") from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected positive whole numbers")
-    return values
-
-
-def _t_back_list(text: str) -> list[float]:
-    values = [_t_back(x) for x in text.split(",") if x]
-    if not values or any(isinstance(v, str) for v in values):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected numbers or inf (dynamic has its own flag)")
-    return values  # type: ignore[return-value]
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: not a whole number") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a positive whole number")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a positive number")
-    return v
 
 
 _WORLD_FIELDS = ("width", "height", "nodes", "steps", "t_back0", "delta_t", "reading")
@@ -84,12 +40,12 @@ def _add_world_flags(p: argparse.ArgumentParser, study: bool = False) -> None:
     def add(flag: str, kind, default, text: str) -> None:
         g.add_argument(flag, type=kind, default=None if study else default, help=f"{text} ({default:g})")
 
-    add("--width", _positive_int, 200, "interior cells along x")
-    add("--height", _positive_int, 200, "interior cells along y")
-    add("--nodes", _positive_int, 16, "nodes on a sqrt(K) x sqrt(K) grid")
-    add("--steps", _positive_int, 2000, "steps per run")
-    add("--t-back0", _positive_float, 50.0, "dynamic t_back(0)")
-    add("--delta-t", _positive_float, 50.0, "dynamic Delta_t")
+    add("--width", positive_int, 200, "interior cells along x")
+    add("--height", positive_int, 200, "interior cells along y")
+    add("--nodes", positive_int, 16, "nodes on a sqrt(K) x sqrt(K) grid")
+    add("--steps", positive_int, 2000, "steps per run")
+    add("--t-back0", positive_float, 50.0, "dynamic t_back(0)")
+    add("--delta-t", positive_float, 50.0, "dynamic Delta_t")
     _add_reading_flag(g, default=None if study else "normative")
 
 
@@ -124,17 +80,6 @@ def _mission_world(path: str, start: str | None):
     start_cell = mission.start_cell("start", x, y)
     return World(grid=mission.grid, node_cells=mission.node_cells, start=start_cell,
                  nodes_water=mission.water)
-
-
-def parse_xy(name: str, text: str) -> tuple[float, float]:
-    """``X,Y`` in local metres; raises :class:`ConfigError` naming ``name``."""
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ConfigError(f"{name}={text!r}: expected X,Y in metres") from None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ConfigError(f"{name}={text!r}: expected X,Y in metres")
-    return x, y
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -364,12 +309,12 @@ def build_parser(with_mission: bool = True) -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="repetitions of one setting")
     p.add_argument("--law", default="global", choices=list(LAWS))
-    p.add_argument("--robots", type=_positive_int, default=20)
-    p.add_argument("--t-back", type=_t_back, default="dynamic",
+    p.add_argument("--robots", type=positive_int, default=20)
+    p.add_argument("--t-back", type=t_back, default="dynamic",
                    help="steps, inf, dynamic, swarm or stale")
-    p.add_argument("--reps", type=_positive_int, default=1)
+    p.add_argument("--reps", type=positive_int, default=1)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=_positive_int, default=None, help="processes (all cores)")
+    p.add_argument("--workers", type=positive_int, default=None, help="processes (all cores)")
     p.add_argument("--mission", help="mission file (TOML/JSON): its AOI, cell size and nodes "
                    "replace --width/--height/--nodes")
     p.add_argument("--start", help="start X,Y in local metres (with --mission; default: first node)")
@@ -385,8 +330,8 @@ def build_parser(with_mission: bool = True) -> argparse.ArgumentParser:
     p.add_argument("--cluster", help="run the worlds on the Dask scheduler at tcp://HOST:PORT, or on a "
                    "LocalCluster of --workers processes with 'local' (default: a process pool)")
     g = p.add_argument_group("overrides of the study")
-    g.add_argument("--robots", type=_int_list, default=None, help="every robots axis (paper: 10,20,30,40,50)")
-    g.add_argument("--t-backs", type=_t_back_list, default=None,
+    g.add_argument("--robots", type=int_list, default=None, help="every robots axis (paper: 10,20,30,40,50)")
+    g.add_argument("--t-backs", type=t_back_list, default=None,
                    help="the fixed t_backs of every non-random group (paper: 50,150,...,750,inf)")
     g.add_argument("--laws", type=lambda s: s.split(","), default=None,
                    help="the non-random laws of every law axis (paper: local,global)")
@@ -396,11 +341,11 @@ def build_parser(with_mission: bool = True) -> argparse.ArgumentParser:
                    help="make a Setting field an axis of every group (repeatable), e.g. delta_t=25,50")
     g.add_argument("--no-dynamic", action="store_true", help="skip dynamic t_back")
     g.add_argument("--no-random", action="store_true", help="skip f_random")
-    g.add_argument("--reps", type=_positive_int, default=None, help="repetitions (paper: 10)")
+    g.add_argument("--reps", type=positive_int, default=None, help="repetitions (paper: 10)")
     g.add_argument("--seed", type=int, default=None, help="sweep seed (paper: 0)")
-    p.add_argument("--connect-timeout", type=_positive_float, default=10.0, metavar="S",
+    p.add_argument("--connect-timeout", type=positive_float, default=10.0, metavar="S",
                    help="seconds to wait for the --cluster scheduler (10)")
-    p.add_argument("--workers", type=_positive_int, default=None,
+    p.add_argument("--workers", type=positive_int, default=None,
                    help="processes, or LocalCluster workers with --cluster local (all cores)")
     p.add_argument("--out", default="out/sweep", help="directory for runs.jsonl, CSV, JSON, PNG, report.md")
     p.add_argument("--no-progress", action="store_true")
@@ -409,14 +354,14 @@ def build_parser(with_mission: bool = True) -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("lake", help="the Section 6.2 lake scenario for both laws")
-    p.add_argument("--reps", type=_positive_int, default=10)
+    p.add_argument("--reps", type=positive_int, default=10)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--side", type=_positive_float, default=150.0, help="AOI side, m")
-    p.add_argument("--cell", type=_positive_float, default=30.0, help="cell size, m")
-    p.add_argument("--border", type=_positive_float, default=30.0, help="border width, m")
-    p.add_argument("--robots", type=_positive_int, default=2)
-    p.add_argument("--speed", type=_positive_float, default=1.5, help="cruise speed, m/s")
-    p.add_argument("--minutes", type=_positive_float, default=20.0)
+    p.add_argument("--side", type=positive_float, default=150.0, help="AOI side, m")
+    p.add_argument("--cell", type=positive_float, default=30.0, help="cell size, m")
+    p.add_argument("--border", type=positive_float, default=30.0, help="border width, m")
+    p.add_argument("--robots", type=positive_int, default=2)
+    p.add_argument("--speed", type=positive_float, default=1.5, help="cruise speed, m/s")
+    p.add_argument("--minutes", type=positive_float, default=20.0)
     p.add_argument("--out", default="out/lake")
     _add_reading_flag(p)
     p.add_argument("--json", action="store_true")

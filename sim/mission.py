@@ -1,7 +1,7 @@
 """The mission runner of ``swarm-sim mission`` (the command: sim/mission_cli.py): it starts
 a simulated swarm's node servers and robot agents, runs them on the stepped or the realtime
 clock, deals with the robots lost and the nodes that die, stops every process and summarises
-the recordings. ``python -m sim.mission`` runs the command.
+the recordings. ``python -m sim.mission_cli`` runs the command.
 """
 
 from __future__ import annotations
@@ -265,9 +265,3 @@ def start_station(fleet: Fleet, port: int) -> None:
     fleet.procs.start("station", "station", args)
     print(f"swarm-sim mission: station on ws://127.0.0.1:{port} (open it in Foxglove)",
           file=sys.stderr, flush=True)
-
-
-if __name__ == "__main__":
-    from sim.mission_cli import main
-
-    sys.exit(main())

@@ -43,7 +43,7 @@ from pheromone.errors import PheromoneError
 from pheromone.laws import LAWS
 from pheromone.tback import ADAPTIVE
 from protocol.config import ConfigError, describe_validation_error, load_mission
-from sim.cli import parse_xy
+from sim.cli_args import parse_xy
 from sim.mission import PAPER_SCALE, MissionRunner
 from sim.mission_file import file_scenario
 from sim.mission_procs import MissionError
@@ -204,3 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     _arguments(parser)
     return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from protocol.errors import ConfigError
+from sim.cli_args import positive_int, t_back
 
 if TYPE_CHECKING:
     from protocol.config import MissionConfig, NodeSpec
@@ -34,22 +35,21 @@ report names them."""
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from pheromone.laws import LAWS
-    from sim.cli import _positive_int, _t_back
 
     p = sub.add_parser("plan", help="place the communication nodes of a mission file by simulation")
     p.add_argument("--mission", required=True, help="mission file (TOML/JSON): AOI, holes, cell "
                    "size, nodes (fixed ones stay), no_node_areas, law, t_back")
-    p.add_argument("--nodes", type=_positive_int, required=True, help="how many nodes to place (K)")
-    p.add_argument("--robots", type=_positive_int, default=None,
+    p.add_argument("--nodes", type=positive_int, required=True, help="how many nodes to place (K)")
+    p.add_argument("--robots", type=positive_int, default=None,
                    help=f"fleet size (default: the file's roster, else {DEFAULT_ROBOTS})")
     p.add_argument("--law", choices=list(LAWS), default=None, help="default: the file's")
-    p.add_argument("--t-back", type=_t_back, default=None, help="default: the file's")
-    p.add_argument("--steps", type=_positive_int, default=2000)
-    p.add_argument("--reps", type=_positive_int, default=8,
+    p.add_argument("--t-back", type=t_back, default=None, help="default: the file's")
+    p.add_argument("--steps", type=positive_int, default=2000)
+    p.add_argument("--reps", type=positive_int, default=8,
                    help="worlds per placement in the search (common random numbers)")
-    p.add_argument("--eval-reps", type=_positive_int, default=20,
+    p.add_argument("--eval-reps", type=positive_int, default=20,
                    help="held-out worlds per placement in the report")
-    p.add_argument("--max-evaluations", type=_positive_int, default=160,
+    p.add_argument("--max-evaluations", type=positive_int, default=160,
                    help="placements the search may score")
     p.add_argument("--objective", choices=list(OBJECTIVE_TEXT), default="coverage",
                    help="what the search maximises: coverage, or (where every placement covers "
@@ -61,7 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--start", help="start X,Y in local metres (default: the file's "
                    "sector_centre_m, else its first node)")
-    p.add_argument("--workers", type=_positive_int, default=None, help="processes (all cores)")
+    p.add_argument("--workers", type=positive_int, default=None, help="processes (all cores)")
     p.add_argument("--cluster", help="run the worlds on the Dask scheduler at tcp://HOST:PORT, or "
                    "'local' for a LocalCluster of --workers processes")
     p.add_argument("--out", default="out/plan", help="output directory")

@@ -102,7 +102,7 @@ def test_a_mission_runs_under_memory_deny_write_execute(tmp_path):
                              capture_output=True, text=True, timeout=60)
     assert control.returncode != 0 and "executable memory" in control.stderr
     proc = subprocess.Popen(
-        [sys.executable, "-c", MDWE_LAUNCHER, "sim.mission", "--robots", "2", "--nodes", "1",
+        [sys.executable, "-c", MDWE_LAUNCHER, "sim.mission_cli", "--robots", "2", "--nodes", "1",
          "--steps", "80", "--law", "global", "--t-back", "dynamic", "--width-cells", "20",
          "--height-cells", "20", "--out", str(tmp_path), "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

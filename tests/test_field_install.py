@@ -132,7 +132,7 @@ def test_the_field_closure_holds_the_field_stack_and_not_the_research_one():
 def test_a_mavlink_mission_runs_with_the_field_install_alone(tmp_path):
     env, log = hooked_env(tmp_path, FIELD_MAINS)
     proc = subprocess.run(
-        [sys.executable, "-m", "sim.mission", "--robots", "2", "--nodes", "1", "--steps", "12",
+        [sys.executable, "-m", "sim.mission_cli", "--robots", "2", "--nodes", "1", "--steps", "12",
          "--width-cells", "8", "--height-cells", "8", "--t-back", "4", "--targets", "5",
          "--sensor-range-m", "60", "--clock", "realtime", "--vehicle", "mavlink",
          "--no-prefork",  # each process exec'd under the hook, as systemd starts it
@@ -153,11 +153,11 @@ def test_a_mavlink_mission_runs_with_the_field_install_alone(tmp_path):
 
 def test_the_hook_stops_a_process_that_needs_the_research_stack(tmp_path):
     """The control: the mission runner (``[sim]``) imports tqdm, so under the hook it fails."""
-    env, log = hooked_env(tmp_path, "sim.mission")
-    proc = subprocess.run([sys.executable, "-m", "sim.mission", "--help"], capture_output=True,
+    env, log = hooked_env(tmp_path, "sim.mission_cli")
+    proc = subprocess.run([sys.executable, "-m", "sim.mission_cli", "--help"], capture_output=True,
                           text=True, env=env, cwd=ROOT, timeout=60)
     assert proc.returncode != 0 and "is not in pheronet[field]" in proc.stderr
-    assert [ln for ln in log.read_text().splitlines() if ln.startswith("refused sim.mission")]
+    assert [ln for ln in log.read_text().splitlines() if ln.startswith("refused sim.mission_cli")]
 
 
 def test_swarm_fleet_runs_with_the_field_install_alone(tmp_path):

@@ -50,7 +50,7 @@ def wait_none_under(root: Path, timeout_s: float) -> list[int]:
 
 
 def start_runner(out: Path, *flags: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "sim.mission", *SMALL, "--out", str(out),
+    return subprocess.Popen([sys.executable, "-m", "sim.mission_cli", *SMALL, "--out", str(out),
                              *flags], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -286,7 +286,7 @@ def test_a_link_down_mid_exchange_ends_it_at_the_lease_and_the_next_node_applies
 
 def test_a_killed_runner_leaves_no_namespace_and_no_process(tmp_path):
     runner = subprocess.Popen(
-        [sys.executable, "-m", "sim.mission", "--network", "netns", "--width-cells", "12",
+        [sys.executable, "-m", "sim.mission_cli", "--network", "netns", "--width-cells", "12",
          "--height-cells", "12", "--nodes", "1", "--robots", "2", "--targets", "0",
          "--steps", "100000", "--no-decisions", "--out", str(tmp_path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

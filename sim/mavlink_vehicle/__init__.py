@@ -63,7 +63,8 @@ builds on the ones it calls, and the state they share is declared once, in ``sta
 - ``state``: the shared state, the two clocks, the channels, sending and receiving (a message
   received goes to the ``on_<message>`` method of the concern that handles it).
 - ``boot``: power-on and reboot, the banner, the parameters.
-- ``mission_protocol``: the fence's upload and download over the mission protocol.
+- ``mission_protocol``: the fence's upload and download over the mission protocol (the
+  upload in progress is state: ``state.Upload``).
 - ``motion``: driving and drift, the fence's area and Rover's avoidance, mode changes, the
   fence breach and the GCS failsafe.
 - ``commands``: what a GCS commands: COMMAND_LONG, SET_MODE, arming, message rates, GUIDED
@@ -71,9 +72,9 @@ builds on the ones it calls, and the state they share is declared once, in ``sta
 - ``telemetry``: HEARTBEAT and the streamed messages.
 - ``control``: the control channel's commands.
 - ``simulator``: :class:`Simulator`, the concerns together, its state at power-on, its loop.
-- ``navigation``: where the EKF's position comes from (``Navigation``) and the payload's TRN
-  estimator (``TrnEstimator``).
-- ``payload``: the target sensor's process (``Payload``).
+- ``navigation``: where the EKF's position comes from (``Navigation``).
+- ``payload``: the target sensor's process (``Payload``) and the TRN estimator
+  (``TrnEstimator``).
 - ``cli``: ``parse_args`` and ``main``.
 """
 

@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.mavlink_vehicle.state import Channel, VehicleState
+from sim.mavlink_vehicle.state import Channel, Upload, VehicleState
 
 log = logging.getLogger(__package__)
 
@@ -23,19 +22,6 @@ _FENCE_COMMANDS = {mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
 GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 _UPLOAD_TIMEOUT_S = 8.0
-
-
-@dataclass
-class Upload:
-    """A fence upload in progress."""
-
-    count: int
-    peer: tuple[int, int]
-    channel: Channel | None
-    """Where the uploader is: the vehicle's re-asks go there."""
-    items: list = field(default_factory=list)
-    last_request: float = 0.0
-    last_item: float = 0.0
 
 
 class MissionProtocol(VehicleState):

@@ -1,18 +1,15 @@
 """Where the vehicle's position comes from: the EKF's sources (a GPS receiver, GPS_INPUT from
-a companion computer, dead reckoning), which decide whether ArduPilot takes GUIDED at all, and
-the payload's TRN estimator, which feeds the adapter estimates to send as GPS_INPUT."""
+a companion computer, dead reckoning), which decide whether ArduPilot takes GUIDED at all. The
+estimates sent as GPS_INPUT come from the payload's TRN estimator (``payload``)."""
 
 from __future__ import annotations
 
-import json
 import logging
-import random
-import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
+    from adapters.mavlink_session import Profile
     from sim.mavlink_vehicle.config import VehicleConfig
-    from sim.mavlink_vehicle.state import VehicleState
 
 log = logging.getLogger(__package__)
 
@@ -22,11 +19,20 @@ GPS_TIMEOUT_S = 4.0
 """Simulated seconds without a fix after which ArduPilot's GPS driver reports none."""
 
 
+class Vehicle(Protocol):
+    """What navigation reads of the vehicle (``state.VehicleState`` has it)."""
+
+    config: VehicleConfig
+    profile: Profile
+    params: dict[str, float]
+    depth_m: float
+
+
 class Navigation:
     """Where the EKF's absolute position comes from (the package docstring, "Position"): the
     GPS receiver, or GPS_INPUT with GPS1_TYPE 14; dead reckoning for a while without either."""
 
-    def __init__(self, sim: VehicleState) -> None:
+    def __init__(self, sim: Vehicle) -> None:
         self.sim = sim
         self.last_aided_s: float | None = None
         """Simulated time of the latest position the EKF fused."""
@@ -67,30 +73,3 @@ class Navigation:
         if self._param("GPS1_TYPE") == GPS_TYPE_MAVLINK:
             return self.input_accuracy_m
         return receiver_m
-
-
-class TrnEstimator:
-    """The vehicle's TRN process: its true position (plus seeded noise) on ``keys.robot_trn``
-    every ``1 / --trn-hz`` wall seconds, as an estimator on the companion computer would."""
-
-    def __init__(self, config: VehicleConfig, session, key: str,
-                 origin: tuple[float, float]) -> None:
-        self.period_s = 1.0 / config.trn_hz
-        self.accuracy_m, self.noise_m = config.trn_accuracy_m, config.trn_noise_m
-        self.origin = origin
-        self.rng = random.Random(config.seed + 1)
-        self.on = True
-        self.next_s = 0.0
-        self.key = key
-        self.session = session
-
-    def tick(self, x_m: float, y_m: float, depth_m: float) -> None:
-        now = time.monotonic()
-        if not self.on or now < self.next_s:
-            return
-        self.next_s = now + self.period_s
-        ox, oy = self.origin
-        estimate = {"x_m": x_m + ox + self.rng.gauss(0, self.noise_m),
-                    "y_m": y_m + oy + self.rng.gauss(0, self.noise_m), "depth_m": depth_m,
-                    "accuracy_m": self.accuracy_m, "time_unix_s": time.time()}
-        self.session.put(self.key, json.dumps(estimate))

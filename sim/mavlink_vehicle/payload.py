@@ -5,18 +5,46 @@ With ``--zenoh-connect``, ``--mission``, ``--robot-id`` and ``--target ID:X:Y`` 
 metres) it publishes every target that comes within ``--sensor-range-m`` of the vehicle's
 track on ``keys.robot_detections`` (``protocol.messages.PayloadDetection``), as a real
 sensor's payload process would. With ``--trn-hz`` it also runs a TRN estimator
-(``sim.mavlink_vehicle.navigation``): its true position (plus ``--trn-noise-m`` of seeded
+(:class:`TrnEstimator`): its true position (plus ``--trn-noise-m`` of seeded
 noise, claiming ``--trn-accuracy-m``) on ``keys.robot_trn`` at that rate (wall time);
 ``trn off`` stops it.
 """
 
 from __future__ import annotations
 
+import json
+import random
 import time
 
 from adapters.range_sensor import RangeSensor
 from sim.mavlink_vehicle.config import VehicleConfig
-from sim.mavlink_vehicle.navigation import TrnEstimator
+
+
+class TrnEstimator:
+    """The vehicle's TRN process: its true position (plus seeded noise) on ``keys.robot_trn``
+    every ``1 / --trn-hz`` wall seconds, as an estimator on the companion computer would."""
+
+    def __init__(self, config: VehicleConfig, session, key: str,
+                 origin: tuple[float, float]) -> None:
+        self.period_s = 1.0 / config.trn_hz
+        self.accuracy_m, self.noise_m = config.trn_accuracy_m, config.trn_noise_m
+        self.origin = origin
+        self.rng = random.Random(config.seed + 1)
+        self.on = True
+        self.next_s = 0.0
+        self.key = key
+        self.session = session
+
+    def tick(self, x_m: float, y_m: float, depth_m: float) -> None:
+        now = time.monotonic()
+        if not self.on or now < self.next_s:
+            return
+        self.next_s = now + self.period_s
+        ox, oy = self.origin
+        estimate = {"x_m": x_m + ox + self.rng.gauss(0, self.noise_m),
+                    "y_m": y_m + oy + self.rng.gauss(0, self.noise_m), "depth_m": depth_m,
+                    "accuracy_m": self.accuracy_m, "time_unix_s": time.time()}
+        self.session.put(self.key, json.dumps(estimate))
 
 
 class Payload:

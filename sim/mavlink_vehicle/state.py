@@ -21,7 +21,6 @@ from protocol.geo import LocalFrame
 from sim.mavlink_vehicle.config import VehicleConfig
 
 if TYPE_CHECKING:
-    from sim.mavlink_vehicle.mission_protocol import Upload
     from sim.mavlink_vehicle.navigation import Navigation
     from sim.mavlink_vehicle.payload import Payload
 
@@ -52,6 +51,19 @@ def _parser() -> mavlink.MAVLink:
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     return parser
+
+
+@dataclass
+class Upload:
+    """A fence upload in progress (``mission_protocol``)."""
+
+    count: int
+    peer: tuple[int, int]
+    channel: Channel | None
+    """Where the uploader is: the vehicle's re-asks go there."""
+    items: list = field(default_factory=list)
+    last_request: float = 0.0
+    last_item: float = 0.0
 
 
 class VehicleState:
