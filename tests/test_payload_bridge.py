@@ -81,7 +81,7 @@ def payload(tmp_path, router):
 
     def start(*args: str) -> tuple[subprocess.Popen, list[str]]:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "adapters.payload_bridge", "--robot-id", "usv1",
+            [sys.executable, "-m", "robot_agent.payload_cli", "--robot-id", "usv1",
              "--mission-file", str(mission_file), "--connect", router.endpoint, "-v", *args],
             cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=open(tmp_path / f"payload{len(started)}.log", "w"),  # noqa: SIM115
@@ -161,7 +161,7 @@ def test_bad_settings_are_one_line_and_exit_2(args, says, tmp_path):
     full = tmp_path / "mission.json"
     full.write_text(json.dumps(MISSION))
     args = [str(bare) if a == "MISSIONLESS" else a for a in args]
-    r = subprocess.run([sys.executable, "-m", "adapters.payload_bridge", "--robot-id", "usv1",
+    r = subprocess.run([sys.executable, "-m", "robot_agent.payload_cli", "--robot-id", "usv1",
                         "--mission-file", str(full), "--connect", "tcp/127.0.0.1:9", *args],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
