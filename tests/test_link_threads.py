@@ -20,7 +20,8 @@ def _rx_threads(pid: int) -> int:
     task = Path(f"/proc/{pid}/task")
     names = []
     for t in os.listdir(task):
-        with contextlib.suppress(FileNotFoundError):  # a thread (not Zenoh's RX) that ended
+        # a thread (not Zenoh's RX) that ended: gone from the listing, or its comm unreadable
+        with contextlib.suppress(FileNotFoundError, ProcessLookupError):
             names.append((task / t / "comm").read_text())
     return sum(name.startswith("rx-") for name in names)
 

@@ -95,7 +95,7 @@ def all_stopped(pid: int) -> bool:
     task = Path(f"/proc/{pid}/task")
     states = []
     for t in os.listdir(task):
-        with contextlib.suppress(FileNotFoundError):  # a thread that ended meanwhile
+        with contextlib.suppress(FileNotFoundError, ProcessLookupError):  # a thread that ended
             states.append((task / t / "stat").read_text().rsplit(")", 1)[1].split()[0])
     return all(state in ("T", "t") for state in states)
 
