@@ -35,6 +35,7 @@ from protocol.records import MissionRecord, topic
 from runtime.lifecycle import Lifecycle
 from runtime.security import LoginRefused
 from runtime.settings import announced_lease_s, session_closed_quietly
+from runtime.sinks import BATCH_LINGER_S
 from runtime.stall import StallWatch
 from runtime.systemd import Watchdog
 
@@ -104,7 +105,8 @@ class NodeProcess(Lifecycle):
                 self.mission.mission, cfg.node_id, cfg.telemetry_period_s, recorder=recorder,
                 refusals=refusals, map_version=state.version.count(),
                 deltas_applied=len(state.deltas))
-            worker = recorder.add_sink(self.telemetry, max_items=1000, max_bytes=4 * 2**20)
+            worker = recorder.add_sink(self.telemetry, max_items=1000, max_bytes=4 * 2**20,
+                                       linger_s=BATCH_LINGER_S)
             parts.callback(recorder.remove_sink, worker)
         parts.callback(self._close_wire)
         parts.callback(self.server.finish)  # before the session closes: egress publishes

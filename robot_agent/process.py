@@ -43,6 +43,7 @@ from robot_agent.link import (
 from robot_agent.telemetry import RobotTelemetryPublisher, declare_telemetry
 from runtime.lifecycle import Lifecycle
 from runtime.settings import zenoh_config
+from runtime.sinks import BATCH_LINGER_S
 from runtime.systemd import Watchdog, notify_extend_timeout, notify_status
 
 log = logging.getLogger(__name__)
@@ -98,7 +99,7 @@ class RobotAgentProcess(Lifecycle):
             recorder.add_sink(RobotTelemetryPublisher(
                 declare_telemetry(session, mission.mission, cfg.robot_id), cfg.robot_id,
                 cfg.telemetry_period_s, at_node_only=auv, file_health=recorder.file_health),
-                max_items=1000, max_bytes=4 * 2**20)
+                max_items=1000, max_bytes=4 * 2**20, linger_s=BATCH_LINGER_S)
         mcap, *live = recorder.workers
         self.stages.watch(MCAP_STAGE, mcap.thread)  # its thread is named after the file
         for worker in live:

@@ -43,6 +43,8 @@ from runtime.mcap_sink import (
     schema_name,
 )
 from runtime.sinks import (
+    BATCH_LINGER_S,
+    DEFAULT_LINGER_S,
     DEFAULT_QUEUE_BYTES,
     DEFAULT_QUEUE_ITEMS,
     Entry,
@@ -109,6 +111,7 @@ class Recorder:
         retry_s: float = DEFAULT_RETRY_S,
         queue_items: int = DEFAULT_QUEUE_ITEMS,
         queue_bytes: int = DEFAULT_QUEUE_BYTES,
+        linger_s: float = BATCH_LINGER_S,
     ) -> None:
         self.path = Path(path)
         self.profile = profile
@@ -123,7 +126,8 @@ class Recorder:
             flush_interval_s=flush_interval_s, flush_bytes=flush_bytes, fsync=fsync,
             rotate_bytes=rotate_bytes, rotate_s=rotate_s, compression=compression,
             namer=namer or self._default_namer, retry_s=retry_s)
-        self._workers = [SinkWorker(self._mcap, max_items=queue_items, max_bytes=queue_bytes)]
+        self._workers = [SinkWorker(self._mcap, max_items=queue_items, max_bytes=queue_bytes,
+                                    linger_s=linger_s)]
 
     @classmethod
     def for_process(
@@ -152,11 +156,11 @@ class Recorder:
 
         return cls(namer(0), namer=namer, **kwargs)
 
-    def add_sink(self, sink: Sink, *, max_items: int = 10_000,
-                 max_bytes: int = 16 * 2**20) -> SinkWorker:
+    def add_sink(self, sink: Sink, *, max_items: int = 10_000, max_bytes: int = 16 * 2**20,
+                 linger_s: float = DEFAULT_LINGER_S) -> SinkWorker:
         """Also send every record from now on to ``sink`` (a live publisher), behind its own
-        bounded queue and writer thread."""
-        worker = SinkWorker(sink, max_items=max_items, max_bytes=max_bytes)
+        bounded queue and writer thread (``linger_s``: :class:`runtime.sinks.SinkWorker`)."""
+        worker = SinkWorker(sink, max_items=max_items, max_bytes=max_bytes, linger_s=linger_s)
         with self._lock:
             if self._closed:
                 worker.stop()

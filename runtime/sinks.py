@@ -10,6 +10,7 @@ mission).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -24,9 +25,20 @@ log = logging.getLogger("runtime.recording")
 DEFAULT_QUEUE_ITEMS = 50_000
 DEFAULT_QUEUE_BYTES = 64 * 2**20
 DEFAULT_LINGER_S = 0.05
-"""How long a writer thread, woken by a record, waits for the rest of the burst before it
-writes: a robot makes five or six records per step; one wake-up for them all, not one each
-(each is a switch of threads and of the GIL, on a machine that runs dozens of processes)."""
+"""How long a record may wait in the queue before the writer thread takes it (with every
+record that came after it): a robot makes four to six records per step, and one wake-up
+serves them all. A live view (the station's Foxglove server) keeps this short."""
+BATCH_LINGER_S = 0.5
+"""The linger of a sink that nothing waits on sooner: a process's MCAP file (flushed every
+second) and its telemetry (sent at most every second). Its writer then wakes about twice a
+second, not at every step: on this project's test machine each sleep and wake of a thread
+costs about 0.2 ms of CPU, which with two sinks and a step every 60-80 ms was a fifth of a
+simulated robot's CPU (docs/PERFORMANCE.md, "Wake-ups")."""
+BURST_ITEMS = 256
+BURST_BYTES = 256 * 1024
+"""A queue this long (or this large) is taken at once, whatever the linger: a process that
+records in bulk (a review export, a synthetic log) keeps a short queue, as a field process
+does that makes a few records a step."""
 
 
 class RecordingError(RuntimeError):
@@ -103,16 +115,20 @@ _STOP = object()
 
 class SinkWorker:
     """A sink behind a bounded queue (``max_items`` records or ``max_bytes`` of JSON, whichever
-    is reached first) and its one writer thread. :meth:`offer` never blocks; the thread
-    takes records in bursts (``linger_s``, :data:`DEFAULT_LINGER_S`), a flush or a stop at
-    once."""
+    is reached first) and its one writer thread. :meth:`offer` never blocks. The thread takes
+    the queue in bursts: at most ``linger_s`` after the first record of a burst arrived
+    (:data:`DEFAULT_LINGER_S`), or at the sink's tick if that comes sooner, and a record wakes
+    it only if it would sleep past that; a flush, the stop, a burst (:data:`BURST_ITEMS`) or
+    a queue half full wake it at once."""
 
     def __init__(self, sink: Sink, *, max_items: int = DEFAULT_QUEUE_ITEMS,
                  max_bytes: int = DEFAULT_QUEUE_BYTES, linger_s: float = DEFAULT_LINGER_S
                  ) -> None:
         self.sink = sink
         self._linger_s = linger_s
-        self._urgent = False  # a barrier or the stop is queued: no lingering
+        self._urgent = False  # a barrier, the stop or a queue half full: take it at once
+        self._due = math.inf  # when the queue's oldest record must be taken
+        self._sleeping_until = math.inf  # the writer's next wake-up (-inf while it is awake)
         self._max_items = max_items
         self._max_bytes = max_bytes
         self._queue: deque[Any] = deque()
@@ -136,7 +152,14 @@ class SinkWorker:
                 return False
             self._queue.append(entry)
             self._bytes += len(entry.data)
-            if len(self._queue) == 1:  # else the thread is awake, or lingering for more
+            if len(self._queue) == 1:
+                self._due = time.monotonic() + self._linger_s
+                if self._due < self._sleeping_until:  # else it wakes in time by itself
+                    self._cond.notify()
+            elif not self._urgent and (
+                    len(self._queue) >= min(BURST_ITEMS, self._max_items // 2)
+                    or self._bytes >= min(BURST_BYTES, self._max_bytes // 2)):
+                self._urgent = True  # a burst, or half full: take it now
                 self._cond.notify()
             return True
 
@@ -178,19 +201,17 @@ class SinkWorker:
 
     def _run(self) -> None:
         tick_s = self.sink.tick_s
-        next_tick = time.monotonic() + (tick_s or 0.0)
+        next_tick = math.inf if tick_s is None else time.monotonic() + tick_s
         while True:
             with self._cond:
-                while not self._queue:
-                    if tick_s is None:
-                        self._cond.wait()
-                        continue
-                    left = next_tick - time.monotonic()
+                while not self._urgent:
+                    until = min(next_tick, self._due if self._queue else math.inf)
+                    left = until - time.monotonic()
                     if left <= 0:
                         break
-                    self._cond.wait(left)
-                if self._queue and not self._urgent and self._linger_s > 0:
-                    self._cond.wait(self._linger_s)  # woken early only by a flush or the stop
+                    self._sleeping_until = until
+                    self._cond.wait(None if until == math.inf else left)
+                self._sleeping_until = -math.inf
                 batch = list(self._queue)
                 self._queue.clear()
                 self._bytes = 0

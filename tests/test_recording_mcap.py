@@ -20,6 +20,7 @@ from protocol.foxglove_records import grid_values
 from protocol.records import FixRecord, topic
 from review.reader import open_log
 from runtime.recording import Entry, Recorder, RecordingError, json_schema, process_file_name
+from runtime.sinks import BURST_ITEMS, DEFAULT_QUEUE_ITEMS, SinkWorker
 
 
 def _each() -> list[tuple[str, Any]]:
@@ -305,3 +306,70 @@ def test_foxglove_schemas_come_from_the_sdk_and_validate(tmp_path: Path) -> None
             fix_schema = json_schema(type(m.decode()))
             jsonschema.validate(json.loads(m.decode().model_dump_json()), fix_schema)
             assert "heading" in fix_schema["properties"]  # a field only the SDK's schema has
+
+
+class _ListSink:
+    """A live sink that keeps what it was given."""
+
+    name = "list"
+
+    def __init__(self, tick_s: float | None) -> None:
+        self.tick_s = tick_s
+        self.written: list[Entry] = []
+        self.ticks = 0
+
+    def write(self, entry: Entry) -> None:
+        self.written.append(entry)
+
+    def tick(self) -> None:
+        self.ticks += 1
+
+    def flush(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def _entry(n: int) -> Entry:
+    return Entry("/t", _each()[1][1], b"x" * 10, n)
+
+
+def _wait_for(done, what: str, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.01)
+
+
+@pytest.mark.parametrize(("tick_s", "linger_s"), [(None, 0.05), (0.05, 3600.0)],
+                         ids=["no-tick-short-linger", "tick-before-a-long-linger"])
+def test_a_writer_takes_a_record_at_its_linger_or_its_tick_whichever_comes_first(
+        tick_s, linger_s):
+    """A record that wakes no one (the writer would wake in time by itself) is still taken:
+    at the linger's end (a tick-less sink), or at the sink's next tick (a linger far away)."""
+    sink = _ListSink(tick_s)
+    worker = SinkWorker(sink, linger_s=linger_s)
+    try:
+        worker.offer(_entry(1))
+        _wait_for(lambda: len(sink.written) == 1, "the record was never taken")
+    finally:
+        worker.stop()
+
+
+@pytest.mark.parametrize(("max_items", "wakes_at"), [(10, 5), (DEFAULT_QUEUE_ITEMS, BURST_ITEMS)],
+                         ids=["half-full", "a-burst"])
+def test_a_queue_half_full_or_a_burst_wakes_the_writer_at_once(max_items, wakes_at):
+    """A linger of an hour and no tick: only a queue half full, or a burst (a process that
+    records in bulk), can wake the writer before the linger ends."""
+    sink = _ListSink(None)
+    worker = SinkWorker(sink, max_items=max_items, linger_s=3600.0)
+    try:
+        for n in range(wakes_at - 1):
+            worker.offer(_entry(n))
+        time.sleep(0.2)  # the control: one record short wakes no one
+        assert sink.written == []
+        worker.offer(_entry(wakes_at - 1))
+        _wait_for(lambda: len(sink.written) == wakes_at, "the queue did not wake the writer")
+        assert worker.health().dropped == 0
+    finally:
+        worker.stop()
+    assert [e.log_time_ns for e in sink.written] == list(range(wakes_at))
