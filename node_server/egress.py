@@ -14,6 +14,8 @@ import queue
 import threading
 from collections.abc import Callable
 
+from runtime.lifecycle import STAGE_POLL_S
+
 log = logging.getLogger("node_server")
 
 EGRESS_QUEUE = 4096
@@ -54,7 +56,7 @@ class Egress:
         """The stage: run jobs until ``stop``."""
         while not stop.is_set():
             try:
-                job = self._jobs.get(timeout=0.2)
+                job = self._jobs.get(timeout=STAGE_POLL_S)
             except queue.Empty:
                 continue
             self._run(job)

@@ -48,6 +48,10 @@ session. Shorter stalls may expire some too (measured: a 1.4 s freeze under a 2 
 they are not taken for one, because a reopen is not free: closing a session with a link
 that died with a reply unsent waits Zenoh's 10 s close timeout, and under a netns mission
 (1 s lease, the runner on Unix sockets) the reopened node was not reached again."""
+STALL_TICKS = 8
+"""The stall watch looks this many times per stall threshold (0.25 s at a 2 s lease): a
+stall is found within an eighth of the threshold of its end, and a pause of seven eighths
+of it can already count as one."""
 REOPEN_WAIT_S = 10.0
 """How long a reopen tries again to open its session. Zenoh releases a closed session's
 listeners after ``close()`` returns (measured: the same port refused as in use right after,
@@ -66,12 +70,14 @@ class NodeProcess(Lifecycle):
     def __init__(self, stop: threading.Event, config: NodeConfig, mission: MissionConfig,
                  document: dict[str, Any], open_store: Any, conf: zenoh.Config, *,
                  watchdog: Watchdog | None = None) -> None:
-        super().__init__(stop, watchdog=watchdog, period_s=0.1,
-                         kill_stage=config.debug_kill_stage)
+        super().__init__(stop, watchdog=watchdog, kill_stage=config.debug_kill_stage)
         self.config, self.mission, self.document = config, mission, document
         self._open_store, self._conf = open_store, conf
         self.lease_s = announced_lease_s(conf)
-        self.stall = StallWatch(STALL_SHARE * self.lease_s)
+        threshold_s = STALL_SHARE * self.lease_s
+        # the watch wakes the supervision loop, which reopens the session (tick)
+        self.stall = StallWatch(threshold_s, tick_s=threshold_s / STALL_TICKS,
+                                on_stall=self.stages.wake)
         self._session: zenoh.Session | None = None
         self._wire: contextlib.ExitStack | None = None
         """The session and what is declared on it: closed and opened again after a stall."""

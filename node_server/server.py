@@ -49,6 +49,7 @@ from protocol.messages import (
     encode,
 )
 from protocol.records import ExchangeRecord, MapVersionRecord, TargetRecord, topic
+from runtime.lifecycle import STAGE_POLL_S
 from runtime.recording import Recorder
 
 log = logging.getLogger("node_server")
@@ -98,7 +99,7 @@ class NodeServer:
     def run_admission(self, stop: threading.Event) -> None:
         """Take from the ingress, decide, answer refusals, pass on the admitted."""
         while not stop.is_set():
-            p = self.ingress.take(0.2)
+            p = self.ingress.take(STAGE_POLL_S)
             if p is None:
                 continue
             try:
@@ -177,7 +178,7 @@ class NodeServer:
         while not stop.is_set():
             wait_s = self.replication.tick(self.state.sync_request)
             try:
-                p, decided = self._work.get(timeout=min(0.1, wait_s))
+                p, decided = self._work.get(timeout=min(STAGE_POLL_S, wait_s))
             except queue.Empty:
                 self._maybe_record_map()
                 self._maybe_trim()

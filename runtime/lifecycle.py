@@ -42,6 +42,13 @@ from runtime.systemd import Watchdog, notify_ready, notify_status, notify_stoppi
 
 log = logging.getLogger(__name__)
 
+STAGE_POLL_S = 0.5
+"""How often an idle stage, and the supervision loop, wake to look at the stop event: a
+stage blocked in a timed wait wakes at least this often, so a stop (or an injected fault)
+reaches it within this. Every wake-up costs CPU (docs/PERFORMANCE.md, "Wake-ups"), so idle
+waits are not shorter; what must be acted on at once wakes the loop itself
+(:meth:`Stages.wake`)."""
+
 EXIT_OK = 0
 EXIT_STAGE_DIED = 70
 """Exit status of a process one of whose stages died (sysexits' EX_SOFTWARE): not 2, which the
@@ -171,8 +178,16 @@ class Stages:
             raise died
 
     def wait(self, timeout_s: float) -> None:
-        """Sleep up to ``timeout_s``, waking early when a stage dies."""
+        """Sleep up to ``timeout_s``, waking early when a stage dies or :meth:`wake` is called."""
         self._changed.wait(timeout_s)
+        with self._lock:
+            if self._died is None:
+                self._changed.clear()
+
+    def wake(self) -> None:
+        """Wake the supervision loop now: a stage saw something the main thread acts on (a
+        node's stall), so that the loop need not wake often to look."""
+        self._changed.set()
 
     def join(self, timeout_s: float = 5.0) -> list[str]:
         """Wait for every stage to end (``stop`` must be set); returns the names still running."""
@@ -201,7 +216,7 @@ class Lifecycle:
     name = "process"
 
     def __init__(self, stop: threading.Event, *, watchdog: Watchdog | None = None,
-                 period_s: float = 0.5, kill_stage: str | None = None) -> None:
+                 period_s: float = STAGE_POLL_S, kill_stage: str | None = None) -> None:
         self.stop = stop
         self.kill_stage = kill_stage
         """Fault injection (``StageFaults.debug_kill_stage``): the stage to kill."""

@@ -29,10 +29,13 @@ class StallWatch:
     of its own between ``with`` and the end of the block. Building one starts nothing."""
 
     def __init__(self, threshold_s: float, tick_s: float = 0.1,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 on_stall: Callable[[], None] | None = None) -> None:
         if not threshold_s > tick_s > 0:
             raise ValueError(f"stall threshold {threshold_s} s must exceed the tick {tick_s} s")
         self.threshold_s, self.tick_s, self._clock = threshold_s, tick_s, clock
+        self._on_stall = on_stall
+        """Called on the watching thread when a stall is found (the process's loop woken)."""
         self.stalled = threading.Event()
         self.gap_s = 0.0
         self._last = clock()
@@ -48,6 +51,8 @@ class StallWatch:
             if now - self._last > self.threshold_s:
                 self.gap_s = max(self.gap_s, now - self._last)
                 self.stalled.set()
+                if self._on_stall is not None:
+                    self._on_stall()
             self._last = now
 
     def stalled_now(self) -> bool:

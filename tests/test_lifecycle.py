@@ -142,3 +142,26 @@ def test_a_watched_thread_is_a_stage_its_owner_ends():
     later = Stages(stop)
     later.watch("reader", running)
     assert later.join(timeout_s=0.01) == []  # left to its owner, not waited for
+
+
+def test_wake_ends_a_supervision_wait_at_once_and_only_that_one():
+    """A stage wakes the main loop (a node's stall watch); the next wait sleeps again."""
+    stages = Stages(threading.Event())
+    woken = threading.Event()
+
+    def waiter() -> None:
+        stages.wait(3600.0)
+        woken.set()
+
+    thread = threading.Thread(target=waiter, daemon=True)
+    thread.start()
+    assert not woken.wait(0.2)  # the control: an hour's wait does not end by itself
+    stages.wake()
+    assert woken.wait(10.0), "wake() did not end the wait"
+    thread.join(10.0)
+    ended = threading.Event()
+    again = threading.Thread(target=lambda: (stages.wait(3600.0), ended.set()), daemon=True)
+    again.start()
+    assert not ended.wait(0.2), "the wake stayed set: every wait after it ends at once"
+    stages.wake()
+    assert ended.wait(10.0)

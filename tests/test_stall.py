@@ -25,15 +25,18 @@ def _reads(clock: FakeClock, n: int) -> None:
 
 def test_a_jump_past_the_threshold_is_a_stall_and_a_tick_is_not():
     clock = FakeClock()
-    with StallWatch(1.0, tick_s=0.01, clock=clock) as watch:
+    woken: list[float] = []
+    with StallWatch(1.0, tick_s=0.01, clock=clock, on_stall=lambda: woken.append(clock.now)) as watch:
         for _ in range(5):
             clock.now += 0.5  # half the threshold at each read: running normally
             _reads(clock, 1)
         assert not watch.stalled.is_set()
         clock.now += 3.0  # stopped for 3 s
+        assert woken == []
         assert watch.stalled_now()  # at once, before the thread has woken to its next tick
         _reads(clock, 2)
         assert watch.stalled.wait(5.0)
+        assert woken == [clock.now]  # the owner was told, once
         assert watch.take() == pytest.approx(3.0, abs=0.6)
         assert not watch.stalled.is_set() and watch.gap_s == 0.0
         _reads(clock, 3)
