@@ -126,7 +126,7 @@ class SinkWorker:
                  ) -> None:
         self.sink = sink
         self._linger_s = linger_s
-        self._urgent = False  # a barrier, the stop or a queue half full: take it at once
+        self._urgent = False  # a barrier, the stop, a burst or a queue half full: take it now
         self._due = math.inf  # when the queue's oldest record must be taken
         self._sleeping_until = math.inf  # the writer's next wake-up (-inf while it is awake)
         self._max_items = max_items
