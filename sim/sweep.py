@@ -121,6 +121,9 @@ def run_sweep(
 #: RunResult fields kept in a log line besides the setting (its maps are not kept).
 _RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(RunResult)
                        if f.name not in ("setting", "visits", "network"))
+#: Those a line must have: a metric added later (with a default) may be missing from an old log.
+_REQUIRED_FIELDS = tuple(f.name for f in dataclasses.fields(RunResult)
+                         if f.name in _RESULT_FIELDS and f.default is dataclasses.MISSING)
 
 
 def result_line(result: RunResult) -> str:
@@ -163,6 +166,9 @@ class ResultLog:
             if task is None or task.seed != doc.get("seed"):
                 raise ConfigError(f"{self.path}:{n}: world {doc['key']} rep {doc['rep']} is not "
                                   "one of this sweep's (another study or seed)")
+            missing = [k for k in _REQUIRED_FIELDS if k not in doc]
+            if missing:
+                raise ConfigError(f"{self.path}:{n}: not a result line (no {', '.join(missing)})")
             results[task_id] = RunResult(task.setting, **{k: doc[k] for k in _RESULT_FIELDS
                                                           if k in doc})
             kept.append(line if line.endswith("\n") else line + "\n")

@@ -111,3 +111,28 @@ def test_log_of_another_sweep_is_refused(tmp_path):
         assert "not one of this sweep's" in str(exc)
     else:
         raise AssertionError("a log of seed 0 was taken for a sweep of seed 1")
+
+
+def test_a_log_from_before_a_metric_reads_back_and_one_missing_a_metric_is_refused(tmp_path):
+    """A sweep logged before ``idle_mission`` existed resumes (the metric is NaN there); a
+    line that lacks a metric every log has is named, not a traceback."""
+    study = parse_study(apply_overrides(load_study(PAPER_STUDY).spec, robots=[3], t_backs=[20],
+                                        fixed={"width": 20, "height": 20, "nodes": 4, "steps": 60},
+                                        reps=1, no_random=True, no_dynamic=True))
+    tasks = plan(study.settings, 1, study.seed)
+    res = run_sweep(study.settings, 1, seed=study.seed, workers=1)
+    log = ResultLog(tmp_path / ResultLog.NAME)
+    with log:
+        log.write(res[0])
+    doc = json.loads(log.path.read_text())
+    old = {k: v for k, v in doc.items() if k != "idle_mission"}
+    log.path.write_text(json.dumps(old) + "\n")
+    (back,) = log.read(tasks)
+    assert back.coverage == res[0].coverage and back.idle_mission != back.idle_mission  # NaN
+    log.path.write_text(json.dumps({k: v for k, v in old.items() if k != "coverage"}) + "\n")
+    try:
+        log.read(tasks)
+    except ValueError as exc:
+        assert ":1: not a result line (no coverage)" in str(exc)
+    else:
+        raise AssertionError("a line without coverage was taken")
