@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import time
 from pathlib import Path
@@ -233,8 +234,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
             "cells": [[int(c[0]), int(c[1])] for c in e.placement],
             "coverage": e.coverage.as_dict(), "mse": e.mse.as_dict(),
             "idle_mean": e.idle_mean.as_dict(), "idle_mission": e.idle_mission.as_dict(),
-            "vs_file": None if e.vs_baseline is None else {**e.vs_baseline.as_dict(),
-                                                          "margin_se": e.margin_se},
+            "vs_file": None if e.vs_baseline is None else {
+                **e.vs_baseline.as_dict(),
+                "margin_se": None if math.isnan(e.margin_se) else e.margin_se},
             "coverage_vs_file": None if e.coverage_vs_baseline is None
             else e.coverage_vs_baseline.as_dict(),
         } for name, e in evals.items()},
@@ -252,6 +254,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _difference(d: dict[str, Any]) -> str:
+    """A paired difference to the file's nodes: mean (SE; in SEs), or that it is none at all
+    (the same placement: every world gives the same result)."""
+    if d["margin_se"] is None:
+        return "none (the same results on every world)" if d["mean"] == 0 else f"{d['mean']:+.4f}"
+    return f"{d['mean']:+.4f} ({d['sem']:.4f}; {d['margin_se']:+.1f} SE)"
+
+
 def _summary(report: dict[str, Any]) -> str:
     lines = [f"plan: {report['nodes']} nodes, {report['setting']}, {report['steps']} steps; "
              f"{report['evaluations']} placements x {report['search_reps']} worlds searched in "
@@ -263,9 +273,7 @@ def _summary(report: dict[str, Any]) -> str:
                 f"idle {p['idle_mean']['mean']:.0f} ({p['idle_mean']['sem']:.0f}), "
                 f"over the mission {p['idle_mission']['mean']:.0f} ({p['idle_mission']['sem']:.0f})")
         if p["vs_file"] is not None:
-            d = p["vs_file"]
-            line += (f"  {report['objective']} vs file {d['mean']:+.4f} ({d['sem']:.4f}, "
-                     f"{d['margin_se']:+.1f} SE)")
+            line += f"  {report['objective']} vs file {_difference(p['vs_file'])}"
         lines.append(line)
     lines.append(f"wrote {report['out']}, {report['png']}")
     return "\n".join(lines)
@@ -277,8 +285,7 @@ def _report_md(report: dict[str, Any]) -> str:
             f"over the mission (SE) | {objective} vs the file's (SE of the difference) |",
             "|---|---|---|---|---|---|"]
     for name, p in report["placements"].items():
-        d = p["vs_file"]
-        vs = "-" if d is None else f"{d['mean']:+.4f} ({d['sem']:.4f}; {d['margin_se']:+.1f} SE)"
+        vs = "-" if p["vs_file"] is None else _difference(p["vs_file"])
         rows.append(f"| {name} | {p['coverage']['mean']:.4f} ({p['coverage']['sem']:.4f}) | "
                     f"{p['mse']['mean']:.3f} ({p['mse']['sem']:.3f}) | "
                     f"{p['idle_mean']['mean']:.1f} ({p['idle_mean']['sem']:.1f}) | "

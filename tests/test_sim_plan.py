@@ -98,6 +98,19 @@ t_back = 60.0
     return path
 
 
+def _not_json(name: str) -> None:
+    raise AssertionError(f"{name} in the report: not JSON")
+
+
+def test_a_difference_of_none_at_all_reads_as_such_not_as_nan_standard_errors():
+    """The plan equal to the file's nodes differs on no world: no SE to divide by."""
+    from sim.plan_cli import _difference
+
+    assert _difference({"mean": 0.0, "sem": 0.0, "margin_se": None}) == \
+        "none (the same results on every world)"
+    assert _difference({"mean": 1.5, "sem": 0.5, "margin_se": 3.0}) == "+1.5000 (0.5000; +3.0 SE)"
+
+
 def test_the_cli_writes_a_mission_that_loads_with_fixed_nodes_kept_and_none_in_forbidden_cells(
         lane_mission, tmp_path, capsys):
     out = tmp_path / "plan"
@@ -105,7 +118,7 @@ def test_the_cli_writes_a_mission_that_loads_with_fixed_nodes_kept_and_none_in_f
                "--steps", "200", "--reps", "2", "--eval-reps", "3", "--max-evaluations", "10",
                "--workers", "1", "--out", str(out), "--json", "--seed", "4"])
     assert rc == 0
-    report = json.loads(capsys.readouterr().out)
+    report = json.loads(capsys.readouterr().out, parse_constant=_not_json)
     text = (out / "mission.toml").read_text()
     assert "# a square with an island and a shipping lane" in text  # the file's lines stay
     mission = load_mission(tomllib.loads(text))
