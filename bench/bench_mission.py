@@ -125,10 +125,15 @@ def main(argv: list[str] | None = None) -> int:
                    help="worlds of the batch simulator for the coverage spread (0: none)")
     p.add_argument("--no-prefork", action="store_true",
                    help="exec every process afresh instead of forking it from a warmed parent")
+    p.add_argument("--durable-writes", action="store_true",
+                   help="sync ledgers, stores and recordings at every write, as on a vehicle")
     p.add_argument("--out", type=Path, help="mission directory (default: a temporary one)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    sc = Scenario(**{k: getattr(args, k) for k in PAPER_SCALE})
+    fields: dict[str, object] = {k: getattr(args, k) for k in PAPER_SCALE}
+    if args.durable_writes:  # a tree without the setting always syncs
+        fields["durable_writes"] = True
+    sc = Scenario.model_validate(fields)
     with tempfile.TemporaryDirectory(prefix="bench-mission-") as tmp:
         out = args.out or Path(tmp)
         probe = Probe(sc.steps, sc.robot_ids)
@@ -143,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     per_tick = ({k: (b[k] - a[k]) / ticks for k in a} if a and b and ticks > 0 else {})
     doc = {
         "scenario": {k: getattr(sc, k) for k in PAPER_SCALE},
-        "prefork": prefork, "tree": str(Path(sim.mission.__file__).parents[1]),
+        "prefork": prefork, "durable_writes": getattr(sc, "durable_writes", True),
+        "tree": str(Path(sim.mission.__file__).parents[1]),
         "wall_s": s["wall_s"], "run_s": s["run_s"], "ready_s": probe.ready_s,
         "exchanges": s["exchanges"], "exchanges_ok": s["exchanges_ok"],
         "latency_p50_ms": s["latency_p50_s"] * 1e3, "latency_p99_ms": s["latency_p99_s"] * 1e3,

@@ -13,7 +13,7 @@ from node_server.process import NodeProcess
 from node_server.store import Store, StoreError, mission_fingerprint
 from protocol.config import ConfigError, load_document, load_mission
 from runtime.lean import keep_tls_out
-from runtime.settings import load_settings, zenoh_config
+from runtime.settings import add_durable_writes_flag, load_settings, zenoh_config
 from runtime.systemd import setup_logging, stop_on_signals
 
 log = logging.getLogger("node_server")
@@ -31,6 +31,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--record", type=Path)
     p.add_argument("--anti-entropy-s", type=float)
     p.add_argument("--anti-entropy-fanout", type=int)
+    add_durable_writes_flag(p)
     p.add_argument("-v", "--verbose", action="store_true")
     return p.parse_args(argv)
 
@@ -46,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
             "fleet": args.fleet.split(",") if args.fleet else None, "listen": args.listen,
             "connect": args.connect, "state_dir": args.state_dir, "record": args.record,
             "anti_entropy_s": args.anti_entropy_s, "anti_entropy_fanout": args.anti_entropy_fanout,
+            "durable_writes": args.durable_writes,
         })
         doc = load_document(config.mission_file)
         mission = load_mission(doc)
@@ -55,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"node-server: {exc}", file=sys.stderr)
         return 2
     fingerprint = mission_fingerprint(json.dumps(doc, sort_keys=True))
-    process = NodeProcess(stop, config, mission, doc, lambda: Store(config.state_dir, fingerprint),
+    process = NodeProcess(stop, config, mission, doc,
+                          lambda: Store(config.state_dir, fingerprint, sync=config.durable_writes),
                           conf)
     try:
         return process.run()

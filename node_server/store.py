@@ -2,7 +2,8 @@
 SQLite.
 
 WAL journal with ``synchronous=FULL``: a commit returns only once the delta is on disk, so
-what the node acknowledged survives SIGKILL and power loss. The primary key
+what the node acknowledged survives SIGKILL and power loss (``synchronous=NORMAL`` with
+``sync=False``: SIGKILL only, for a simulated mission on one machine). The primary key
 ``(robot_id, seq)`` is the delta's identity; ``INSERT OR IGNORE`` makes applying it again a
 no-op whatever node or robot resends it (docs/SPEC.md, "The exchange"). Each delta keeps the
 digest of its content (:func:`delta_digest`: cells, values and the steps it covers): one
@@ -99,13 +100,13 @@ def mission_fingerprint(mission_json: str) -> str:
 class Store:
     """``deltas.sqlite`` in the node's state directory."""
 
-    def __init__(self, state_dir: Path, fingerprint: str) -> None:
+    def __init__(self, state_dir: Path, fingerprint: str, *, sync: bool = True) -> None:
         state_dir.mkdir(parents=True, exist_ok=True)
         self.path = state_dir / "deltas.sqlite"
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute(f"PRAGMA synchronous={'FULL' if sync else 'NORMAL'}")
             self._db.executescript(SCHEMA)
             row = self._db.execute("SELECT value FROM meta WHERE key='mission'").fetchone()
             version = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()

@@ -26,7 +26,7 @@ from robot_agent.agent import AgentError
 from robot_agent.config import AgentConfig
 from robot_agent.process import RobotAgentProcess
 from runtime.lean import keep_tls_out
-from runtime.settings import load_settings
+from runtime.settings import add_durable_writes_flag, load_settings
 from runtime.systemd import setup_logging, stop_on_signals
 
 
@@ -42,6 +42,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--clock", choices=["realtime", "stepped"])
     p.add_argument("--max-steps", type=int)
     p.add_argument("--max-fix-age-s", type=float)
+    add_durable_writes_flag(p)
     p.add_argument("-v", "--verbose", action="store_true", help="debug detail in the log")
     return p.parse_args(argv)
 
@@ -56,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
             "robot_id": args.robot_id, "mission_file": args.mission_file, "connect": args.connect,
             "state_dir": args.state_dir, "record": args.record, "seed": args.seed,
             "clock": args.clock, "max_steps": args.max_steps, "max_fix_age_s": args.max_fix_age_s,
+            "durable_writes": args.durable_writes,
         })
         doc = load_document(config.mission_file)
         mission = load_mission(doc)

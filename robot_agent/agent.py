@@ -111,7 +111,8 @@ class Agent:
                            roster=mission.roster_place(self.robot_id),
                            sector_centre=mission.sector_centre_cell
                            if mission.uses_sectors else None, water=mission.water)
-        self.ledger = Ledger(self.robot_id, config.state_dir / "ledger.json", mission.deposit_k)
+        self.ledger = Ledger(self.robot_id, config.state_dir / "ledger.json", mission.deposit_k,
+                             sync=config.durable_writes)
         self.accept_radius_m = config.accept_radius_m or min(self.grid.cell_m / 4,
                                                              mission.gate_radius_m / 2)
         self.initial = self.grid.initial_map()

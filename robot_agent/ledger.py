@@ -71,11 +71,15 @@ def _journal_cells(raw: bytes, first_step: int) -> list[int]:
 
 
 class Ledger:
-    def __init__(self, robot_id: str, path: Path | None, deposit_k: float = 1.0) -> None:
+    def __init__(self, robot_id: str, path: Path | None, deposit_k: float = 1.0, *,
+                 sync: bool = True) -> None:
         """The ledger of ``path`` (None: in memory); ``deposit_k`` reads a ledger written by an
-        earlier version, whose deltas name no steps (one step per deposit)."""
+        earlier version, whose deltas name no steps (one step per deposit). ``sync``: each
+        write is synced to disk before it returns (a power loss keeps it); without, it is
+        written to the kernel only (the process's death keeps it, a power loss may not)."""
         self.robot_id = robot_id
         self.path = path
+        self.sync = sync
         self.next_seq = 1
         self.next_step = 1
         """The step the next sealed delta begins with."""
@@ -107,7 +111,7 @@ class Ledger:
         return self.next_step - 1 + len(self.unsealed)
 
     def deposited(self, flat_cell: int) -> None:
-        """One step's deposit, kept on disk before this returns."""
+        """One step's deposit, kept on disk before this returns (synced, with ``sync``)."""
         self.unsealed.append(int(flat_cell))
         if self.path is None:
             return
@@ -120,9 +124,11 @@ class Ledger:
             grow = max(JOURNAL_CHUNK, end - self._journal_size)
             os.pwrite(self._journal, bytes(grow), self._journal_size)
             self._journal_size += grow
-            os.fsync(self._journal)
+            if self.sync:
+                os.fsync(self._journal)
         os.pwrite(self._journal, line, self._journal_at)
-        os.fdatasync(self._journal)
+        if self.sync:
+            os.fdatasync(self._journal)
         self._journal_at = end
 
     def seal(self, k: float) -> None:
@@ -180,8 +186,9 @@ class Ledger:
         doc = {"next_seq": self.next_seq, "next_step": self.next_step,
                "pending": [d.model_dump() for d in self.outgoing()], "unsealed": self.unsealed}
         tmp.write_text(json.dumps(doc))
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
+        if self.sync:
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
         os.replace(tmp, self.path)
         self._reset_journal()
 

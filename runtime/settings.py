@@ -4,6 +4,7 @@ flags, as pydantic-settings orders its sources); and the Zenoh session config th
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import logging
@@ -43,6 +44,12 @@ class ProcessSettings(StageFaults):
     """Live telemetry for the shore station (best effort, congestion control DROP): at most
     one message per this many seconds; None: none. An AUV publishes only right after an
     exchange, when it is within reach of a node."""
+    durable_writes: bool = True
+    """Sync to disk what must outlive a power loss before it counts as kept: the robot's
+    ledger (each deposit), the node's store (each commit) and the MCAP files (each flush).
+    False keeps it against the process's own death only (written to the kernel, not synced):
+    for a simulated mission on one machine, whose vehicles can lose power only with the
+    machine that runs them all."""
 
     def identity(self) -> tuple[Literal["robot", "node"], str]:
         """``("robot", robot_id)`` or ``("node", node_id)``."""
@@ -53,7 +60,17 @@ class ProcessSettings(StageFaults):
         if self.record is not None:
             return Recorder(self.record)
         kind, process_id = self.identity()
-        return Recorder.for_process(self.record_dir or self.state_dir, mission, kind, process_id)
+        return Recorder.for_process(self.record_dir or self.state_dir, mission, kind, process_id,
+                                    fsync=self.durable_writes)
+
+
+def add_durable_writes_flag(p: argparse.ArgumentParser) -> None:
+    """``--no-durable-writes``: ``durable_writes = false`` for this run only. A simulated
+    mission passes it on the command line, so that the settings file it writes stays the one a
+    vehicle or buoy installs."""
+    p.add_argument("--no-durable-writes", dest="durable_writes", action="store_const",
+                   const=False, help="write the ledger, store and recordings without syncing "
+                   "them to disk (a simulated mission on one machine)")
 
 
 def load_settings(model: type[S], path: Path | None, overrides: dict[str, Any]) -> S:

@@ -97,6 +97,9 @@ def _arguments(p: argparse.ArgumentParser) -> None:
                    help="restart a node server that dies, as systemd does in the field")
     p.add_argument("--no-decisions", dest="record_decisions", action="store_const", const=False,
                    help="do not record every law decision (smaller logs)")
+    p.add_argument("--durable-writes", action="store_const", const=True,
+                   help="sync ledgers, node stores and recordings to disk at every write, as "
+                        "the field does (slower; default: written, not synced)")
     p.add_argument("--no-prefork", dest="prefork", action="store_const", const=False,
                    help="start every process afresh, as systemd does in the field, not forked "
                         "from a warmed parent (slower to start)")

@@ -124,6 +124,9 @@ class Fleet:
         base = self.zenoh_base(ident)
         return {"zenoh_config": str(base)} if base is not None else {}
 
+    def _durability(self) -> list[str]:
+        return [] if self.scenario.durable_writes else ["--no-durable-writes"]
+
     def node_state_dir(self, node_id: str) -> Path:
         return self.root / "nodes" / node_id
 
@@ -138,7 +141,7 @@ class Fleet:
             "state_dir": str(self.node_state_dir(node_id)), **self._secured(node_id), **settings,
         }
         path = write_settings(self.root / "config" / f"node-{node_id}.toml", config)
-        return self.procs.start(node_id, "node_server", ["--config", str(path)],
+        return self.procs.start(node_id, "node_server", ["--config", str(path), *self._durability()],
                                 self.netns_of(node_id))
 
     def robot_connect(self, robot_id: str) -> list[str]:
@@ -149,10 +152,11 @@ class Fleet:
     def start_robot(self, robot_id: str, **settings) -> Child:
         """Start one robot agent. Its settings file is the one a vehicle installs (the
         simulated vehicle is its adapter section, ``adapter`` and ``[sim]``); what only a
-        simulation takes, the stepped clock and a step budget, goes on its command line."""
+        simulation takes, the stepped clock, a step budget and unsynced writes, goes on its command
+        line."""
         sc = self.scenario
         x, y = sc.start_xy_m(robot_id)
-        flags = ["--clock", sc.clock]
+        flags = ["--clock", sc.clock, *self._durability()]
         if (max_steps := settings.pop("max_steps", None)) is not None:
             flags += ["--max-steps", str(max_steps)]
         if sc.vehicle == "mavlink":

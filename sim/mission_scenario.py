@@ -44,6 +44,10 @@ class Scenario(BaseModel):
     targets: int = Field(default=5, ge=0)
     sensor_range_m: float = Field(default=10.0, ge=0)
     record_decisions: bool = True
+    durable_writes: bool = False
+    """Sync every robot's ledger, node's store and MCAP file to disk as on a vehicle
+    (``ProcessSettings.durable_writes``). Off by default: on one machine only the machine can
+    lose power, and a killed process keeps what it wrote either way."""
     prefork: bool = True
     """Fork the node and robot processes from a warmed parent (``sim.prefork``); False: each
     is exec'd afresh, as systemd starts it in the field."""

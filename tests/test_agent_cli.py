@@ -40,7 +40,8 @@ def test_agent_from_toml_runs_and_stops_on_sigterm(make_fleet, tmp_path):
     swarm.wait_alive("node", ["n01"], timeout_s=30, procs=fleet.procs)
     x, y = sc.start_xy_m()
     toml = sim_agent_toml(tmp_path / "agent.toml", fleet, "r01", x, y, tmp_path / "r01")
-    child = fleet.procs.start("r01", "robot_agent", ["--config", str(toml), "--max-steps", "30"])
+    child = fleet.procs.start("r01", "robot_agent", ["--config", str(toml), "--max-steps", "30",
+                                                     "--no-durable-writes"])
     swarm.wait_alive("robot", ["r01"], timeout_s=30, procs=fleet.procs)
     child.popen.send_signal(signal.SIGTERM)
     assert child.popen.wait(timeout=20) == 0
@@ -107,3 +108,20 @@ def test_a_node_or_a_start_on_the_island_is_one_line_and_exit_2(tmp_path, change
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert lines[0].startswith(f"robot-agent: {expected}"), lines[0]
+
+
+@pytest.mark.parametrize("module", ["robot_agent", "node_server"])
+def test_no_durable_writes_is_a_flag_for_this_run_not_a_setting_of_the_file(module, tmp_path):
+    """A simulated mission turns syncing off on the command line: the settings file it
+    writes, which a vehicle or buoy installs, keeps the default (synced)."""
+    import importlib
+
+    from robot_agent.config import AgentConfig
+    from runtime.settings import load_settings
+
+    toml = tmp_path / "agent.toml"
+    toml.write_text('robot_id = "r1"\nmission_file = "m.toml"\nconnect = ["tcp/127.0.0.1:1"]\n')
+    cli = importlib.import_module(f"{module}.__main__")
+    for argv, durable in (([], True), (["--no-durable-writes"], False)):
+        flag = cli.parse_args(["--config", str(toml), *argv]).durable_writes
+        assert load_settings(AgentConfig, toml, {"durable_writes": flag}).durable_writes is durable

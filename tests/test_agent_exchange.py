@@ -123,3 +123,28 @@ def test_the_ledger_journal_keeps_each_deposit_and_survives_a_torn_line(tmp_path
     journal_path(path).write_bytes(raw)
     assert Ledger("r01", path).unsealed == [] and Ledger("r01", path).last_step == 5
     ledger.close()
+
+
+def test_a_ledger_without_sync_keeps_each_deposit_without_syncing(tmp_path, monkeypatch):
+    """``durable_writes = false`` (a simulated mission): every deposit and seal is written to
+    the kernel before it returns, so a reader (a restarted agent) finds it, and nothing is
+    synced; a ledger with sync syncs each deposit."""
+    import os
+
+    synced: list[int] = []
+    monkeypatch.setattr(os, "fdatasync", lambda fd: synced.append(fd))
+    monkeypatch.setattr(os, "fsync", lambda fd: synced.append(fd))
+    path = tmp_path / "ledger.json"
+    ledger = Ledger("r01", path, sync=False)
+    for cell in (3, 4, 5):
+        ledger.deposited(cell)
+    assert Ledger("r01", path).unsealed == [3, 4, 5]
+    ledger.seal(1.0)
+    assert Ledger("r01", path).pending[1].cells == [3, 4, 5]
+    assert synced == []
+    ledger.close()
+    durable = Ledger("r02", tmp_path / "durable.json")
+    for cell in (3, 4):
+        durable.deposited(cell)
+    assert len(synced) >= 2
+    durable.close()

@@ -72,6 +72,19 @@ def test_a_schema_2_store_is_migrated_and_keeps_reports_once_in_order(tmp_path):
     db.close()
 
 
+def test_a_store_without_sync_commits_without_waiting_for_the_disk(tmp_path):
+    """synchronous=FULL on a vehicle or buoy (a commit survives a power loss), NORMAL with
+    ``durable_writes = false`` (a simulated mission: it survives the process's death)."""
+    for sync, level in ((True, 2), (False, 1)):
+        store = Store(tmp_path / str(sync), "fp", sync=sync)
+        assert store._db.execute("PRAGMA synchronous").fetchone() == (level,)
+        store.add([], [], "n01", [SwarmReport(robot_id="r01", seq=1, t_back=50.0, gain=0.5)])
+        store.close()
+        again = Store(tmp_path / str(sync), "fp", sync=sync)
+        assert len(again.reports()) == 1
+        again.close()
+
+
 def test_a_schema_1_store_is_refused_in_one_sentence(tmp_path):
     old_store(tmp_path / "s", "1")
     with pytest.raises(StoreError, match=r"a store of schema 1, .*migrates schema 2\); give a "
