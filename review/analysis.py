@@ -131,21 +131,23 @@ class RunAnalysis:
     def add(self, msg: LogMessage, rec: BaseModel | None = None) -> None:
         """Account for one message; ``rec``: the message already decoded (as ``decode`` with
         :class:`ExchangeView` for an ExchangeRecord), to spare a second decoding."""
-        t_s = self.run.seconds(msg.log_time_ns)
+        log_ns = msg.log_time_ns
         ps = self._process(msg.file.process)
         ps.messages[msg.schema] += 1
         if ps.first_ns is None:
-            ps.first_ns = msg.log_time_ns
-        ps.last_ns = msg.log_time_ns
+            ps.first_ns = log_ns
+        ps.last_ns = log_ns
         if msg.schema not in DECODED or (rec is None and self._needless(msg)):
-            self.last_ns = max(self.last_ns, msg.log_time_ns)
+            if log_ns > self.last_ns:  # most messages: kept cheap
+                self.last_ns = log_ns
             return
+        t_s = self.run.seconds(log_ns)
         if rec is None:
             rec = msg.decode(ExchangeView if msg.schema == "ExchangeRecord" else None)
         record_step = step_of(rec)
         if record_step is not None:
             self._advance(record_step)
-        self.last_ns = max(self.last_ns, msg.log_time_ns)
+        self.last_ns = max(self.last_ns, log_ns)
         step = self.step
         if isinstance(rec, DepositRecord):
             self.started.add(rec.robot_id)

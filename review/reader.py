@@ -12,15 +12,20 @@ import heapq
 import io
 import json
 import logging
+import struct
+import zlib
+from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import IO, Any, TypeVar, overload
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
-from mcap.records import Channel, DataEnd, Header, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Header, Schema
+from mcap.stream_reader import get_chunk_data_stream
 from pydantic import BaseModel, ValidationError
 
 from protocol import foxglove_records, records
@@ -52,6 +57,10 @@ MAX_RECORD_BYTES = 1 << 30
 #: each file is re-sorted within a window of this many messages before the merge.
 REORDER_WINDOW = 4096
 REORDER_WINDOW_BYTES = 1 << 20
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, body length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CRC = struct.Struct("<I")
 
 View = TypeVar("View", bound=BaseModel)
 
@@ -104,7 +113,7 @@ class LogFile:
     """Set once a full read found no end of data section (the writer did not close it)."""
     truncation: str = ""
 
-    @property
+    @cached_property
     def process(self) -> str:
         """``robot/r1`` or ``node/n2``."""
         return f"{self.mission.process}/{self.mission.process_id}"
@@ -165,31 +174,59 @@ def open_log(path: Path) -> LogFile:
 
 
 def _iter_messages(f: IO[bytes], file: LogFile, quiet: bool = False) -> Iterator[LogMessage]:
-    """The messages of an open MCAP stream (mcap's :class:`StreamReader`, chunks decompressed
-    and their CRCs checked), tolerating a truncated or corrupt tail."""
+    """The messages of an open MCAP stream, CRCs checked (each chunk's, and the data
+    section's at its end), tolerating a truncated or corrupt tail.
+
+    The file's records are read here, and mcap parses the few that are not messages (the
+    header, schemas, channels, chunk heads) and decompresses the chunks. mcap's
+    ``StreamReader`` also builds an object, field by field, for every message and for every
+    entry of the message index that follows each chunk (one per message); a recording is
+    mostly those, and reading a message's fixed head at once is much cheaper."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
     count = 0
     ended = False
     problem = ""
-    reader = StreamReader(f, validate_crcs=True, record_size_limit=MAX_RECORD_BYTES)
     try:
-        for record in reader.records:
-            if isinstance(record, Message):
-                topic, schema = channels.get(record.channel_id,
-                                             (f"<channel {record.channel_id}>", ""))
-                count += 1
-                yield LogMessage(record.log_time, topic, schema, record.data, file)
-            elif isinstance(record, Schema):
-                schemas[record.id] = record.name
-            elif isinstance(record, Channel):
-                channels[record.id] = (record.topic, schemas.get(record.schema_id, ""))
-            elif isinstance(record, Header) and record.profile != PROFILE:
-                raise ReviewError(f"{file.path}: not a pheronet log (MCAP profile "
-                                  f"{record.profile!r}, expected {PROFILE!r})")
-            elif isinstance(record, DataEnd):
+        magic = f.read(len(MCAP_MAGIC))
+        if magic != MCAP_MAGIC:
+            raise InvalidMagic(magic)
+        crc = zlib.crc32(magic)  # of the data section, up to its DataEnd record
+        while True:
+            head = f.read(_RECORD_HEAD.size)
+            if len(head) < _RECORD_HEAD.size:
+                raise EndOfFile()
+            opcode, length = _RECORD_HEAD.unpack(head)
+            if length > MAX_RECORD_BYTES:
+                raise RecordLengthLimitExceeded(opcode, length, MAX_RECORD_BYTES)
+            body = f.read(length)
+            if len(body) < length:
+                raise EndOfFile()
+            if opcode == Opcode.DATA_END:
+                (expected,) = _CRC.unpack_from(body)
+                if expected not in (0, crc):
+                    raise ValueError(f"data section CRC {crc:#010x}, recorded {expected:#010x}")
                 ended = True
                 break
+            crc = zlib.crc32(body, zlib.crc32(head, crc))
+            if opcode == Opcode.CHUNK:
+                chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                for log_time, channel_id, data in _chunk_records(chunk, schemas, channels):
+                    topic, schema = channels.get(channel_id, (f"<channel {channel_id}>", ""))
+                    count += 1
+                    yield LogMessage(log_time, topic, schema, data, file)
+            elif opcode == Opcode.MESSAGE:
+                channel_id, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(body)
+                topic, schema = channels.get(channel_id, (f"<channel {channel_id}>", ""))
+                count += 1
+                yield LogMessage(log_time, topic, schema, body[_MESSAGE_HEAD.size:], file)
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+                _take_definition(opcode, body, schemas, channels)
+            elif opcode == Opcode.HEADER:
+                header = Header.read(ReadDataStream(io.BytesIO(body)))
+                if header.profile != PROFILE:
+                    raise ReviewError(f"{file.path}: not a pheronet log (MCAP profile "
+                                      f"{header.profile!r}, expected {PROFILE!r})")
     except InvalidMagic:
         raise ReviewError(f"{file.path}: not an MCAP file (bad magic bytes)") from None
     except EndOfFile:
@@ -209,22 +246,66 @@ def _iter_messages(f: IO[bytes], file: LogFile, quiet: bool = False) -> Iterator
         log.warning("%s", file.truncation)
 
 
+def _chunk_records(chunk: Chunk, schemas: dict[int, str], channels: dict[int, tuple[str, str]]
+                   ) -> list[tuple[int, int, bytes]]:
+    """``(log_time, channel_id, data)`` of each message in ``chunk`` (decompressed and its CRC
+    checked by mcap), all or none: a record running past the chunk's end raises ValueError.
+    Its schemas and channels go into ``schemas`` and ``channels``. mcap's own
+    ``breakup_chunk`` builds a record object field by field for every message; a recording is
+    mostly messages, and reading a message's fixed head at once is much cheaper."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    raw = stream.read(size)
+    out: list[tuple[int, int, bytes]] = []
+    pos = 0
+    while pos < size:
+        opcode, length = _RECORD_HEAD.unpack_from(raw, pos)
+        body = pos + _RECORD_HEAD.size
+        pos = body + length
+        if pos > size:
+            raise ValueError(f"a record of {length} bytes runs past its chunk")
+        if opcode == Opcode.MESSAGE:
+            channel_id, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(raw, body)
+            out.append((log_time, channel_id, raw[body + _MESSAGE_HEAD.size:pos]))
+        elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
+            _take_definition(opcode, raw[body:pos], schemas, channels)
+    return out
+
+
+def _take_definition(opcode: int, body: bytes, schemas: dict[int, str],
+                     channels: dict[int, tuple[str, str]]) -> None:
+    """A Schema or Channel record's body, parsed by mcap, into ``schemas`` or ``channels``."""
+    stream = ReadDataStream(io.BytesIO(body))
+    if opcode == Opcode.SCHEMA:
+        schema = Schema.read(stream)
+        schemas[schema.id] = schema.name
+    else:
+        channel = Channel.read(stream)
+        channels[channel.id] = (channel.topic, schemas.get(channel.schema_id, ""))
+
+
 def _reordered(
     messages: Iterator[LogMessage], window: int, window_bytes: int = REORDER_WINDOW_BYTES
 ) -> Iterator[LogMessage]:
-    """``messages`` sorted by log time, assuming none is more than ``window`` places (or
-    ``window_bytes`` of messages) late."""
-    heap: list[tuple[int, int, LogMessage]] = []
-    held = 0
-    for n, msg in enumerate(messages):
-        heapq.heappush(heap, (msg.log_time_ns, n, msg))
-        held += len(msg.data)
-        while len(heap) > window or held > window_bytes:
-            out = heapq.heappop(heap)[2]
-            held -= len(out.data)
+    """``messages`` sorted by log time (stable), assuming none is more than ``window`` places
+    (or ``window_bytes`` of messages) late. Held in order as they come: nearly all come in
+    order and are appended; a late one is put in its place, found from the newest end."""
+    held: deque[LogMessage] = deque()
+    size = 0
+    for msg in messages:
+        t = msg.log_time_ns
+        if not held or held[-1].log_time_ns <= t:
+            held.append(msg)
+        else:
+            k = len(held) - 1
+            while k > 0 and held[k - 1].log_time_ns > t:
+                k -= 1
+            held.insert(k, msg)
+        size += len(msg.data)
+        while len(held) > window or size > window_bytes:
+            out = held.popleft()
+            size -= len(out.data)
             yield out
-    while heap:
-        yield heapq.heappop(heap)[2]
+    yield from held
 
 
 def merged(files: Iterable[LogFile], window: int = REORDER_WINDOW) -> Iterator[LogMessage]:

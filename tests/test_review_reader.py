@@ -1,5 +1,6 @@
 """review.reader on mcap's own StreamReader: every compression the writer offers reads back,
-and a chunk whose bytes were damaged ends the read there, reported, with what came before."""
+the messages are mcap's own reader's, and a chunk whose bytes were damaged ends the read
+there, reported, with what came before."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import pytest
 from helpers_review import one_of_each
+from mcap.reader import make_reader
 from mcap.writer import CompressionType
 
 from review.reader import open_log
@@ -47,3 +49,42 @@ def test_a_damaged_chunk_ends_the_read_there_and_is_reported(tmp_path: Path, cap
     assert 1 <= n < EXCHANGES + 1
     assert log.truncated and "corrupt chunk" in log.truncation, log.truncation
     assert str(path) in caplog.text
+
+
+def test_the_messages_are_those_mcaps_own_reader_reads(tmp_path: Path) -> None:
+    """Topics that first appear in later chunks (their schema and channel records inside
+    those chunks), every kind of record, several chunks: the same messages, in file order,
+    with the same topics, schemas, times and bytes as mcap's reader gives."""
+    path = tmp_path / "r.mcap"
+    records = dict(one_of_each())
+    with Recorder(path, chunk_size_bytes=2048, foxglove=False) as rec:
+        rec.record("/robot/r1/mission", records.pop("mission"))
+        for k in range(30):
+            for n, (kind, record) in enumerate(records.items()):
+                if n <= k:  # one more topic in each round
+                    rec.record(f"/robot/r1/{kind}", record)
+    with open(path, "rb") as f:
+        theirs = [(ch.topic, sch.name if sch else "", m.log_time, m.data)
+                  for sch, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+    ours = [(m.topic, m.schema, m.log_time_ns, m.data) for m in open_log(path).messages()]
+    assert len(ours) > 100 and len({t for t, *_ in ours}) == len(records) + 1
+    assert ours == theirs
+
+
+def test_messages_late_by_less_than_the_window_come_out_in_log_time_order() -> None:
+    """Each file's messages are put back in log-time order (equal times as they came) when
+    none is more than the window's places late: seeded arrivals, each overtaken by at most
+    ``window - 1`` later ones, many with equal times."""
+    import random
+
+    from review.reader import LogMessage, _reordered
+
+    rng = random.Random(7)
+    window = 16
+    times = sorted(rng.randrange(400) for _ in range(2000))
+    keyed = sorted(range(len(times)), key=lambda i: i + rng.uniform(0, window))
+    arrived = [LogMessage(times[i], "/t", "S", b"%d" % n, None)  # type: ignore[arg-type]
+               for n, i in enumerate(keyed)]
+    assert [m.log_time_ns for m in arrived] != times  # some do come late
+    out = list(_reordered(iter(arrived), window))
+    assert out == sorted(arrived, key=lambda m: m.log_time_ns)
