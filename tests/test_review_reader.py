@@ -88,3 +88,44 @@ def test_messages_late_by_less_than_the_window_come_out_in_log_time_order() -> N
     assert [m.log_time_ns for m in arrived] != times  # some do come late
     out = list(_reordered(iter(arrived), window))
     assert out == sorted(arrived, key=lambda m: m.log_time_ns)
+
+
+def test_a_damaged_byte_outside_the_chunks_is_caught_by_the_data_sections_crc(
+        tmp_path: Path) -> None:
+    """The message index after a chunk is not read, but its bytes count in the CRC of the
+    data section, where a writer records one (mcap's ``enable_data_crcs``; pheronet's own
+    recorder does not): a flipped byte there is reported, and every message still read."""
+    from mcap.writer import Writer
+
+    from runtime.recording import PROFILE
+
+    path = tmp_path / "r.mcap"
+    records = dict(one_of_each())
+    with open(path, "wb") as out:
+        writer = Writer(out, chunk_size=4096, enable_data_crcs=True)
+        writer.start(profile=PROFILE)
+        ids = {kind: writer.register_channel(
+            f"/robot/r1/{kind}", "json",
+            writer.register_schema(type(records[kind]).__name__, "jsonschema", b"{}"))
+            for kind in ("mission", "exchange")}
+        for n in range(EXCHANGES + 1):
+            kind = "mission" if n == 0 else "exchange"
+            writer.add_message(ids[kind], n, records[kind].model_dump_json().encode(), n)
+        writer.finish()
+    assert sum(1 for _ in open_log(path).messages()) == EXCHANGES + 1
+    assert not open_log(path).truncated
+    raw = bytearray(path.read_bytes())
+    with open(path, "rb") as f:  # the first message index: walk the records to it
+        f.seek(8)
+        while True:
+            head = f.read(9)
+            opcode, length = head[0], int.from_bytes(head[1:], "little")
+            if opcode == 0x07:
+                at = f.tell() + 2  # inside the index's body
+                break
+            f.seek(length, 1)
+    raw[at] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    log = open_log(path)
+    assert sum(1 for _ in log.messages()) == EXCHANGES + 1
+    assert log.truncated and "CRC" in log.truncation, log.truncation
