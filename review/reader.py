@@ -181,7 +181,9 @@ def _iter_messages(f: IO[bytes], file: LogFile, quiet: bool = False) -> Iterator
     header, schemas, channels, chunk heads) and decompresses the chunks. mcap's
     ``StreamReader`` also builds an object, field by field, for every message and for every
     entry of the message index that follows each chunk (one per message); a recording is
-    mostly those, and reading a message's fixed head at once is much cheaper."""
+    mostly those. Reading a message's fixed head with one ``struct`` call and skipping the
+    index made a mission's summary about 40 % faster (docs/PERFORMANCE.md, "Reading the
+    recordings")."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
     count = 0
@@ -250,9 +252,7 @@ def _chunk_records(chunk: Chunk, schemas: dict[int, str], channels: dict[int, tu
                    ) -> list[tuple[int, int, bytes]]:
     """``(log_time, channel_id, data)`` of each message in ``chunk`` (decompressed and its CRC
     checked by mcap), all or none: a record running past the chunk's end raises ValueError.
-    Its schemas and channels go into ``schemas`` and ``channels``. mcap's own
-    ``breakup_chunk`` builds a record object field by field for every message; a recording is
-    mostly messages, and reading a message's fixed head at once is much cheaper."""
+    Its schemas and channels go into ``schemas`` and ``channels``."""
     stream, size = get_chunk_data_stream(chunk, validate_crc=True)
     raw = stream.read(size)
     out: list[tuple[int, int, bytes]] = []
