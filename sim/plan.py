@@ -48,6 +48,10 @@ if TYPE_CHECKING:
 HELD_OUT_SEED_OFFSET = 1_000_003
 """The held-out evaluation runs on sweep seed ``seed + HELD_OUT_SEED_OFFSET``: worlds seeded
 from another SeedSequence than any world of the search."""
+VALIDATION_SEED_OFFSET = 2_000_003
+"""The plan is chosen, between the search's result and the start the search did not take,
+on sweep seed ``seed + VALIDATION_SEED_OFFSET``: worlds neither the search nor the held-out
+report runs (:func:`select`)."""
 
 
 # -- where a node may go, and the geometric start --------------------------------------------
@@ -392,6 +396,20 @@ def search(runner: Runner, start: np.ndarray, allowed: np.ndarray, n_fixed: int,
             step //= 2
     result.placement, result.score = current, score
     return result
+
+
+def select(runner: Runner, candidates: dict[str, np.ndarray]) -> tuple[str, dict[str, float]]:
+    """The name of the candidate with the best mean objective on ``runner``'s worlds (the
+    first given, on a tie), and every candidate's mean.
+
+    The search starts from the better of two placements (the geometric start and the file's
+    nodes) on its own worlds, and a few dozen worlds may rank two placements within a percent
+    of each other either way: on the bay with sector, the file's nodes won on 64 search worlds
+    and the geometric start was better by 3.6 standard errors on 1,000 held-out ones. So the
+    search's result and the start it did not take meet once more, on worlds of their own."""
+    names = list(candidates)
+    means = runner.scores([candidates[n] for n in names]).mean(axis=1)
+    return names[int(np.argmax(means))], {n: float(m) for n, m in zip(names, means, strict=True)}
 
 
 # -- held-out evaluation ---------------------------------------------------------------------

@@ -151,12 +151,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from sim.plan import (
         ACCEPT_SE,
         HELD_OUT_SEED_OFFSET,
+        VALIDATION_SEED_OFFSET,
         Runner,
         Scorer,
         candidate_cells,
         coarse_start,
         evaluate_plan,
         search,
+        select,
     )
     from sim.progress import progress
 
@@ -192,28 +194,35 @@ def cmd_plan(args: argparse.Namespace) -> int:
             last[0] = event["evaluations"]
             bar.set_postfix(step=event["step"], score=f"{event['score']:.4f}")
 
-        start_from, first = "geometric", geo
+        starts = {"geometric": geo}
         if len(mission.nodes) == args.nodes and all(allowed[tuple(c)] or n.fixed for n, c in
                                                     zip(mission.nodes, mission.node_cells,
                                                         strict=True)):
             # the file's own placement, fixed nodes first, where it is one the search may take
             order = sorted(range(args.nodes), key=lambda k: not mission.nodes[k].fixed)
-            theirs = mission.node_cells[order]
-            both = runner.scores([geo, theirs]).mean(axis=1)
-            if both[1] > both[0]:
-                start_from, first = "file", theirs
-        found = search(runner, first, allowed, len(fixed), max_evaluations=args.max_evaluations,
+            starts["file"] = mission.node_cells[order]
+        start_from, _ = select(runner, starts) if len(starts) > 1 else ("geometric", {})
+        found = search(runner, starts[start_from], allowed, len(fixed),
+                       max_evaluations=args.max_evaluations,
                        accept_se=ACCEPT_SE if args.accept_se is None else args.accept_se,
                        on_round=tick)
         search_s = time.monotonic() - t0 - geo_s
+        finalists = {"search": found.placement,
+                     **{k: v for k, v in starts.items()
+                        if k != start_from and not np.array_equal(v, found.placement)}}
+        runner.scorer = Scorer(setting, world, args.seed + VALIDATION_SEED_OFFSET,
+                               args.eval_reps, args.objective)
+        chosen, validation = select(runner, finalists) if len(finalists) > 1 else ("search", {})
+        planned = finalists[chosen]
+        validation_s = time.monotonic() - t0 - geo_s - search_s
         held = Scorer(setting, world, args.seed + HELD_OUT_SEED_OFFSET, args.eval_reps,
                       args.objective)
         runner.scorer = held  # the tasks carry their seeds: the same pool or cluster serves
-        placements = {"file": mission.node_cells, "geometric": geo, "planned": found.placement}
+        placements = {"file": mission.node_cells, "geometric": geo, "planned": planned}
         evals = evaluate_plan(runner, placements, baseline="file")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    nodes = planned_nodes(mission, found.placement)
+    nodes = planned_nodes(mission, planned)
     mission_path = out / "mission.toml"
     header = (f"# {source.name} with {args.nodes} nodes placed by swarm-sim plan: "
               f"{setting.label}, {args.steps} steps (report.md beside this file)\n")
@@ -225,9 +234,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
         "eval_reps": args.eval_reps, "seed": args.seed,
         "held_out_seed": args.seed + HELD_OUT_SEED_OFFSET,
         "search_start": start_from, "evaluations": found.evaluations,
+        "chosen": chosen,
+        "validation_seed": args.seed + VALIDATION_SEED_OFFSET, "validation": validation,
         "search_score": found.score,
         "start_score": found.start_score,
         "wall_s": {"geometric": round(geo_s, 2), "search": round(search_s, 2),
+                   "validation": round(validation_s, 2),
                    "total": round(time.monotonic() - t0, 2)},
         "workers": args.workers, "cluster": args.cluster,
         "placements": {name: {
@@ -265,7 +277,7 @@ def _difference(d: dict[str, Any]) -> str:
 def _summary(report: dict[str, Any]) -> str:
     lines = [f"plan: {report['nodes']} nodes, {report['setting']}, {report['steps']} steps; "
              f"{report['evaluations']} placements x {report['search_reps']} worlds searched in "
-             f"{report['wall_s']['total']:.1f} s",
+             f"{report['wall_s']['total']:.1f} s; the plan is {CHOSEN_TEXT[report['chosen']]}",
              f"held out ({report['eval_reps']} worlds each, seed {report['held_out_seed']}):"]
     for name, p in report["placements"].items():
         line = (f"  {name:9} coverage {p['coverage']['mean']:.4f} ({p['coverage']['sem']:.4f})  "
@@ -277,6 +289,21 @@ def _summary(report: dict[str, Any]) -> str:
         lines.append(line)
     lines.append(f"wrote {report['out']}, {report['png']}")
     return "\n".join(lines)
+
+
+CHOSEN_TEXT = {"search": "the search's result", "file": "the file's nodes",
+               "geometric": "the geometric start"}
+
+
+def _choice(report: dict[str, Any]) -> str:
+    """How the plan was chosen between the search's result and the start it did not take."""
+    v = report["validation"]
+    if not v:
+        return "The plan is the search's result (no other start to weigh it against)."
+    means = ", ".join(f"{CHOSEN_TEXT[k]} {m:.4f}" for k, m in v.items())
+    return (f"The plan is {CHOSEN_TEXT[report['chosen']]}: the better of the search's result "
+            f"and the start it did not take on {report['eval_reps']} more worlds (seed "
+            f"{report['validation_seed']}; the objective's means: {means}).")
 
 
 def _report_md(report: dict[str, Any]) -> str:
@@ -296,12 +323,14 @@ def _report_md(report: dict[str, Any]) -> str:
         f"maximised {objective} from the {report['search_start']} placement (the better of "
         "the geometric start and the file's nodes on its worlds) and scored "
         f"{report['evaluations']} placements on {report['search_reps']} worlds each (seed "
-        f"{report['seed']}, common random numbers); the table is on {report['eval_reps']} other "
-        f"worlds (seed {report['held_out_seed']}), the same worlds for each row, so the last "
-        "column is the mean and standard error of the per-world differences.", "",
+        f"{report['seed']}, common random numbers). {_choice(report)} The table is on "
+        f"{report['eval_reps']} other worlds (seed {report['held_out_seed']}), the same worlds "
+        "for each row, so the last column is the mean and standard error of the per-world "
+        "differences.", "",
         *rows, "",
         f"Wall time: geometric start {report['wall_s']['geometric']} s, search "
-        f"{report['wall_s']['search']} s, in all {report['wall_s']['total']} s.", "",
+        f"{report['wall_s']['search']} s, choice {report['wall_s']['validation']} s, in all "
+        f"{report['wall_s']['total']} s.", "",
         f"Planned mission file: `{report['out']}`; picture: `{report.get('png', '')}`.", ""])
 
 

@@ -98,6 +98,22 @@ t_back = 60.0
     return path
 
 
+def test_the_plan_is_the_better_finalist_and_the_search_result_on_a_tie():
+    from sim.plan import select
+
+    class Fixed:
+        def __init__(self, means):
+            self.means = means
+
+        def scores(self, placements):
+            return np.array([[m, m] for m in self.means[:len(placements)]])
+
+    a, b = np.zeros((2, 2), dtype=np.int64), np.ones((2, 2), dtype=np.int64)
+    assert select(Fixed([1.0, 2.0]), {"search": a, "file": b}) == ("file", {"search": 1.0,
+                                                                            "file": 2.0})
+    assert select(Fixed([2.0, 2.0]), {"search": a, "geometric": b})[0] == "search"
+
+
 def _not_json(name: str) -> None:
     raise AssertionError(f"{name} in the report: not JSON")
 
@@ -132,6 +148,14 @@ def test_the_cli_writes_a_mission_that_loads_with_fixed_nodes_kept_and_none_in_f
         p = report["placements"][name]
         assert 0 < p["coverage"]["mean"] <= 1 and p["coverage"]["sem"] >= 0
     assert report["placements"]["file"]["vs_file"] is None
+    # the plan is the better of the search's result and the start it did not take, on
+    # worlds of their own: the one named, cell for cell
+    chosen = report["chosen"]
+    assert chosen in report["validation"] or (chosen == "search" and not report["validation"])
+    if report["validation"]:
+        assert max(report["validation"], key=report["validation"].get) == chosen
+    if chosen != "search":
+        assert report["placements"]["planned"]["cells"] == report["placements"][chosen]["cells"]
     assert (out / "plan.png").stat().st_size > 10_000
     assert "| planned |" in (out / "report.md").read_text()
     original = load_document(lane_mission)
