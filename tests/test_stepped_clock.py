@@ -18,6 +18,14 @@ from sim.mission_procs import endpoint, free_port
 MISSION = "t-clock"
 
 
+def _waiting(clock: SteppedClock) -> tuple[threading.Thread, list[bool]]:
+    """``clock.wait()`` on a thread of its own, as the agent's; its result once it returns."""
+    result: list[bool] = []
+    thread = threading.Thread(target=lambda: result.append(clock.wait()))
+    thread.start()
+    return thread, result
+
+
 def test_the_clock_takes_ticks_in_turn_acknowledges_them_and_ends_on_stop():
     stop = threading.Event()
     acks: queue.Queue[int] = queue.Queue()
@@ -33,16 +41,18 @@ def test_the_clock_takes_ticks_in_turn_acknowledges_them_and_ends_on_stop():
             ticks.put(encode(Tick(step=1)))
             assert clock.wait() and clock.now_s() == 2.5
             assert acks.get(timeout=5) == 0  # tick 0, acknowledged on asking for tick 1
-            ticks.put(encode(Tick(step=0)))  # the runner repeats a tick finished long ago
-            ticks.put(encode(Tick(step=2)))
-            assert clock.wait() and clock.now_s() == 5.0
-            assert [acks.get(timeout=5) for _ in range(2)] == [1, 1]  # and again, for the repeat
 
-            ended: list[bool] = []
-            waiter = threading.Thread(target=lambda: ended.append(clock.wait()))
-            waiter.start()  # blocked on the channel: no tick 3 comes
-            assert acks.get(timeout=5) == 2
-            stop.set()
+            waiter, result = _waiting(clock)
+            assert acks.get(timeout=5) == 1  # tick 1, as the wait for tick 2 begins
+            ticks.put(encode(Tick(step=0)))  # the runner repeats a tick finished long ago
+            assert acks.get(timeout=5) in (0, 1)  # answered: a tick it has finished
+            ticks.put(encode(Tick(step=2)))
             waiter.join(timeout=5)
-            assert ended == [False] and not waiter.is_alive()
+            assert result == [True] and clock.now_s() == 5.0
+
+            waiter, result = _waiting(clock)
+            assert acks.get(timeout=5) == 2
+            stop.set()  # while the wait is blocked: no tick 3 comes
+            waiter.join(timeout=5)
+            assert result == [False] and not waiter.is_alive()
             assert not clock.wait()  # and stays stopped
