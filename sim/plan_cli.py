@@ -266,6 +266,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+CHOSEN_TEXT = {"search": "the search's result", "file": "the file's nodes",
+               "geometric": "the geometric start"}
+
+
 def _difference(d: dict[str, Any]) -> str:
     """A paired difference to the file's nodes: mean (SE; in SEs), or that it is none at all
     (the same placement: every world gives the same result)."""
@@ -289,10 +293,6 @@ def _summary(report: dict[str, Any]) -> str:
         lines.append(line)
     lines.append(f"wrote {report['out']}, {report['png']}")
     return "\n".join(lines)
-
-
-CHOSEN_TEXT = {"search": "the search's result", "file": "the file's nodes",
-               "geometric": "the geometric start"}
 
 
 def _choice(report: dict[str, Any]) -> str:
