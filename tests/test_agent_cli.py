@@ -110,18 +110,24 @@ def test_a_node_or_a_start_on_the_island_is_one_line_and_exit_2(tmp_path, change
     assert lines[0].startswith(f"robot-agent: {expected}"), lines[0]
 
 
-@pytest.mark.parametrize("module", ["robot_agent", "node_server"])
-def test_no_durable_writes_is_a_flag_for_this_run_not_a_setting_of_the_file(module, tmp_path):
+@pytest.mark.parametrize("module, settings", [
+    ("robot_agent", 'robot_id = "r1"\nconnect = ["tcp/127.0.0.1:1"]\n'),
+    ("node_server", 'node_id = "n1"\nfleet = ["r1"]\n'),
+])
+def test_no_durable_writes_is_a_flag_for_this_run_not_a_setting_of_the_file(module, settings,
+                                                                            tmp_path):
     """A simulated mission turns syncing off on the command line: the settings file it
     writes, which a vehicle or buoy installs, keeps the default (synced)."""
     import importlib
 
+    from node_server.config import NodeConfig
     from robot_agent.config import AgentConfig
     from runtime.settings import load_settings
 
-    toml = tmp_path / "agent.toml"
-    toml.write_text('robot_id = "r1"\nmission_file = "m.toml"\nconnect = ["tcp/127.0.0.1:1"]\n')
+    model = AgentConfig if module == "robot_agent" else NodeConfig
+    toml = tmp_path / "settings.toml"
+    toml.write_text(settings + 'mission_file = "m.toml"\n')
     cli = importlib.import_module(f"{module}.__main__")
     for argv, durable in (([], True), (["--no-durable-writes"], False)):
         flag = cli.parse_args(["--config", str(toml), *argv]).durable_writes
-        assert load_settings(AgentConfig, toml, {"durable_writes": flag}).durable_writes is durable
+        assert load_settings(model, toml, {"durable_writes": flag}).durable_writes is durable

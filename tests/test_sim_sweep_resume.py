@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from helpers_procs import dies_with_us
 
 from sim.cli import main
@@ -23,6 +24,22 @@ SWEEP = ["--robots", "3,6", "--t-backs", "20,60,inf", "--reps", "10", "--width",
 RUNS = (2 * 2 * 4 + 2) * 10
 #: report.md lines that say how this invocation ran, not what the sweep found.
 _HOW_RUN = ("- engine:", "- run now:", "- wall time:")
+
+
+def _tiny_study(**overrides):
+    """The paper's study cut down to 3 robots, t_back 20, 20 x 20 cells, 4 nodes, 60 steps."""
+    return parse_study(apply_overrides(load_study(PAPER_STUDY).spec, robots=[3], t_backs=[20],
+                                       fixed={"width": 20, "height": 20, "nodes": 4, "steps": 60},
+                                       **overrides))
+
+
+def _one_world_logged(tmp_path: Path, study, seed: int):
+    """A result log holding the first world of ``study`` at ``seed``, and the results."""
+    res = run_sweep(study.settings, 1, seed=seed, workers=1)
+    log = ResultLog(tmp_path / ResultLog.NAME)
+    with log:
+        log.write(res[0])
+    return log, res
 
 
 def _outputs(out: Path) -> dict[str, str]:
@@ -76,9 +93,7 @@ def test_killed_sweep_resumes_to_the_uninterrupted_outputs(tmp_path, capsys):
 
 
 def test_torn_last_line_is_dropped_and_rerun(tmp_path):
-    study = parse_study(apply_overrides(load_study(PAPER_STUDY).spec, robots=[3], t_backs=[20],
-                                        fixed={"width": 20, "height": 20, "nodes": 4, "steps": 60},
-                                        reps=3))
+    study = _tiny_study(reps=3)
     tasks = plan(study.settings, study.reps, study.seed)
     full = run_sweep(study.settings, study.reps, study.seed, workers=1)
     log = ResultLog(tmp_path / ResultLog.NAME)
@@ -97,42 +112,23 @@ def test_torn_last_line_is_dropped_and_rerun(tmp_path):
 
 
 def test_log_of_another_sweep_is_refused(tmp_path):
-    study = parse_study(apply_overrides(load_study(PAPER_STUDY).spec, robots=[3], t_backs=[20],
-                                        fixed={"width": 20, "height": 20, "nodes": 4, "steps": 60},
-                                        reps=1, no_random=True, no_dynamic=True))
-    res = run_sweep(study.settings, 1, seed=0, workers=1)
-    log = ResultLog(tmp_path / ResultLog.NAME)
-    with log:
-        log.write(res[0])
-    other_seed = plan(study.settings, 1, seed=1)
-    try:
-        log.read(other_seed)
-    except ValueError as exc:
-        assert "not one of this sweep's" in str(exc)
-    else:
-        raise AssertionError("a log of seed 0 was taken for a sweep of seed 1")
+    study = _tiny_study(reps=1, no_random=True, no_dynamic=True)
+    log, _ = _one_world_logged(tmp_path, study, seed=0)
+    with pytest.raises(ValueError, match="not one of this sweep's"):  # a log of seed 0
+        log.read(plan(study.settings, 1, seed=1))
 
 
 def test_a_log_from_before_a_metric_reads_back_and_one_missing_a_metric_is_refused(tmp_path):
     """A sweep logged before ``idle_mission`` existed resumes (the metric is NaN there); a
     line that lacks a metric every log has is named, not a traceback."""
-    study = parse_study(apply_overrides(load_study(PAPER_STUDY).spec, robots=[3], t_backs=[20],
-                                        fixed={"width": 20, "height": 20, "nodes": 4, "steps": 60},
-                                        reps=1, no_random=True, no_dynamic=True))
+    study = _tiny_study(reps=1, no_random=True, no_dynamic=True)
     tasks = plan(study.settings, 1, study.seed)
-    res = run_sweep(study.settings, 1, seed=study.seed, workers=1)
-    log = ResultLog(tmp_path / ResultLog.NAME)
-    with log:
-        log.write(res[0])
+    log, res = _one_world_logged(tmp_path, study, seed=study.seed)
     doc = json.loads(log.path.read_text())
     old = {k: v for k, v in doc.items() if k != "idle_mission"}
     log.path.write_text(json.dumps(old) + "\n")
     (back,) = log.read(tasks)
     assert back.coverage == res[0].coverage and back.idle_mission != back.idle_mission  # NaN
     log.path.write_text(json.dumps({k: v for k, v in old.items() if k != "coverage"}) + "\n")
-    try:
+    with pytest.raises(ValueError, match=r":1: not a result line \(no coverage\)"):
         log.read(tasks)
-    except ValueError as exc:
-        assert ":1: not a result line (no coverage)" in str(exc)
-    else:
-        raise AssertionError("a line without coverage was taken")
