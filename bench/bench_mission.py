@@ -127,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="exec every process afresh instead of forking it from a warmed parent")
     p.add_argument("--durable-writes", action="store_true",
                    help="sync ledgers, stores and recordings at every write, as on a vehicle")
+    p.add_argument("--lockstep", action="store_true",
+                   help="grant one tick at a time, not up to the next possible exchange")
     p.add_argument("--out", type=Path, help="mission directory (default: a temporary one)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
@@ -137,7 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-mission-") as tmp:
         out = args.out or Path(tmp)
         probe = Probe(sc.steps, sc.robot_ids)
-        runner = MissionRunner(sc, out, on_step=probe, quiet=True)
+        # a tree without the setting always ran in lockstep
+        runner = MissionRunner(sc, out, on_step=probe, quiet=True,
+                               **({"lockstep": True} if args.lockstep else {}))
         procs = runner.fleet.procs
         prefork = hasattr(procs, "prefork") and not args.no_prefork  # a tree without: exec
         if hasattr(procs, "prefork"):
@@ -148,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     per_tick = ({k: (b[k] - a[k]) / ticks for k in a} if a and b and ticks > 0 else {})
     doc = {
         "scenario": {k: getattr(sc, k) for k in PAPER_SCALE},
-        "prefork": prefork, "durable_writes": getattr(sc, "durable_writes", True),
+        "prefork": prefork, "lockstep": args.lockstep or not hasattr(runner, "lockstep"),
+        "durable_writes": getattr(sc, "durable_writes", True),
         "tree": str(Path(sim.mission.__file__).parents[1]),
         "wall_s": s["wall_s"], "run_s": s["run_s"], "ready_s": probe.ready_s,
         "exchanges": s["exchanges"], "exchanges_ok": s["exchanges_ok"],

@@ -364,9 +364,16 @@ class Tick(Message):
 
 
 class StepDone(Message):
+    """A robot finished tick ``step`` and waits for the next one the runner grants."""
+
     kind: Literal["step_done"] = "step_done"
     robot_id: Identifier
     step: Step
+    no_exchange_before: Step | None = None
+    """The robot will not exchange before this tick (a lower bound from its FSM,
+    ``robot_agent.fsm.Brain.steps_to_report``; ``protocol.limits.MAX_SEQ``: never again), so the runner
+    may grant the ticks up to it at once (docs/SPEC.md, simulation semantics). None: no bound,
+    it may exchange at the next tick."""
 
 
 class PayloadDetection(Message):

@@ -77,8 +77,9 @@ class Clock(Protocol):
         """Block until the next poll (real time) or tick (stepped); False once stopped."""
         ...
 
-    def stepped(self, step: int) -> None:
-        """Step ``step`` was reached."""
+    def stepped(self, step: int, steps_to_report: float) -> None:
+        """Step ``step`` was reached; the next exchange is ``steps_to_report`` steps away
+        at least (``Brain.steps_to_report``)."""
         ...
 
 
@@ -221,7 +222,7 @@ class Agent:
                 self._report(plan.node, fix)
             self.deposit(cell)
             self._detect()
-            self.clock.stepped(self.step)
+            self.clock.stepped(self.step, self.brain.steps_to_report(cell))
         while self.clock.wait():  # hold: keep acknowledging the clock until stopped
             self.beat_s = time.monotonic()
 

@@ -12,6 +12,7 @@ turns int states into the labels its records carry.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,6 +159,25 @@ class Brain:
             return Plan(name, (int(ni), int(nj)), node=target, u=u)
         return Plan(name, (int(ni), int(nj)), p_local=self._p_local.copy(),
                     p_global=self._p_global.copy() if far else None, chosen=int(k), u=u)
+
+    def steps_to_report(self, cell: tuple[int, int]) -> float:
+        """A lower bound on the steps from the next one, at ``cell``, to the robot's next
+        REPORT step, that step counted (inf: it never visits): what lets a stepped mission's
+        runner grant the ticks before it at once (docs/SPEC.md, simulation semantics).
+
+        A step moves one cell at most, so reaching a node takes at least ``d`` steps, the
+        Chebyshev distance to the nearest one; the REPORT step follows the arrival (Table 1,
+        marker (2)). A search of ``t_back`` steps that has run ``count`` of them visits after
+        ``ceil(t_back - count)`` more steps, or after fewer where ``t_back`` is the whole
+        cycle (:func:`pheromone.fsm.transition`), but then its search and its way to the
+        node together fill them. Only a report changes ``t_back`` or the state back to
+        SEARCH, so the bound holds until that report."""
+        d = int(np.abs(self.nodes - np.asarray(cell)).max(axis=1).min())
+        if int(self._ints[0, fsm.STATE]) != fsm.SEARCH:
+            return d + 1
+        if not math.isfinite(self.t_back):
+            return math.inf
+        return max(math.ceil(self.t_back - self.count), d) + 1
 
     def deposit(self, cell: tuple[int, int]) -> int:
         """Eq. 19-20: ``k`` at the robot's cell (the cell the step left, under a reading with

@@ -12,8 +12,8 @@ stays up while the link to the nodes is down.
 
 ``RealTimeClock`` lets the agent poll its vehicle every ``poll_s`` and reports progress;
 ``SteppedClock`` follows the mission runner's ticks (``keys.clock``): the agent takes one step
-per tick and acknowledges a tick (``keys.robot_step``) when it asks for the next, so a whole
-multiprocess mission runs in lockstep as the batch simulator does.
+per tick and acknowledges the last tick granted (``keys.robot_step``) when it asks for the
+next, so a whole multiprocess mission keeps the batch simulator's order of exchanges.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from typing import Literal
 import zenoh
 
 from protocol import keys
+from protocol.limits import MAX_SEQ
 from protocol.messages import Fix, StatusRequest, StepDone, Tick, WireError, decode, encode
 from runtime.security import Permissions, checked_get
 from runtime.settings import open_session, session_closed_quietly, zenoh_config
@@ -213,11 +214,13 @@ class Link:
         early = in_flight_s < timeout_s - FINALIZED_EARLY_S
         return Attempt(None, "route_died" if early else "no_reply", route, in_flight_s)
 
-    def progress(self, step: int) -> None:
-        """Say the agent finished ``step`` (to a simulated mission's runner); nothing once
+    def progress(self, step: int, no_exchange_before: int | None = None) -> None:
+        """Say the agent finished ``step`` (to a simulated mission's runner), and the tick
+        before which it will not exchange, if it knows one (``StepDone``); nothing once
         closed (a repeated tick's answer may race the shutdown)."""
         if self._step_pub is not None:
-            self._step_pub.put(encode(StepDone(robot_id=self.robot_id, step=step)))
+            self._step_pub.put(encode(StepDone(robot_id=self.robot_id, step=step,
+                                               no_exchange_before=no_exchange_before)))
 
     def close(self) -> None:
         """Undeclare what :meth:`open` and :meth:`announce` declared, in reverse order."""
@@ -263,19 +266,25 @@ class RealTimeClock:
     def wait(self) -> bool:
         return not self.stop.wait(self.poll_s)
 
-    def stepped(self, step: int) -> None:
+    def stepped(self, step: int, steps_to_report: float) -> None:
         self.link.progress(step)
 
 
 class SteppedClock:
     """Simulated time ``tick * step_s``: enough per tick for the vehicle to reach the next
-    cell, so one tick is one step (docs/SPEC.md, simulation semantics)."""
+    cell, so one tick is one step (docs/SPEC.md, simulation semantics).
+
+    The runner may grant several ticks at once (a tick published lets the robot take every
+    tick up to it): the agent takes them one after the other and acknowledges only the last,
+    when it would wait, with the tick before which it will not exchange (``StepDone``)."""
 
     def __init__(self, link: Link, step_s: float, stop: threading.Event) -> None:
         self.link, self.step_s, self.stop = link, step_s, stop
         self._tick = -1  # the latest tick published
         self._taken = -1  # the tick the agent works on
         self._acked = -1  # the latest tick it finished
+        self._quiet: int | None = None  # no exchange before this tick (None: no bound yet)
+        self._acked_quiet: int | None = None  # the bound sent with the latest acknowledgement
         self._cond = threading.Condition()
         self._sub: zenoh.Subscriber | None = None
 
@@ -301,15 +310,20 @@ class SteppedClock:
             self._tick = max(self._tick, tick)
             self._cond.notify_all()
         if lost_ack is not None:  # the runner repeats a tick we finished: say so again
-            threading.Thread(target=self.link.progress, args=(lost_ack,), daemon=True).start()
+            threading.Thread(target=self.link.progress, args=(lost_ack, self._acked_quiet),
+                             daemon=True).start()
 
     def now_s(self) -> float:
         return max(0, self._taken) * self.step_s
 
     def wait(self) -> bool:
-        """Acknowledge the tick in hand and block for the next; False once stopped."""
-        if self._taken > self._acked:
-            self.link.progress(self._taken)
+        """Take the next tick granted; if there is none, first acknowledge the tick in hand,
+        then block for one. False once stopped."""
+        with self._cond:
+            granted = self._tick > self._taken
+        if not granted and self._taken > self._acked:
+            self._acked_quiet = self._quiet
+            self.link.progress(self._taken, self._quiet)
             self._acked = self._taken
         with self._cond:
             while self._tick <= self._taken:
@@ -319,8 +333,11 @@ class SteppedClock:
             self._taken += 1
         return not self.stop.is_set()
 
-    def stepped(self, step: int) -> None:
-        """Progress is acknowledged tick by tick in :meth:`wait`."""
+    def stepped(self, step: int, steps_to_report: float) -> None:
+        """Step ``step`` ended in the tick in hand: the robot's next exchange is at least
+        ``steps_to_report`` steps away, each a tick at least (a vehicle held takes ticks
+        without steps). Progress is acknowledged in :meth:`wait`."""
+        self._quiet = self._taken + int(min(steps_to_report, MAX_SEQ - self._taken))
 
     def close(self) -> None:
         if self._sub is not None:

@@ -51,20 +51,24 @@ def make_fleet(scenario: Scenario, root: Path) -> Fleet:
 
 
 class MissionRunner:
-    """Start, run and stop one simulated mission; ``on_step(step, fleet)`` runs before each
-    tick (tests use it to kill and restart nodes mid-mission).
+    """Start, run and stop one simulated mission; ``on_step(step, fleet)`` runs before any
+    robot takes step ``step``, for each step (tests use it to kill and restart nodes
+    mid-mission).
 
     A robot process that dies is a lost member of the swarm: the mission goes on without it
     and the summary reports the loss (``lost``), unless ``abort_on_failure``. A node that
     dies ends the mission, unless ``restart_nodes``: then it is restarted as systemd would
     (``Restart=on-failure``). ``quiet``: no progress bar (there is none without a terminal
-    either)."""
+    either). ``lockstep``: the stepped clock grants one tick at a time, not up to the next
+    tick at which a robot may exchange (the same exchanges, in the same order of ticks)."""
 
     def __init__(self, scenario: Scenario, out_dir: Path,
                  on_step: Callable[[int, Fleet], None] | None = None, *,
                  abort_on_failure: bool = False, restart_nodes: bool = False,
-                 station_port: int | None = None, quiet: bool = False) -> None:
+                 station_port: int | None = None, quiet: bool = False,
+                 lockstep: bool = False) -> None:
         self.quiet = quiet
+        self.lockstep = lockstep
         self.station_port = station_port  # swarm-station on this port (None: none)
         self.scenario = scenario
         self.fleet = make_fleet(scenario, out_dir)
@@ -153,10 +157,14 @@ class MissionRunner:
         assert pub is not None
         # Tick 0 places the robots at the start; ticks 1..steps are the steps the bar counts.
         bar = progress_bar(self.scenario.steps, "mission", quiet=self.quiet, unit="step")
+        # Each tick granted lets the robots take every tick up to it: up to the next one at
+        # which one of them may exchange (Progress.horizon), one tick at a time in lockstep.
         try:
-            for step in range(self.scenario.steps + 1):
-                if self.on_step is not None:
-                    self.on_step(step, self.fleet)
+            step = granted = 0
+            while True:
+                for k in range(granted, step + 1):
+                    if self.on_step is not None:
+                        self.on_step(k, self.fleet)
                 deadline = time.monotonic() + STEP_TIMEOUT_S
                 while True:
                     pub.put(encode(Tick(step=step)))
@@ -167,6 +175,11 @@ class MissionRunner:
                         raise MissionError(f"robots {progress.behind(step)} stuck before "
                                            f"step {step}")
                 bar.update(step - bar.n)
+                if step == self.scenario.steps:
+                    break
+                granted = step + 1
+                step = step + 1 if self.lockstep else min(self.scenario.steps,
+                                                             progress.horizon(step))
         finally:
             bar.close()
 

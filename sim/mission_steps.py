@@ -25,6 +25,8 @@ class Progress:
     def __init__(self, mission: str, robots: list[str]) -> None:
         self.mission = mission
         self.steps = dict.fromkeys(robots, -1)
+        self.quiet: dict[str, int | None] = dict.fromkeys(robots)
+        """Each robot's latest ``StepDone.no_exchange_before`` (None: no bound)."""
         self._cond = threading.Condition()
         self._subs: list[Any] = []
 
@@ -40,6 +42,7 @@ class Progress:
         with self._cond:
             if done.robot_id in self.steps and done.step > self.steps[done.robot_id]:
                 self.steps[done.robot_id] = done.step
+                self.quiet[done.robot_id] = done.no_exchange_before
                 self._cond.notify_all()
 
     def wait_all(self, step: int, timeout_s: float) -> bool:
@@ -53,9 +56,19 @@ class Progress:
                 self._cond.wait(left)
             return True
 
+    def horizon(self, step: int) -> int:
+        """The last tick the runner may grant at once after ``step``, every robot having
+        finished it: the earliest at which one of them may exchange (its bound, or the next
+        tick). No robot exchanges on the ticks before it, so each exchange still follows those
+        of every earlier tick, as in lockstep (docs/SPEC.md, simulation semantics)."""
+        with self._cond:
+            bounds = [step + 1 if q is None else q for q in self.quiet.values()]
+        return max(step + 1, min(bounds, default=step + 1))
+
     def drop(self, robot_id: str) -> int:
         """Stop waiting for a lost robot; the last step it reported."""
         with self._cond:
+            self.quiet.pop(robot_id, None)
             last = self.steps.pop(robot_id, -1)
             self._cond.notify_all()
             return last

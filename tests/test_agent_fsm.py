@@ -1,6 +1,7 @@
 """The agent's FSM (robot_agent.fsm.Brain) and the batch simulator's kernel run one FSM
 (pheromone.fsm): a swarm of Brains sharing a network map through reports visits exactly the
-cells of the simulator's world with the same seed, for every law and kind of t_back."""
+cells of the simulator's world with the same seed, for every law and kind of t_back; no
+Brain reports before the step its lower bound (``Brain.steps_to_report``) named."""
 
 from __future__ import annotations
 
@@ -45,11 +46,15 @@ def field_swarm(setting: Setting, seed: int, report_fail_p: float = 0.0,
     failed = 0
     history: list[tuple[float, float]] = []
     states: set[str] = set()
-    for _ in range(setting.steps):
+    due = [0.0] * len(brains)  # each robot's earliest next report, by its lower bound
+    for step in range(setting.steps):
         for r, brain in enumerate(brains):
+            due[r] = max(due[r], step + brain.steps_to_report(cells[r]) - 1)
             plan = brain.plan(cells[r])
             states.add(plan.state)
             if plan.state == REPORT:
+                assert step >= due[r], f"robot {r} reports at step {step}, bound {due[r]}"
+                due[r] = 0.0
                 if plan.u < report_fail_p:
                     brain.report_failed()
                     failed += 1
