@@ -121,7 +121,7 @@ def main() -> int:
             time.sleep(2.0 if args.bare else 0.0)  # bare routers: no readiness signal to wait on
             lost, back_s = 0, []
             for r in range(args.rounds):
-                ring.procs.signal(FROZEN, signal.SIGSTOP)
+                ring.procs.freeze(FROZEN)
                 time.sleep(args.freeze_s)
                 ring.procs.signal(FROZEN, signal.SIGCONT)
                 t0, answered = time.monotonic(), None

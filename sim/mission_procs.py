@@ -227,6 +227,15 @@ class Child:
             return ""
 
 
+def _thread_states(task: Path) -> list[str]:
+    """The state letter of each thread under ``/proc/PID/task`` (one that ended is left out)."""
+    states = []
+    for t in os.listdir(task):
+        with contextlib.suppress(FileNotFoundError, ProcessLookupError):
+            states.append((task / t / "stat").read_text().rsplit(")", 1)[1].split()[0])
+    return states
+
+
 RESTART_PREVENT = (0, 2)
 """Exit codes after which a supervised child is not restarted: a clean stop, a bad config
 (the units' ``RestartPreventExitStatus=2``)."""
@@ -329,6 +338,19 @@ class ProcessGroup:
 
     def signal(self, name: str, sig: int) -> None:
         self.children[name].popen.send_signal(sig)
+
+    def freeze(self, name: str, timeout_s: float = 10.0) -> None:
+        """SIGSTOP child ``name`` (a hung host) and return once every thread of it has
+        stopped: the signal takes effect thread by thread, and a thread still running can
+        read a query and serve it (measured under load: up to 20 ms after the signal)."""
+        self.signal(name, signal.SIGSTOP)
+        task = Path(f"/proc/{self.children[name].popen.pid}/task")
+        deadline = time.monotonic() + timeout_s
+        while not all(state in "tT" for state in _thread_states(task)):
+            if time.monotonic() > deadline:
+                raise MissionError(f"{name}: not every thread stopped {timeout_s:g} s after "
+                                   "SIGSTOP")
+            time.sleep(0.001)  # polling the threads' states: the readiness signal itself
 
     def stop(self, names: Iterable[str] | None = None, grace_s: float = 10.0) -> dict[str, int]:
         """SIGTERM the children (all by default), wait up to ``grace_s``, SIGKILL the rest.

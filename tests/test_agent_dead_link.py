@@ -75,7 +75,7 @@ def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
             goes into a node that will not answer) and dies KILL_AFTER_S later."""
             ok = route_to(node_id, timeout_s)
             if ok and node_id == "n01" and not killer:
-                fleet.procs.signal("n01", signal.SIGSTOP)
+                fleet.procs.freeze("n01")
                 killer.append(threading.Timer(KILL_AFTER_S, fleet.procs.kill, ("n01",)))
                 killer[0].start()
             return ok
@@ -143,7 +143,7 @@ def test_a_robot_notices_a_frozen_node_within_its_exchange_bounds_and_goes_to_an
         assert link.wait_route("n02", 20.0), "no route to n02 before the freeze"
         assert [str(k.dst) for k in session.info.links()] == [config.connect[0]]  # n01's
         agent = agent_with_one_delta(config, mission, link, recorder, x, y)
-        fleet.procs.signal("n01", signal.SIGSTOP)
+        fleet.procs.freeze("n01")
         try:
             assert agent.exchange("n01", _fix(n01["x_m"], n01["y_m"])) == "timeout"
             assert link.last_seen["n01"] < float("inf"), "n01's token still held"

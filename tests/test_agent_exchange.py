@@ -46,7 +46,7 @@ def test_delta_survives_a_refused_and_a_timed_out_exchange(make_fleet, tmp_path)
         assert agent.exchange("n01", _fix(node["x_m"] + 6.0, node["y_m"])) == "refused"
         assert list(agent.ledger.pending) == [1]
 
-        fleet.procs.signal("n01", signal.SIGSTOP)
+        fleet.procs.freeze("n01")
         try:
             assert agent.exchange("n01", _fix(node["x_m"], node["y_m"])) == "timeout"
         finally:

@@ -199,7 +199,7 @@ def test_robot_keeps_monitoring_while_its_node_hangs_and_delivers_later(tmp_path
 
     def on_step(step, fleet):
         if step == STOP_AT:
-            fleet.procs.signal("n05", signal.SIGSTOP)
+            fleet.procs.freeze("n05")
             marks["stop"] = time.time_ns()
         elif step == CONT_AT:
             fleet.procs.signal("n05", signal.SIGCONT)

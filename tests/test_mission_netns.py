@@ -247,7 +247,7 @@ def test_a_link_down_mid_exchange_ends_it_at_the_lease_and_the_next_node_applies
             cwd=Path(__file__).parents[1])
         lines = _lines(robot)
         assert _next(lines, robot) == "route"
-        fleet.procs.signal("n01", signal.SIGSTOP)
+        fleet.procs.freeze("n01")
         try:
             _say(robot)
             time.sleep(IN_FLIGHT_S)  # the query in flight (see IN_FLIGHT_S), not a readiness wait

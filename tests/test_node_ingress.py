@@ -12,8 +12,6 @@ load).
 from __future__ import annotations
 
 import collections
-import contextlib
-import os
 import signal
 import time
 from pathlib import Path
@@ -46,9 +44,7 @@ def test_a_robots_newer_exchange_replaces_its_older_one_queued_during_a_stall(on
                                       exchange_id=exchange_id, deltas=[d1],
                                       fix=Fix(x_m=n["x_m"], y_m=n["y_m"], age_s=0.1)))
 
-    fleet.procs.signal("n01", signal.SIGSTOP)
-    pid = fleet.procs.children["n01"].popen.pid
-    wait_until(lambda: all_stopped(pid), "the node's threads never all stopped")
+    fleet.procs.freeze("n01")
     port = fleet.ports["n01"]
     try:
         # Other work queued first (status queries), as at a node that stalled with a backlog:
@@ -87,17 +83,6 @@ def bytes_waiting(port: int) -> int:
             if int(local.rsplit(":", 1)[1], 16) == port:
                 total += int(queues.split(":")[1], 16)
     return total
-
-
-def all_stopped(pid: int) -> bool:
-    """Every thread of ``pid`` is stopped (state T): a SIGSTOP takes effect thread by thread,
-    and a query sent before the last one stopped could still be read and served."""
-    task = Path(f"/proc/{pid}/task")
-    states = []
-    for t in os.listdir(task):
-        with contextlib.suppress(FileNotFoundError, ProcessLookupError):  # a thread that ended
-            states.append((task / t / "stat").read_text().rsplit(")", 1)[1].split()[0])
-    return all(state in ("T", "t") for state in states)
 
 
 def wait_until(ready, what: str, timeout_s: float = 10.0) -> None:

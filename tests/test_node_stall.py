@@ -40,7 +40,7 @@ def test_a_node_frozen_past_its_lease_reopens_its_session_and_is_reached_again(m
     before = swarm.status(FROZEN, timeout_s=10.0)
 
     for _ in range(2):  # each freeze: the resumed router is otherwise lost about one time in 4
-        fleet.procs.signal(FROZEN, signal.SIGSTOP)
+        fleet.procs.freeze(FROZEN)
         stopped = time.monotonic()
         try:
             swarm.wait_gone("node", [FROZEN], timeout_s=20)  # its peers expired its links
