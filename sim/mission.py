@@ -32,6 +32,9 @@ READY_TIMEOUT_S = 120.0
 not a sleep: the runner proceeds as soon as every liveliness token is there)."""
 TICK_RESEND_S = 2.0
 STEP_TIMEOUT_S = 120.0
+MAX_GRANT_TICKS = 100
+"""The most ticks granted at once, even where no robot will exchange (t_back = inf): each
+grant must end within ``STEP_TIMEOUT_S``, and the progress bar moves with the grants."""
 
 PAPER_SCALE = {"width_cells": 200, "height_cells": 200, "nodes": 16, "robots": 50,
                "steps": 2000}
@@ -178,8 +181,8 @@ class MissionRunner:
                 if step == self.scenario.steps:
                     break
                 granted = step + 1
-                step = step + 1 if self.lockstep else min(self.scenario.steps,
-                                                             progress.horizon(step))
+                step = step + 1 if self.lockstep else min(
+                    self.scenario.steps, step + MAX_GRANT_TICKS, progress.horizon(step))
         finally:
             bar.close()
 

@@ -1,7 +1,7 @@
 """The stepped clock over a real Zenoh session: the agent's thread takes the ticks the runner
 grants one at a time, acknowledges the last granted, with the bound of its next exchange, when
 it asks for the next, answers a repeated tick it finished, and a stop ends a wait that is
-blocked on the channel."""
+blocked on the channel; the runner grants up to the earliest tick a robot may exchange at."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from protocol.messages import StepDone, Tick, decode, encode
 from robot_agent.link import Link, SteppedClock
 from runtime.settings import zenoh_config
 from sim.mission_procs import endpoint, free_port
+from sim.mission_steps import Progress
 
 MISSION = "t-clock"
 
@@ -67,3 +68,25 @@ def test_the_clock_takes_ticks_in_turn_acknowledges_them_and_ends_on_stop():
             waiter.join(timeout=5)
             assert result == [False] and not waiter.is_alive()
             assert not clock.wait()  # and stays stopped
+
+
+class _Sample:
+    def __init__(self, done: StepDone) -> None:
+        self.payload = self
+        self._raw = encode(done)
+
+    def to_bytes(self) -> bytes:
+        return self._raw
+
+
+def test_the_runner_grants_up_to_the_earliest_tick_a_robot_may_exchange_at():
+    progress = Progress(MISSION, ["r1", "r2", "r3"])
+    for robot, bound in (("r1", 9), ("r2", 7), ("r3", MAX_SEQ)):
+        progress._on(_Sample(StepDone(robot_id=robot, step=4, no_exchange_before=bound)))
+    assert progress.wait_all(4, 0.0) and progress.horizon(4) == 7
+    progress._on(_Sample(StepDone(robot_id="r2", step=5)))  # no bound: the next tick only
+    assert progress.horizon(4) == 5
+    progress.drop("r2")
+    assert progress.horizon(4) == 9
+    progress._on(_Sample(StepDone(robot_id="r1", step=9, no_exchange_before=3)))  # stale bound
+    assert progress.horizon(9) == 10  # never a tick already granted
