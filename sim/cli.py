@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import json
 import os
-import sys
-import time
-from pathlib import Path
-from typing import TYPE_CHECKING
 
-from pheromone.errors import PheromoneError
-from protocol.errors import ConfigError
-from sim.cli_args import (
+# Before anything imports numpy: nothing here calls BLAS, and OpenBLAS's one pool thread spins
+# about 0.1 s of CPU after each start of a process (this one and each worker of a sweep).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import TYPE_CHECKING  # noqa: E402
+
+from pheromone.errors import PheromoneError  # noqa: E402
+from protocol.errors import ConfigError  # noqa: E402
+from sim.cli_args import (  # noqa: E402
     int_list,
     parse_xy,
     positive_float,

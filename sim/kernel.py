@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,7 @@ from pheromone.views import (
     sums_from_prefixes,
 )
 from pheromone.waterpaths import visit_step
+from sim.compiled_world import CompiledWorld
 
 __all__ = ["REPORT", "SEARCH", "VISIT", "run_world"]
 
@@ -410,11 +412,12 @@ def _sources_stamp() -> str:
 
 
 def _cache_dir() -> Path:
-    """Where the compiled world is cached: a directory named by :func:`_sources_stamp`, in the
+    """Where the compiled world is kept: a directory named by :func:`_sources_stamp`, in the
     user's ``NUMBA_CACHE_DIR`` if set, else this tree's ``__pycache__`` if writable, else the
-    user's cache. An edit of any core kernel gives a new directory, so numba's own (public)
-    cache directory setting is all the invalidation needs; old directories stay, a few MB
-    each, until ``__pycache__`` is cleaned."""
+    user's cache. It holds the modules compiled ahead (``sim.compiled_world``) and numba's own
+    JIT cache. An edit of any core kernel gives a new directory, so naming it is all the
+    invalidation needs; old directories stay, a few MB each, until ``__pycache__`` is
+    cleaned."""
     base = os.environ.get("NUMBA_CACHE_DIR")
     if base:
         root = Path(base)
@@ -426,15 +429,20 @@ def _cache_dir() -> Path:
     return root / f"numba-{_sources_stamp()}"
 
 
-if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slow)
-    run_world = _run_world
-else:
+def _jit() -> Callable:
+    """:func:`_run_world` under numba's JIT, compiled on first call for each variant and cached
+    on disk (see :func:`_cache_dir`) together with the core kernels it calls."""
     import numba
     from numba.core import config as numba_config
 
     # What NUMBA_CACHE_DIR sets at numba's import (numba defines its settings at run time).
     numba_config.CACHE_DIR = str(_cache_dir())  # type: ignore[attr-defined]
     compile_kernels()
-    # Compiled on first call; the machine code is cached on disk (see _cache_dir) together
-    # with the core kernels it calls.
-    run_world = numba.njit(cache=True, nogil=True)(_run_world)
+    return numba.njit(cache=True, nogil=True)(_run_world)
+
+
+run_world: Callable
+if os.environ.get("PHERONET_NO_JIT") == "1":  # plain Python, for debugging (slow)
+    run_world = _run_world
+else:
+    run_world = CompiledWorld(_run_world, _cache_dir, _jit)
