@@ -248,7 +248,8 @@ def _sweep(args: argparse.Namespace, study: Study, client: Client | None) -> int
             **report.fixed_fields(study.settings),
             "engine": engine,
             "run now": len(results) - len(done), "wall time": f"{wall_s:.1f} s"}
-    files, claims = report.write_outputs(study, results, meta, out)
+    files, claims = report.write_outputs(study, results, meta, out,
+                                         workers=args.workers or os.cpu_count() or 1)
     if args.json:
         print(json.dumps({"meta": meta, "wall_s": wall_s, "files": [str(p) for p in files],
                           "claims": [{"claim": c.text, "verdict": c.verdict(), "evidence": c.evidence,

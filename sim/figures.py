@@ -3,6 +3,9 @@ and PNGs written with light compression."""
 
 from __future__ import annotations
 
+import multiprocessing
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -27,3 +30,29 @@ def save_png(fig: Any, path: Path, dpi: int = 110, **savefig: Any) -> Path:
     fig.savefig(path, dpi=dpi, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL}, **savefig)
     pyplot().close(fig)
     return path
+
+
+Figure = tuple[Callable[..., Path], tuple]
+"""A figure to draw: a function that draws and saves it, returning the file, and its
+arguments (picklable)."""
+
+
+def _draw(figure: Figure) -> Path:
+    fn, args = figure
+    return fn(*args)
+
+
+def draw_all(figures: Sequence[Figure], workers: int = 1) -> list[Path]:
+    """Draw ``figures``, in ``workers`` processes at once when there are several; their files in
+    the order given.
+
+    Why: a sweep's figures are independent and each takes 0.2-0.8 s of CPU (the paper's study:
+    five, about 2.4 s in all), while the sweep's cores sit idle at its end. The workers are
+    forked once matplotlib is imported here, so that none imports it again; an exception in one
+    figure is raised here, as in a plain loop."""
+    if workers <= 1 or len(figures) <= 1:
+        return [_draw(f) for f in figures]
+    pyplot()
+    with ProcessPoolExecutor(max_workers=min(workers, len(figures)),
+                             mp_context=multiprocessing.get_context("fork")) as pool:
+        return list(pool.map(_draw, figures))

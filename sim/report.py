@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sim.batch import RunResult, Setting
-from sim.figures import pyplot, save_png
+from sim.figures import Figure, draw_all, pyplot, save_png
 
 if TYPE_CHECKING:
     from sim.study import Study
@@ -388,26 +388,29 @@ def plot_metric(study: Study, results: list[RunResult], metric: str, path: Path)
     return save_png(fig, path, bbox_inches="tight")
 
 
-def write_outputs(study: Study, results: list[RunResult], meta: dict, out_dir: Path
-                  ) -> tuple[list[Path], list[tuple[Any, Claim]]]:
-    """Every output of a sweep: runs (CSV, JSON), the plots, ``report.md``.
+def write_outputs(study: Study, results: list[RunResult], meta: dict, out_dir: Path,
+                  workers: int = 1) -> tuple[list[Path], list[tuple[Any, Claim]]]:
+    """Every output of a sweep: runs (CSV, JSON), the plots (drawn in ``workers`` processes,
+    :func:`sim.figures.draw_all`), ``report.md``.
 
     Returns the files and the claims as (reading or None, claim)."""
     files: list[Path] = list(write_runs(results, out_dir))
+    figures: list[Figure] = []
     claims: dict[Any, list[Claim]] = {}
     if is_paper_study(study):
         groups = by_reading(study, results)
         for reading, rs in groups.items():
             table = Table(rs)
             suffix = "" if reading is None else f"_{reading}"
-            files.append(plot_figure6(table, out_dir / f"figure6_coverage_vs_robots{suffix}.png"))
+            figures.append((plot_figure6, (table, out_dir / f"figure6_coverage_vs_robots{suffix}.png")))
             for law, fig in (("local", 8), ("global", 9)):
                 if law in table.laws:
                     png = out_dir / f"figure{fig}_{law}_t_back{suffix}.png"
-                    files.append(plot_t_back(table, rs, law, png, fig))
+                    figures.append((plot_t_back, (table, rs, law, png, fig)))
             claims[reading] = check_claims(table)
-    for metric in study.metrics:
-        files.append(plot_metric(study, results, metric, out_dir / f"{metric}.png"))
+    figures += [(plot_metric, (study, results, metric, out_dir / f"{metric}.png"))
+                for metric in study.metrics]
+    files += draw_all(figures, workers)
     files.append(write_report(study, results, claims, meta, out_dir / "report.md"))
     return files, [(reading, c) for reading, cs in claims.items() for c in cs]
 

@@ -7,8 +7,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
 
 from sim.batch import Setting
+from sim.figures import draw_all
 from sim.report import metric_table, write_outputs
 from sim.study import Study
 from sim.sweep import paper_settings, run_sweep
@@ -67,6 +71,23 @@ def test_claims_get_one_column_per_reading(tmp_path):
     assert line.split(" | ")[2].startswith("**NOT supported**")  # matlab: local is far ahead
     assert {r for r, _ in claims} == {"normative", "matlab"}
     assert "| reading | law | robots | t_back=20 | t_back=60 | t_back=inf | t_back=dynamic |" in report
+
+    # Drawn by two processes at once: the same files, in the same order, byte for byte.
+    (tmp_path / "two").mkdir()
+    files2, _ = write_outputs(study, both, {"runs": len(both)}, tmp_path / "two", workers=2)
+    assert [p.name for p in files2] == [p.name for p in files]
+    for a, b in zip(files, files2, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+
+
+def _figure_that_fails(path: Path) -> Path:
+    raise ValueError(f"no data for {path.name}")
+
+
+def test_a_figure_that_fails_in_a_worker_fails_the_drawing(tmp_path):
+    figures = [(_figure_that_fails, (tmp_path / f"{k}.png",)) for k in range(3)]
+    with pytest.raises(ValueError, match=r"no data for 0\.png"):
+        draw_all(figures, workers=2)
 
 
 def test_a_study_off_the_paper_axes_has_no_claims(tmp_path):
