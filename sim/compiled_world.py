@@ -177,6 +177,7 @@ class CompiledWorld:
                         build(self._fn, args, path)
             return _load(path)
         except Exception as exc:  # noqa: BLE001 - the JIT runs the same source
-            log.warning("the compiled world could not be built or loaded (%s: %s); it runs "
-                        "under numba's JIT", type(exc).__name__, exc)
+            log.warning("the compiled world %s could not be built or loaded (%s: %s); it runs "
+                        "under numba's JIT (remove the file, if any, to build it again)",
+                        path, type(exc).__name__, exc)
             return self.jitted()

@@ -99,6 +99,7 @@ def test_where_no_module_can_be_built_the_world_runs_under_the_jit(monkeypatch, 
         world(tiny_args())
     assert jitted == [1]  # made once, then kept
     assert "could not be built or loaded (FileNotFoundError: gcc)" in caplog.text
+    assert str(tmp_path) in caplog.text
     np.testing.assert_array_equal(first[2], kernel._run_world(tiny_args())[2])
     assert not list(tmp_path.glob("*.so"))
 
@@ -128,3 +129,14 @@ def test_builders_started_at_once_build_a_variant_once(monkeypatch, tmp_path):
         t.join()
     assert len(built) == 1 and len(results) == 2
     np.testing.assert_array_equal(results[0], results[1])
+
+
+def test_a_module_that_does_not_load_leaves_the_world_to_the_jit(tmp_path, caplog):
+    world = CompiledWorld(kernel._run_world, lambda: tmp_path, lambda: kernel._run_world)
+    path = world.module_path(tiny_args())
+    assert path is not None
+    path.write_bytes(b"not a module")  # a disk that filled up, a copy cut short
+    with caplog.at_level(logging.WARNING, logger="sim.compiled_world"):
+        out = world(tiny_args())
+    assert f"the compiled world {path} could not be built or loaded (ImportError" in caplog.text
+    np.testing.assert_array_equal(out[2], kernel._run_world(tiny_args())[2])
