@@ -277,7 +277,7 @@ class NodeState:
         missing = self.version.missing_from(have)
         delta_cells = sum(len(self.deltas[i]) for i in missing)
         cells, values = self._nonzero()
-        if cells.size < delta_cells and self._covers(have):
+        if cells.size < delta_cells and self.version.covers(have):
             return Download(mode="full", cells=cells.tolist(), values=values.tolist())
         return Download.model_construct(
             mode="deltas", deltas=[self._wire(i) for i in missing],
@@ -288,14 +288,6 @@ class NodeState:
         flat = self.map.ravel()
         nz = np.flatnonzero(np.isfinite(flat) & (flat != 0))
         return nz, flat[nz]
-
-    def _covers(self, have: WireVersion) -> bool:
-        for r, ranges in have.items():
-            mine = self.version.seqs.get(r, set())
-            for lo, hi in ranges:
-                if hi - lo + 1 > len(mine) or any(s not in mine for s in range(lo, hi + 1)):
-                    return False
-        return True
 
     # -- the exchange ----------------------------------------------------------------------
 

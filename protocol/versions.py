@@ -10,7 +10,7 @@ not yet received a delta that another node applied first.
 from __future__ import annotations
 
 import bisect
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from typing import Annotated
 
 from pydantic import Field, Strict
@@ -60,39 +60,106 @@ class Ranges:
         return ""
 
 
+def _merged(ranges: Iterable[tuple[int, int]]) -> list[list[int]]:
+    """``ranges`` sorted, with overlapping and adjacent ones joined: ``[[lo, hi], ...]``."""
+    out: list[list[int]] = []
+    for lo, hi in sorted((int(lo), int(hi)) for lo, hi in ranges):
+        if out and lo <= out[-1][1] + 1:
+            out[-1][1] = max(out[-1][1], hi)
+        else:
+            out.append([lo, hi])
+    return out
+
+
 class Version:
-    """A mutable version vector: per robot, the sequence numbers applied."""
+    """A mutable version vector: per robot, the sequence numbers applied, kept as sorted
+    disjoint ranges (joined where adjacent), as on the wire.
+
+    Why ranges, not a set of numbers: a robot's deltas arrive mostly in order, so a robot is
+    one range or a few, and what an exchange and each round of anti-entropy ask of a version
+    (its wire form, what another lacks, whether it holds another) costs a few steps per robot
+    and per missing delta, not a step per delta applied since the mission began."""
 
     def __init__(self) -> None:
-        self.seqs: dict[str, set[int]] = {}
+        self._ranges: dict[str, list[list[int]]] = {}
+        self._count = 0
 
     def add(self, robot_id: str, seq: int) -> None:
-        self.seqs.setdefault(robot_id, set()).add(seq)
+        rs = self._ranges.setdefault(robot_id, [])
+        k = bisect.bisect_right(rs, [seq, MAX_SEQ + 1]) - 1  # the last range starting <= seq
+        if k >= 0 and seq <= rs[k][1]:
+            return  # held already
+        self._count += 1
+        joins_left = k >= 0 and rs[k][1] == seq - 1
+        joins_right = k + 1 < len(rs) and rs[k + 1][0] == seq + 1
+        if joins_left and joins_right:
+            rs[k][1] = rs[k + 1][1]
+            del rs[k + 1]
+        elif joins_left:
+            rs[k][1] = seq
+        elif joins_right:
+            rs[k + 1][0] = seq
+        else:
+            rs.insert(k + 1, [seq, seq])
 
     def has(self, robot_id: str, seq: int) -> bool:
-        return seq in self.seqs.get(robot_id, ())
+        rs = self._ranges.get(robot_id, ())
+        k = bisect.bisect_right(rs, [seq, MAX_SEQ + 1]) - 1
+        return k >= 0 and seq <= rs[k][1]
 
     def count(self) -> int:
-        return sum(len(s) for s in self.seqs.values())
+        return self._count
 
     def last(self, robot_id: str) -> int:
         """The highest sequence number of ``robot_id`` applied (0: none)."""
-        return max(self.seqs.get(robot_id, ()), default=0)
+        rs = self._ranges.get(robot_id)
+        return rs[-1][1] if rs else 0
+
+    def seqs_of(self, robot_id: str) -> Iterator[int]:
+        """The sequence numbers of ``robot_id`` applied, in order."""
+        for lo, hi in self._ranges.get(robot_id, ()):
+            yield from range(lo, hi + 1)
 
     def to_wire(self) -> WireVersion:
-        return {r: ranges_of(s) for r, s in sorted(self.seqs.items())}
+        return {r: [(lo, hi) for lo, hi in rs] for r, rs in sorted(self._ranges.items()) if rs}
 
     @staticmethod
     def from_wire(wire: WireVersion) -> Version:
         v = Version()
         for r, ranges in wire.items():
-            v.seqs[r] = {s for lo, hi in ranges for s in range(lo, hi + 1)}
+            rs = _merged(ranges)
+            if rs:
+                v._ranges[r] = rs
+                v._count += sum(hi - lo + 1 for lo, hi in rs)
         return v
+
+    def covers(self, other: WireVersion) -> bool:
+        """Whether this version holds every identity ``other`` holds."""
+        for r, ranges in other.items():
+            rs = self._ranges.get(r, ())
+            for lo, hi in ranges:
+                if lo > hi:
+                    continue  # holds nothing
+                k = bisect.bisect_right(rs, [lo, MAX_SEQ + 1]) - 1
+                if k < 0 or hi > rs[k][1]:  # ours are joined: one of them holds it all, or none
+                    return False
+        return True
 
     def missing_from(self, other: WireVersion) -> list[tuple[str, int]]:
         """The identities this version holds that ``other`` lacks, robot by robot, in order."""
         out: list[tuple[str, int]] = []
-        for r in sorted(self.seqs):
-            theirs = Ranges(other.get(r, ()))
-            out.extend((r, s) for s in sorted(self.seqs[r]) if s not in theirs)
+        for r in sorted(self._ranges):
+            theirs = _merged(other.get(r, ()))
+            t = 0
+            for lo, hi in self._ranges[r]:
+                s = lo
+                while s <= hi:
+                    while t < len(theirs) and theirs[t][1] < s:
+                        t += 1
+                    if t < len(theirs) and theirs[t][0] <= s:  # theirs holds s..: skip it
+                        s = theirs[t][1] + 1
+                        continue
+                    end = hi if t == len(theirs) else min(hi, theirs[t][0] - 1)
+                    out.extend((r, x) for x in range(s, end + 1))
+                    s = end + 1
         return out

@@ -164,7 +164,7 @@ class Ledger:
             full.ravel()[np.asarray(dl.cells, dtype=np.int64)] += np.asarray(dl.values)
             for d in self.pending.values():
                 d.to_delta().add_to(full)
-            own = self.have.seqs.get(self.robot_id, set())
+            own = list(self.have.seqs_of(self.robot_id))
             self.have = Version.from_wire(reply.version)
             for s in own:
                 self.have.add(self.robot_id, s)
