@@ -40,7 +40,7 @@ from protocol.messages import (
     WireError,
     validation_error,
 )
-from protocol.versions import Ranges, WireVersion
+from protocol.versions import WireVersion, ranges_problem
 from runtime.security import IdentityMismatch, exchange_requester
 
 HEAD_PREFIX_BYTES = 4096
@@ -226,7 +226,7 @@ class Admission:
 
     def _check_version(self, version: WireVersion, where: str) -> None:
         for r, ranges in version.items():
-            why = Ranges(ranges).check()
+            why = ranges_problem(ranges)
             if why:
                 raise WireError(Code.INVALID, f"{where}.{r}: {why}")
 

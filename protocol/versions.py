@@ -37,27 +37,17 @@ def ranges_of(seqs: Iterable[int]) -> list[tuple[int, int]]:
     return out
 
 
-class Ranges:
-    """A read-only set of sequence numbers given as ranges; membership in O(log ranges)."""
-
-    def __init__(self, ranges: Iterable[tuple[int, int]] = ()) -> None:
-        self._ranges = sorted((int(lo), int(hi)) for lo, hi in ranges)
-        self._los = [lo for lo, _ in self._ranges]
-
-    def __contains__(self, seq: int) -> bool:
-        k = bisect.bisect_right(self._los, seq) - 1
-        return k >= 0 and self._ranges[k][0] <= seq <= self._ranges[k][1]
-
-    def check(self) -> str:
-        """Empty if the ranges are well formed (positive, ordered, disjoint); else why not."""
-        last = 0
-        for lo, hi in self._ranges:
-            if lo < 1 or hi < lo:
-                return f"range [{lo}, {hi}] is not 1 <= lo <= hi"
-            if lo <= last:
-                return "ranges overlap"
-            last = hi
-        return ""
+def ranges_problem(ranges: Iterable[tuple[int, int]]) -> str:
+    """Empty if ``ranges`` are well formed (each 1 <= lo <= hi, none overlapping, in any
+    order); else why not."""
+    last = 0
+    for lo, hi in sorted(ranges):
+        if lo < 1 or hi < lo:
+            return f"range [{lo}, {hi}] is not 1 <= lo <= hi"
+        if lo <= last:
+            return "ranges overlap"
+        last = hi
+    return ""
 
 
 def _merged(ranges: Iterable[tuple[int, int]]) -> list[list[int]]:
@@ -149,9 +139,14 @@ class Version:
         """The identities this version holds that ``other`` lacks, robot by robot, in order."""
         out: list[tuple[str, int]] = []
         for r in sorted(self._ranges):
-            theirs = _merged(other.get(r, ()))
+            got = other.get(r, ())
+            ours = self._ranges[r]
+            if len(got) == 1 and len(ours) == 1 and got[0][0] <= ours[0][0] \
+                    and ours[0][1] <= got[0][1]:
+                continue  # the usual case: they hold all of it
+            theirs = _merged(got)
             t = 0
-            for lo, hi in self._ranges[r]:
+            for lo, hi in ours:
                 s = lo
                 while s <= hi:
                     while t < len(theirs) and theirs[t][1] < s:

@@ -8,7 +8,7 @@ import random
 
 import pytest
 
-from protocol.versions import Version, ranges_of
+from protocol.versions import Version, ranges_of, ranges_problem
 
 
 class SetVersion:
@@ -85,3 +85,12 @@ def test_a_version_covers_itself_and_an_empty_one_and_not_more():
     assert not v.covers({"r1": [(3, 7)]}) and not v.covers({"r2": [(1, 1)]})
     assert v.covers({"r1": [(5, 4)]})  # an empty range holds nothing to lack
     assert v.missing_from({"r1": [(2, 2)], "r9": [(1, 5)]}) == [("r1", 1), ("r1", 3), ("r1", 7)]
+
+
+@pytest.mark.parametrize(("ranges", "problem"), [
+    ([], ""), ([(3, 4), (1, 1)], ""), ([(1, 2), (3, 3)], ""),
+    ([(1, 3), (3, 5)], "ranges overlap"), ([(5, 9), (1, 6)], "ranges overlap"),
+    ([(0, 2)], "range [0, 2] is not 1 <= lo <= hi"), ([(4, 3)], "range [4, 3] is not 1 <= lo <= hi"),
+])
+def test_a_version_from_the_wire_is_checked_range_by_range(ranges, problem):
+    assert ranges_problem(ranges) == problem
