@@ -9,7 +9,6 @@ import contextlib
 import json
 import logging
 import os
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -173,15 +172,6 @@ def link_threads(links: int) -> str:
     return f"(rx: (worker_threads: {max(2, links + 2)}))"
 
 
-GIL_SWITCH_INTERVAL_S = 0.0005
-"""The longest a busy Python thread keeps the GIL from another that wants it, in a process with
-a Zenoh session (Python's default: 5 ms). Zenoh hands every query, sample and callback to
-Python from threads of its own, and a ``query.reply`` gives the GIL up and must take it back,
-so each such step waits for any busy thread of the process. At 5 ms one busy thread made a
-query's round trip take 20 ms (median; 0.3 ms with none), three 70 ms; at 0.5 ms, 2.7 and 9 ms
-(bench/bench_reply_gil.py; docs/PERFORMANCE.md, "Exchange latency")."""
-
-
 def open_session(conf: zenoh.Config, what: str, *, links: int = 0) -> zenoh.Session:
     """Open a Zenoh session; Zenoh's generic failure becomes a sentence naming the likely
     cause (``runtime.security.open_session_or_explain``).
@@ -189,10 +179,7 @@ def open_session(conf: zenoh.Config, what: str, *, links: int = 0) -> zenoh.Sess
     ``links``: how many of its links may die silently at once (:func:`link_threads`). Zenoh
     reads its runtime settings once, when the process's first session opens, so that one
     decides; an operator's ``ZENOH_RUNTIME`` wins. The variable is set only while opening,
-    so that child processes choose their own.
-
-    The process's GIL switch interval drops to :data:`GIL_SWITCH_INTERVAL_S` (never raised)."""
-    sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
+    so that child processes choose their own."""
     ours = ZENOH_RUNTIME_ENV not in os.environ
     if ours:
         os.environ[ZENOH_RUNTIME_ENV] = link_threads(links)

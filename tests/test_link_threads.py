@@ -2,16 +2,13 @@
 that may die silently at once (each robot of its fleet, each peer it links to) plus two, so
 that closes blocked in Zenoh's 10 s TCP linger cannot stall its router; an operator's
 ZENOH_RUNTIME wins; and the variable set while a session opens does not leak into the
-processes a runner starts afterwards. A process with a session hands the GIL over within
-0.5 ms (runtime.settings.GIL_SWITCH_INTERVAL_S), never later than an operator set."""
+processes a runner starts afterwards."""
 
 from __future__ import annotations
 
 import contextlib
 import os
 from pathlib import Path
-
-import pytest
 
 from sim.mission_scenario import Scenario
 
@@ -52,21 +49,3 @@ def test_an_operators_zenoh_runtime_wins(make_fleet, monkeypatch):
     _started(fleet)
     assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 3))"
     assert {_rx_threads(fleet.procs.children[n].popen.pid) for n in SCENARIO.node_ids} == {3}
-
-
-def test_a_process_with_a_session_hands_the_gil_over_within_half_a_millisecond():
-    import sys
-
-    from runtime.settings import GIL_SWITCH_INTERVAL_S, open_session, zenoh_config
-
-    before = sys.getswitchinterval()
-    try:
-        sys.setswitchinterval(0.005)  # Python's default
-        open_session(zenoh_config("peer", [], []), "test peer").close()
-        assert sys.getswitchinterval() == pytest.approx(GIL_SWITCH_INTERVAL_S, abs=2e-6)
-        assert GIL_SWITCH_INTERVAL_S == 0.0005
-        sys.setswitchinterval(0.0001)  # an operator's lower value stays
-        open_session(zenoh_config("peer", [], []), "test peer").close()
-        assert sys.getswitchinterval() == pytest.approx(0.0001, abs=2e-6)
-    finally:
-        sys.setswitchinterval(before)
