@@ -40,6 +40,16 @@ def _station_topics(node) -> set[str]:
     return set()
 
 
+def _recorded_fixes(station_log: Path, robot_id: str) -> str:
+    """What the station itself recorded of a robot's fixes: tells a client that missed them
+    from a station that never had them (a rare failure, seen once in a full suite)."""
+    topic = f"/robot/{robot_id}/fix"
+    times = [m.log_time_ns for m in open_log(station_log).messages() if m.topic == topic]
+    return f"the station recorded {len(times)} fixes of {robot_id}" + (
+        f", the first {(times[0] - open_log(station_log).first_log_time_ns) / 1e9:.1f} s in"
+        if times else "")
+
+
 def _node_is(client: FoxgloveClient, node_id: str, status: str, after: float):
     def check():
         for m in reversed(client.got("/station/status")):
@@ -92,7 +102,7 @@ def test_station_serves_a_live_mission_over_foxglove_websocket(tmp_path: Path) -
 
     for r in scenario.robot_ids:  # positions move, live
         fixes = {(m.data["x_m"], m.data["y_m"]) for m in client.got(f"/robot/{r}/fix")}
-        assert len(fixes) >= 3, (r, fixes)
+        assert len(fixes) >= 3, (r, fixes, _recorded_fixes(tmp_path / "station.mcap", r))
     scene = client.got("/station/scene")[-1].data["entities"]
     assert {f"robot/{r}" for r in scenario.robot_ids} <= {e["id"] for e in scene}
 
