@@ -26,17 +26,6 @@ WireVersion = dict[_RobotId, Annotated[list[_Range], Field(max_length=MAX_LIST)]
 """Robot id -> ranges; every number a sequence number (1 <= seq < 2^53), bounded lists."""
 
 
-def ranges_of(seqs: Iterable[int]) -> list[tuple[int, int]]:
-    """Sorted disjoint inclusive ranges covering exactly ``seqs``."""
-    out: list[tuple[int, int]] = []
-    for s in sorted(set(seqs)):
-        if out and s == out[-1][1] + 1:
-            out[-1] = (out[-1][0], s)
-        else:
-            out.append((s, s))
-    return out
-
-
 def ranges_problem(ranges: Iterable[tuple[int, int]]) -> str:
     """Empty if ``ranges`` are well formed (each 1 <= lo <= hi, none overlapping, in any
     order); else why not."""

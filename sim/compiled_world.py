@@ -157,7 +157,10 @@ class CompiledWorld:
     def module_path(self, args: NamedTuple) -> Path | None:
         """Where the module of ``args``' variant is (or would be) kept; None: no variant."""
         key = variant(args)
-        return None if key is None else self._directory() / f"world_{key}{EXTENSION_SUFFIX}"
+        return None if key is None else self._path(key)
+
+    def _path(self, key: str) -> Path:
+        return self._directory() / f"world_{key}{EXTENSION_SUFFIX}"
 
     def jitted(self) -> Callable:
         """``fn`` under numba's JIT (its own cache in the same directory)."""
@@ -166,8 +169,7 @@ class CompiledWorld:
         return self._jit
 
     def _module(self, args: NamedTuple, key: str) -> Callable:
-        path = self.module_path(args)
-        assert path is not None
+        path = self._path(key)
         try:
             if not path.exists():
                 path.parent.mkdir(parents=True, exist_ok=True)

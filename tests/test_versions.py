@@ -8,7 +8,18 @@ import random
 
 import pytest
 
-from protocol.versions import Version, ranges_of, ranges_problem
+from protocol.versions import Version, ranges_problem
+
+
+def ranges_of(seqs: set[int]) -> list[tuple[int, int]]:
+    """The reference's wire form: sorted disjoint inclusive ranges covering exactly ``seqs``."""
+    out: list[tuple[int, int]] = []
+    for s in sorted(seqs):
+        if out and s == out[-1][1] + 1:
+            out[-1] = (out[-1][0], s)
+        else:
+            out.append((s, s))
+    return out
 
 
 class SetVersion:
