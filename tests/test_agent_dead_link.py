@@ -68,6 +68,9 @@ def test_an_exchange_into_a_node_killed_mid_flight_ends_early_and_loses_nothing(
     killer: list[threading.Timer] = []
     with open_session(zenoh_config("client", [], config.connect), "test") as session:
         link = Link(session, mission.mission, "r01").open()
+        # n01's token arrives with the subscriber's history a few ms after the link opens:
+        # seen before the exchange, so that the exchange's own route check finds it at once.
+        assert link.wait_route("n01", 20.0), "no route to n01 before the exchange"
         route_to = link.wait_route
 
         def route_then_freeze(node_id: str, timeout_s: float) -> bool:
