@@ -18,6 +18,7 @@ import contextlib
 import ctypes
 import itertools
 import json
+import math
 import os
 import random
 import select
@@ -392,9 +393,9 @@ class SwarmClient:
         self.session = open_session(zenoh_config(mode, listen or [], connect, base_file),
                                     "the mission runner")
         self._alive: set[str] = set()
-        self.last_seen: dict[str, float] = {}
-        """Token key -> when it was last seen (monotonic s; ``inf`` while held): a robot
-        out of reach of every node is not dead, only not seen since then."""
+        self._gone_at: dict[str, float] = {}
+        """Token key -> when it last went (monotonic s): a process restarted at once holds
+        its token again before a waiter may have looked (see :meth:`wait_gone`)."""
         self._cond = threading.Condition()
         self._sub = self.session.liveliness().declare_subscriber(
             f"{keys.ROOT}/{mission}/**", self._on_token, history=True)
@@ -404,10 +405,9 @@ class SwarmClient:
         with self._cond:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._alive.add(key)
-                self.last_seen[key] = float("inf")
             else:
                 self._alive.discard(key)
-                self.last_seen[key] = time.monotonic()
+                self._gone_at[key] = time.monotonic()
             self._cond.notify_all()
 
     def alive(self, kind: str) -> set[str]:
@@ -430,18 +430,28 @@ class SwarmClient:
                 if procs is not None:
                     procs.check_running()
 
-    def wait_gone(self, kind: str, ids: Iterable[str], timeout_s: float) -> None:
+    def wait_gone(self, kind: str, ids: Iterable[str], timeout_s: float,
+                  since: float | None = None) -> None:
         """Block until none of ``ids`` holds its liveliness token any more (the process died,
-        or its link to this client's router was cut); raise MissionError after ``timeout_s``."""
-        gone = set(ids)
+        or its link to this client's router was cut); raise MissionError after ``timeout_s``.
+
+        ``since`` (a ``time.monotonic()`` taken before the kill): a token that went after it
+        counts as gone though it is back, for a supervised process restarts its ``RestartSec``
+        after dying, maybe before this call looks."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while gone & self.alive(kind):
+            while held := self._held(kind, set(ids), since):
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise MissionError(f"{kind}s still alive after {timeout_s:g} s: "
-                                       f"{sorted(gone & self.alive(kind))}")
+                    went = "" if since is None else ", their tokens never went since"
+                    raise MissionError(f"{kind}s still alive after {timeout_s:g} s{went}: "
+                                       f"{sorted(held)}")
                 self._cond.wait(timeout=left)
+
+    def _held(self, kind: str, ids: set[str], since: float | None) -> set[str]:
+        """Those of ``ids`` whose token is held and has not gone since ``since``."""
+        return {i for k in self._alive if f"/{kind}/" in k and (i := keys.id_in(k, kind)) in ids
+                and (since is None or self._gone_at.get(k, -math.inf) < since)}
 
     def query(self, key: str, payload: bytes, timeout_s: float) -> bytes | None:
         """One reply's payload, or None if none came in time."""

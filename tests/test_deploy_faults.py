@@ -104,9 +104,10 @@ def test_node_killed_repeatedly_under_supervision_loses_and_repeats_nothing(tmp_
             swarm.wait_alive("node", [VICTIM], timeout_s=30, procs=fleet.procs)
         if (KILL_FROM <= step <= KILL_UNTIL and step >= last + KILL_EVERY
                 and swarm.status(VICTIM).exchanges > 0):
+            killed = time.monotonic()
             fleet.procs.kill(VICTIM)  # SIGKILL, reaped; the supervisor restarts it
             kills.append((step, time.time_ns(), set(durable(fleet.node_state_dir(VICTIM)))))
-            swarm.wait_gone("node", [VICTIM], timeout_s=10)
+            swarm.wait_gone("node", [VICTIM], timeout_s=10, since=killed)
         if step == KILL_SCENARIO.steps:
             restarts.append(fleet.procs.restarts[VICTIM])
 
