@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from adapters.mavlink_config import DEFAULT_RATES_HZ
+from protocol.errors import ConfigError
 from protocol.geo import LocalFrame
 from runtime.fleet import FleetFile
 from runtime.fleet_init import init_fleet
@@ -53,6 +54,10 @@ class Fleet:
 
     def __post_init__(self) -> None:
         self.root = self.root.resolve()  # the processes' configs name files by absolute path
+        earlier = next(self.root.glob("**/*.mcap"), None)
+        if earlier is not None:  # the summary reads every recording under the root
+            raise ConfigError(f"{self.root}: holds another mission's recordings ({earlier}); "
+                              "give a new or empty directory")
         self.root.mkdir(parents=True, exist_ok=True)
         sc = self.scenario
         self.procs = ProcessGroup(self.root / "logs", prefork=sc.prefork)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from protocol.errors import ConfigError
 from sim.mission import MissionRunner
 from sim.mission_cli import format_summary
 from sim.mission_procs import MissionError, free_port, mission_host
@@ -108,6 +109,17 @@ def test_missions_started_at_once_do_not_collide(tmp_path):
         for r in runners:
             r.kill()
             r.wait()
+
+
+def test_a_directory_holding_another_missions_recordings_is_refused(tmp_path):
+    """The summary reads every recording under the mission's directory: two missions in one
+    would be summed as one (as a bench run twice with the same ``--out`` once was)."""
+    earlier = tmp_path / "m" / "robots" / "r01" / "r01.mcap"
+    earlier.parent.mkdir(parents=True)
+    earlier.write_bytes(b"")
+    with pytest.raises(ConfigError, match=r"holds another mission's recordings .*r01\.mcap"):
+        MissionRunner(Scenario(mission="t-reuse", nodes=1, robots=1, steps=5), tmp_path / "m").run()
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["m", "r01", "r01.mcap", "robots"]
 
 
 def test_no_port_is_handed_out_twice_in_a_process():
