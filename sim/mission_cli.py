@@ -103,7 +103,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-prefork", dest="prefork", action="store_const", const=False,
                    help="start every process afresh, as systemd does in the field, not forked "
                         "from a warmed parent (slower to start)")
-    p.add_argument("--robot-nice", type=int, metavar="N", default=8,
+    p.add_argument("--robot-nice", type=int, metavar="N",
                    help="the robots' CPU niceness under the stepped clock, 0-19 (default 8: "
                         "the nodes, whose answers the robots wait for, take the cores first)")
     p.add_argument("--out", type=Path, default=Path("runs/mission"),

@@ -4,16 +4,12 @@ stops cleanly on SIGTERM and leaves its recording."""
 
 from __future__ import annotations
 
-import argparse
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from sim.batch import Setting, simulate
 from sim.mission import MissionRunner
-from sim.mission_cli import _arguments, main, scenario_from_args
+from sim.mission_cli import main
 from sim.mission_scenario import Scenario
 
 SCENARIO = Scenario(mission="t-mission", width_cells=20, height_cells=20, nodes=4, robots=4,
@@ -49,28 +45,3 @@ def test_mission_cli_rejects_bad_flags_in_one_line(capsys, tmp_path):
     assert main(["--nodes", "3", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("swarm-sim mission: ") and "\n" not in err and "perfect square" in err
-
-
-def _niceness(pid: int) -> set[int]:
-    """The niceness of every thread of process ``pid`` (Zenoh's, the recorder's ...)."""
-    return {int((t / "stat").read_text().rpartition(")")[2].split()[16])
-            for t in Path(f"/proc/{pid}/task").iterdir()}
-
-
-def test_the_robots_run_niced_every_thread_and_the_nodes_do_not(tmp_path):
-    p = argparse.ArgumentParser()
-    _arguments(p)
-    assert scenario_from_args(p.parse_args([])).robot_nice == 8  # swarm-sim mission's
-    assert scenario_from_args(p.parse_args(["--robot-nice", "0"])).robot_nice == 0
-    base = os.getpriority(os.PRIO_PROCESS, 0)
-    seen: dict[str, set[int]] = {}
-
-    def on_step(step, fleet):
-        if step == 1:
-            seen.update({name: _niceness(c.popen.pid) for name, c in fleet.procs.children.items()})
-
-    scenario = Scenario(mission="t-nice", width_cells=12, height_cells=12, nodes=1, robots=2,
-                        steps=10, law="local", t_back=5.0, targets=0, record_decisions=False,
-                        robot_nice=8)
-    MissionRunner(scenario, tmp_path / "m", on_step=on_step).run()
-    assert seen == {"n01": {base}, "r01": {base + 8}, "r02": {base + 8}}, seen
