@@ -129,16 +129,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="sync ledgers, stores and recordings at every write, as on a vehicle")
     p.add_argument("--lockstep", action="store_true",
                    help="grant one tick at a time, not up to the next possible exchange")
-    p.add_argument("--robot-nice", type=int,
-                   help="the robots' CPU niceness (default: the scenario's, 8)")
     p.add_argument("--out", type=Path, help="mission directory (default: a temporary one)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     fields: dict[str, object] = {k: getattr(args, k) for k in PAPER_SCALE}
     if args.durable_writes:  # a tree without the setting always syncs
         fields["durable_writes"] = True
-    if args.robot_nice is not None:  # a tree without the setting runs every process at 0
-        fields["robot_nice"] = args.robot_nice
     sc = Scenario.model_validate(fields)
     with tempfile.TemporaryDirectory(prefix="bench-mission-") as tmp:
         out = args.out or Path(tmp)
@@ -158,7 +154,6 @@ def main(argv: list[str] | None = None) -> int:
         "scenario": {k: getattr(sc, k) for k in PAPER_SCALE},
         "prefork": prefork, "lockstep": args.lockstep or not hasattr(runner, "lockstep"),
         "durable_writes": getattr(sc, "durable_writes", True),
-        "robot_nice": getattr(sc, "robot_nice", 0),
         "tree": str(Path(sim.mission.__file__).parents[1]),
         "wall_s": s["wall_s"], "run_s": s["run_s"], "ready_s": probe.ready_s,
         "exchanges": s["exchanges"], "exchanges_ok": s["exchanges_ok"],

@@ -103,9 +103,6 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-prefork", dest="prefork", action="store_const", const=False,
                    help="start every process afresh, as systemd does in the field, not forked "
                         "from a warmed parent (slower to start)")
-    p.add_argument("--robot-nice", type=int, metavar="N",
-                   help="the robots' CPU niceness under the stepped clock, 0-19 (default 8: "
-                        "the nodes, whose answers the robots wait for, take the cores first)")
     p.add_argument("--out", type=Path, default=Path("runs/mission"),
                    help="directory for configs, stores, recordings and logs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

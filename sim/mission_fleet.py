@@ -185,9 +185,8 @@ class Fleet:
         if config["adapter"] != "sim":
             del config["sim"]
         path = write_settings(self.root / "config" / f"robot-{robot_id}.toml", config)
-        nice = sc.robot_nice if sc.clock == "stepped" else 0  # see Scenario.robot_nice
         return self.procs.start(robot_id, "robot_agent", ["--config", str(path), *flags],
-                                self.netns_of(robot_id), nice)
+                                self.netns_of(robot_id))
 
     def start_vehicle(self, robot_id: str, x_m: float, y_m: float) -> dict:
         """A ``sim.mavlink_vehicle`` for ``robot_id`` at (x_m, y_m); its adapter settings.

@@ -101,10 +101,9 @@ def endpoint(port: int, proto: str = "tcp", host: str = "127.0.0.1") -> str:
     return f"{proto}/{host}:{port}"
 
 
-def child_setup(runner_pid: int, netns: Path | None, nice: int = 0):
+def child_setup(runner_pid: int, netns: Path | None):
     """What a child does between fork and exec: die with the runner, enter its network
-    namespace (``netns``, a /run/netns file), if any, and take its CPU niceness ``nice``
-    (before any thread of its own, which each inherit it)."""
+    namespace (``netns``, a /run/netns file), if any."""
     def setup() -> None:
         _LIBC.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
         if os.getppid() != runner_pid:  # the runner died before prctl took effect
@@ -114,8 +113,6 @@ def child_setup(runner_pid: int, netns: Path | None, nice: int = 0):
             if _LIBC.setns(fd, CLONE_NEWNET) != 0:
                 raise OSError(ctypes.get_errno(), f"setns {netns}")
             os.close(fd)
-        if nice:
-            os.nice(nice)
     return setup
 
 
@@ -180,10 +177,9 @@ class Prefork:
         self._lock = threading.Lock()
 
     def fork(self, module: str, args: list[str], log_path: Path, netns: Path | None,
-             argv: list[str], nice: int = 0) -> ForkedProcess:
+             argv: list[str]) -> ForkedProcess:
         req = {"module": module, "args": args, "log": str(log_path),
-               "netns": None if netns is None else str(netns), "title": " ".join(argv),
-               "nice": nice}
+               "netns": None if netns is None else str(netns), "title": " ".join(argv)}
         with self._lock:
             try:
                 self._in.write(json.dumps(req).encode() + b"\n")
@@ -224,8 +220,6 @@ class Child:
     netns: Path | None = None
     module: str | None = None
     """Started as ``python -m module`` (:meth:`ProcessGroup.start`): forked again so."""
-    nice: int = 0
-    """Its CPU niceness, kept by a restart."""
 
     def tail(self, lines: int = 5) -> str:
         try:
@@ -264,32 +258,31 @@ class ProcessGroup:
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
     _prefork: Prefork | None = field(default=None, init=False, repr=False)
 
-    def start(self, name: str, module: str, args: Iterable[str], netns: Path | None = None,
-              nice: int = 0) -> Child:
-        """``python -m module args`` in a new session (in network namespace ``netns``, at CPU
-        niceness ``nice``), forked from the warmed parent unless ``prefork`` is off."""
+    def start(self, name: str, module: str, args: Iterable[str], netns: Path | None = None
+              ) -> Child:
+        """``python -m module args`` in a new session (in network namespace ``netns``),
+        forked from the warmed parent unless ``prefork`` is off."""
         argv = [sys.executable, "-m", module, *args]
         if not self.prefork:
-            return self.spawn(name, argv, netns, nice)
+            return self.spawn(name, argv, netns)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         if self._prefork is None or not self._prefork.alive():
             self._prefork = Prefork(self.log_dir / "prefork.log")
         log_path = self.log_dir / f"{name}.log"
-        popen = self._prefork.fork(module, argv[3:], log_path, netns, argv, nice)
-        child = Child(name, argv, log_path, popen, netns, module, nice)
+        popen = self._prefork.fork(module, argv[3:], log_path, netns, argv)
+        child = Child(name, argv, log_path, popen, netns, module)
         self.children[name] = child
         return child
 
-    def spawn(self, name: str, argv: list[str], netns: Path | None = None, nice: int = 0
-              ) -> Child:
+    def spawn(self, name: str, argv: list[str], netns: Path | None = None) -> Child:
         """``argv`` as child ``name``, as :meth:`start` runs a module."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.log_dir / f"{name}.log"
         with open(log_path, "ab") as out:
             popen = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, start_new_session=True,
-                                     preexec_fn=child_setup(os.getpid(), netns, nice))
-        child = Child(name, argv, log_path, popen, netns, nice=nice)
+                                     preexec_fn=child_setup(os.getpid(), netns))
+        child = Child(name, argv, log_path, popen, netns)
         self.children[name] = child
         return child
 
@@ -310,9 +303,9 @@ class ProcessGroup:
                 if name not in self.restarts or self.children.get(name) is not child:
                     return  # stopped, or replaced by hand meanwhile
                 if child.module is not None:
-                    self.start(name, child.module, child.argv[3:], child.netns, child.nice)
+                    self.start(name, child.module, child.argv[3:], child.netns)
                 else:
-                    self.spawn(name, child.argv, child.netns, child.nice)
+                    self.spawn(name, child.argv, child.netns)
                 self.restarts[name] += 1
 
     def check_running(self) -> None:

@@ -52,12 +52,6 @@ class Scenario(BaseModel):
     """Fork the node and robot processes from a warmed parent (``sim.prefork``); False: each
     is exec'd afresh, as systemd starts it in the field."""
     exchange_timeout_s: float = Field(default=3.0, gt=0)
-    robot_nice: int = Field(default=8, ge=0, le=19)
-    """The robots' CPU niceness under the stepped clock (0: as the nodes and the runner). In
-    the field each robot and each node has its own computer; here they share the cores, and
-    a node's answer to an exchange waited behind robots stepping their ticks. Niced, the
-    robots take what the nodes and the runner leave, which is most of it. A stepped mission
-    does the same whatever the scheduling; a realtime one keeps every process at 0."""
     vehicle: Literal["sim", "mavlink"] = "sim"
     """``mavlink``: each robot drives a ``sim.mavlink_vehicle`` process through the MAVLink
     adapter (realtime clock; the AOI's corner is tied to ``origin_lat_deg/lon_deg``)."""

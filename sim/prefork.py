@@ -19,9 +19,8 @@ intermediate forks the child and exits, so that the kernel hands the child to th
 The child then dies with the runner (``PR_SET_PDEATHSIG``), as an exec'd one does.
 
 Requests come on stdin, one JSON object a line: ``module``, ``args``, ``log`` (a file),
-``netns`` (a /run/netns file or null), ``title``, ``nice`` (its CPU niceness); each is
-answered on stdout with ``{"pid": N}`` or ``{"error": "..."}``. The process ends when stdin
-closes, or with the runner.
+``netns`` (a /run/netns file or null), ``title``; each is answered on stdout with
+``{"pid": N}`` or ``{"error": "..."}``. The process ends when stdin closes, or with the runner.
 """
 
 from __future__ import annotations
@@ -104,8 +103,6 @@ def _become(req: dict, runner: int) -> None:
     import setproctitle
 
     setproctitle.setproctitle(req["title"])
-    if req.get("nice"):  # before the child starts a thread: each inherits it
-        os.nice(req["nice"])
     sys.argv = [req["module"], *req["args"]]
 
 

@@ -79,29 +79,3 @@ def test_exec_when_prefork_is_off(tmp_path):
         assert child.popen.wait(timeout=20) == 0
     finally:
         procs.stop(grace_s=5.0)
-
-
-def _nice(pid: int) -> int:
-    return int(Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[16])
-
-
-@pytest.mark.parametrize("prefork", [True, False])
-def test_a_child_runs_at_its_niceness_and_keeps_it_when_restarted(tmp_path, prefork):
-    procs = ProcessGroup(tmp_path / "logs", prefork=prefork)
-    base = os.getpriority(os.PRIO_PROCESS, 0)
-    try:
-        child = procs.start("http", "http.server", ["0", "--bind", "127.0.0.1",
-                                                    "--directory", str(tmp_path)], nice=7)
-        procs.supervise("http", restart_s=0.05)
-        first = child.popen.pid
-        _wait_for(lambda: _nice(first) == base + 7)
-        other = procs.start("other", "http.server", ["0", "--bind", "127.0.0.1",
-                                                     "--directory", str(tmp_path)])
-        assert _nice(other.popen.pid) == base  # by default the runner's own
-        os.kill(first, signal.SIGKILL)
-        _wait_for(lambda: procs.restarts["http"] == 1)
-        again = procs.children["http"].popen.pid
-        assert again != first
-        _wait_for(lambda: _nice(again) == base + 7)
-    finally:
-        procs.stop(grace_s=5.0)
