@@ -103,6 +103,10 @@ class RunAnalysis:
         self.shape = grid.shape
         self.deposits = CoverageState(grid.accessible, grid.initial_map())
         self.waypoints = CoverageState(grid.accessible, grid.initial_map())
+        self.keeps_series = max_samples > 0
+        """False (``max_samples`` 0): no series, only the final metrics; each sample costs a
+        pass over the grid (about 1.5 ms at 200 x 200) and a mission of 2000 steps takes about
+        a thousand."""
         self.sampler: Sampler[CoverageMetrics] = Sampler(sample_steps, max_samples)
         self.waypoint_samples: Sampler[CoverageMetrics] = Sampler(sample_steps, max_samples)
         self.processes: dict[str, ProcessStats] = {}
@@ -203,11 +207,14 @@ class RunAnalysis:
         state (the state then is that of the previous message, unchanged since)."""
         if step <= self.step:
             return
-        t_s = self.run.seconds(self.last_ns)
-        for state, sampler in ((self.deposits, self.sampler), (self.waypoints, self.waypoint_samples)):
-            at = sampler.due(self.step, step)
-            if at is not None and state.visits and (state is self.deposits or not self.deposit_records):
-                sampler.add(state.metrics(at, t_s))
+        if self.keeps_series:
+            t_s = self.run.seconds(self.last_ns)
+            for state, sampler in ((self.deposits, self.sampler),
+                                   (self.waypoints, self.waypoint_samples)):
+                at = sampler.due(self.step, step)
+                if at is not None and state.visits and (state is self.deposits
+                                                        or not self.deposit_records):
+                    sampler.add(state.metrics(at, t_s))
         self.step = step
 
     def _visit_position(self, x_m: float, y_m: float, step: int, t_s: float) -> None:
@@ -299,7 +306,8 @@ def analyse(
     start_cell: tuple[int, int] | None = None,
 ) -> RunSummary:
     """Read a run once and summarise it (see :class:`RunAnalysis`); the sample interval
-    starts at ``sample_steps`` and doubles whenever ``max_samples`` are held."""
+    starts at ``sample_steps`` and doubles whenever ``max_samples`` are held (0: no series,
+    only the final metrics)."""
     analysis = RunAnalysis(run, sample_steps=sample_steps, max_samples=max_samples, start_cell=start_cell)
     for msg in run.messages():
         analysis.add(msg)

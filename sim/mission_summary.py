@@ -62,7 +62,7 @@ def summarize(recordings: list[Path], grid: Grid, start: tuple[int, int]) -> dic
         raise ValueError(
             f"the recordings' mission grid is {run.config.grid.shape}, the runner's {grid.shape}"
         )
-    result = analyse(run, start_cell=start)
+    result = analyse(run, start_cell=start, max_samples=0)  # no series is printed
     swarm, final, idle = result.swarm, result.final, result.idleness
     assert final is not None and idle is not None  # the start cell is a visit
     nan = math.nan

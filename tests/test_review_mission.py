@@ -11,8 +11,10 @@ from typing import Any
 import pytest
 from helpers_review import PNG, run_review
 
+from review.analysis import analyse
 from sim.mission import MissionRunner
 from sim.mission_scenario import Scenario
+from sim.mission_summary import mission_run
 
 
 @pytest.fixture(scope="module")
@@ -98,3 +100,19 @@ def test_mission_logs_draw_and_export(finished: tuple[dict[str, Any], Path], tmp
     assert proc.returncode == 0, proc.stderr
     rows = (tmp_path / "csv" / "exchanges.csv").read_text().splitlines()
     assert len(rows) > 1
+
+
+def test_the_runners_summary_takes_no_series_and_the_same_final_numbers(
+    finished: tuple[dict[str, Any], Path],
+) -> None:
+    """The mission runner prints no series, so it samples none (``max_samples=0``): a sample
+    is a pass over the grid, about a thousand of them in a mission of 2000 steps."""
+    run = mission_run(sorted(finished[1].glob("**/*.mcap")), processes=("robot",))
+    full, final_only = analyse(run), analyse(run, max_samples=0)
+    assert len(full.series) == 61 and [s.step for s in final_only.series] == [60]
+    assert final_only.final is not None and full.final is not None
+    for key in ("step", "coverage", "mse", "idleness_mean_steps", "idleness_max_steps"):
+        assert getattr(final_only.final, key) == getattr(full.final, key), key
+    assert final_only.idleness is not None and full.idleness is not None
+    assert final_only.idleness.mean_steps == full.idleness.mean_steps
+    assert final_only.swarm == full.swarm and final_only.targets == full.targets
