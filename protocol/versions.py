@@ -39,6 +39,12 @@ def ranges_problem(ranges: Iterable[tuple[int, int]]) -> str:
     return ""
 
 
+def _last_from(rs: list[list[int]], seq: int) -> int:
+    """The index of the last of the sorted ranges ``rs`` that starts at or before ``seq``
+    (-1: none)."""
+    return bisect.bisect_right(rs, [seq, MAX_SEQ + 1]) - 1
+
+
 def _merged(ranges: Iterable[tuple[int, int]]) -> list[list[int]]:
     """``ranges`` sorted, with overlapping and adjacent ones joined: ``[[lo, hi], ...]``."""
     out: list[list[int]] = []
@@ -65,7 +71,7 @@ class Version:
 
     def add(self, robot_id: str, seq: int) -> None:
         rs = self._ranges.setdefault(robot_id, [])
-        k = bisect.bisect_right(rs, [seq, MAX_SEQ + 1]) - 1  # the last range starting <= seq
+        k = _last_from(rs, seq)
         if k >= 0 and seq <= rs[k][1]:
             return  # held already
         self._count += 1
@@ -82,8 +88,8 @@ class Version:
             rs.insert(k + 1, [seq, seq])
 
     def has(self, robot_id: str, seq: int) -> bool:
-        rs = self._ranges.get(robot_id, ())
-        k = bisect.bisect_right(rs, [seq, MAX_SEQ + 1]) - 1
+        rs = self._ranges.get(robot_id, [])
+        k = _last_from(rs, seq)
         return k >= 0 and seq <= rs[k][1]
 
     def count(self) -> int:
@@ -115,11 +121,11 @@ class Version:
     def covers(self, other: WireVersion) -> bool:
         """Whether this version holds every identity ``other`` holds."""
         for r, ranges in other.items():
-            rs = self._ranges.get(r, ())
+            rs = self._ranges.get(r, [])
             for lo, hi in ranges:
                 if lo > hi:
                     continue  # holds nothing
-                k = bisect.bisect_right(rs, [lo, MAX_SEQ + 1]) - 1
+                k = _last_from(rs, lo)
                 if k < 0 or hi > rs[k][1]:  # ours are joined: one of them holds it all, or none
                     return False
         return True

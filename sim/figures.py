@@ -46,8 +46,8 @@ def draw_all(figures: Sequence[Figure], workers: int = 1) -> list[Path]:
     """Draw ``figures``, in ``workers`` processes at once when there are several; their files in
     the order given.
 
-    Why: a sweep's figures are independent and each takes 0.2-0.8 s of CPU (the paper's study:
-    five, about 2.4 s in all), while the sweep's cores sit idle at its end. The workers are
+    Why: a sweep's figures are independent and each takes 0.4-0.9 s of CPU (the paper's study:
+    five, about 3.2 s in all), while the sweep's cores sit idle at its end. The workers are
     forked once matplotlib is imported here, so that none imports it again; an exception in one
     figure is raised here, as in a plain loop."""
     if workers <= 1 or len(figures) <= 1:

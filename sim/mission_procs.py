@@ -412,7 +412,11 @@ class SwarmClient:
 
     def alive(self, kind: str) -> set[str]:
         with self._cond:
-            return {keys.id_in(k, kind) for k in self._alive if f"/{kind}/" in k}
+            return set(self._held_keys(kind))
+
+    def _held_keys(self, kind: str) -> dict[str, str]:
+        """Id -> token key of each ``kind`` whose token is held (the caller holds the lock)."""
+        return {keys.id_in(k, kind): k for k in self._alive if f"/{kind}/" in k}
 
     def wait_alive(self, kind: str, ids: Iterable[str], timeout_s: float,
                    procs: ProcessGroup | None = None) -> None:
@@ -450,7 +454,7 @@ class SwarmClient:
 
     def _held(self, kind: str, ids: set[str], since: float | None) -> set[str]:
         """Those of ``ids`` whose token is held and has not gone since ``since``."""
-        return {i for k in self._alive if f"/{kind}/" in k and (i := keys.id_in(k, kind)) in ids
+        return {i for i, k in self._held_keys(kind).items() if i in ids
                 and (since is None or self._gone_at.get(k, -math.inf) < since)}
 
     def query(self, key: str, payload: bytes, timeout_s: float) -> bytes | None:

@@ -43,11 +43,10 @@ def _station_topics(node) -> set[str]:
 def _recorded_fixes(station_log: Path, robot_id: str) -> str:
     """What the station itself recorded of a robot's fixes: tells a client that missed them
     from a station that never had them (a rare failure, seen once in a full suite)."""
-    topic = f"/robot/{robot_id}/fix"
-    times = [m.log_time_ns for m in open_log(station_log).messages() if m.topic == topic]
+    topic, log = f"/robot/{robot_id}/fix", open_log(station_log)
+    times = [m.log_time_ns for m in log.messages() if m.topic == topic]
     return f"the station recorded {len(times)} fixes of {robot_id}" + (
-        f", the first {(times[0] - open_log(station_log).first_log_time_ns) / 1e9:.1f} s in"
-        if times else "")
+        f", the first {(times[0] - log.first_log_time_ns) / 1e9:.1f} s in" if times else "")
 
 
 def _node_is(client: FoxgloveClient, node_id: str, status: str, after: float):
