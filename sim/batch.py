@@ -257,6 +257,15 @@ caches (at 2000 x 2000 a download updates about 121 scattered nodes per cell in 
 16 MB trees)."""
 
 
+DENSE_MAP_CELLS = 4_000_000
+"""Up to this many cells in the robots' maps together (16 MB of int32), every cell's id is
+its own index (``cells_as_ids`` of :func:`sim.kernel.run_world`), so a robot's 3 x 3 view
+reads three short runs of its map instead of nine scattered ids. Past it, ids are given as
+cells are first deposited on, and a map is only as long as the cells the robots can reach.
+Measured on the paper's sweep (one process, three worlds of every setting, 2 pairs in turn):
+the worlds' CPU 0.80 and 0.87 of that with ids given on first deposit."""
+
+
 def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float = 0.0,
                 grid_buffers: tuple | None = None, visit_log: np.ndarray | None = None
                 ) -> WorldArgs:
@@ -277,7 +286,10 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     trees = (1, 1) if far_scan else net_trees
     dtype = np.float64 if rd.printed else np.int32
     keeps_map = law.visits_nodes or law.needs_global
-    id_cap = min(m * n, setting.robots * setting.steps + 1) if keeps_map else 1
+    cells_as_ids = keeps_map and setting.robots * m * n <= DENSE_MAP_CELLS
+    id_cap = 1
+    if keeps_map:
+        id_cap = m * n if cells_as_ids else min(m * n, setting.robots * setting.steps + 1)
     acc = (world.accessible_prefix
            if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER, VIEW_SECTOR)
            else np.zeros((1, 1), dtype=np.int64))
@@ -302,7 +314,8 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
         maps=np.zeros((setting.robots, id_cap), dtype=dtype),
         net_tree=np.zeros(net_trees, dtype=dtype), net_rows=np.zeros(net_trees[0], dtype=dtype),
         net_cols=np.zeros(net_trees[1], dtype=dtype),
-        cell_id=cell_id, visits=visits, seen=seen, network=network, swarm=swarm,
+        cell_id=cell_id, cells_as_ids=cells_as_ids, visits=visits, seen=seen, network=network,
+        swarm=swarm,
         far_scan=far_scan,
         visit_log=np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
         stale=stale, stale_share=float(setting.stale_share),

@@ -73,9 +73,14 @@ def _run_world(w):
     id_cap = maps.shape[1]
     id_cell = np.empty(id_cap, dtype=np.int64)
     n_ids = 0
+    if w.cells_as_ids:  # every cell's id is its index (sim.batch.DENSE_MAP_CELLS)
+        for c in range(m * n):
+            cell_id[c] = c
+            id_cell[c] = c
+        n_ids = id_cap
     totals = np.zeros(n_robots, dtype=maps.dtype)
     trace_cap = steps + 1 if keeps_map else 1
-    trace = np.empty((n_robots, trace_cap), dtype=np.int32)  # compact ids since the last sync
+    trace = np.empty((n_robots, trace_cap), dtype=np.int32)  # cell ids since the last sync
     trace_len = np.zeros(n_robots, dtype=np.int64)
     log = np.empty(n_robots * trace_cap, dtype=np.int32)  # every upload, in order
     log_val = np.ones(n_robots * trace_cap if printed else 1, dtype=maps.dtype)

@@ -17,8 +17,9 @@ class WorldArgs(NamedTuple):
     so pages no robot touches are never written, and the metrics are kept as cells are
     first visited (coverage, idleness over the covered cells with the rest in closed form,
     running sums for the MSE): a world's cost follows the cells visited, not the grid.
-    Robots' maps are stored over *compact ids*: a cell gets the next id when it is first
-    deposited on, by any robot; a cell without an id is 0 in every map.
+    Robots' maps are stored over cell ids: where ``maps`` holds a column for every cell, a
+    cell's id is its own index; otherwise (*compact ids*) a cell gets the next id when it is
+    first deposited on, by any robot, and a cell without an id is 0 in every map.
     """
 
     accessible: np.ndarray
@@ -66,7 +67,7 @@ class WorldArgs(NamedTuple):
     """Chance that an exchange fails (the report step's variate below it): the robot
     searches again and keeps its trace for the next report (0: never)."""
     maps: np.ndarray
-    """Zeroed ``(N, id_cap)`` robots' maps over compact ids, int32 counts, or float64 for
+    """Zeroed ``(N, id_cap)`` robots' maps over cell ids, int32 counts, or float64 for
     ``printed`` (whose uploads are not counts)."""
     net_tree: np.ndarray
     """The network map's Fenwick trees, ``(m+1, n+1)``, ``(m+1,)``, ``(n+1,)``."""
@@ -74,6 +75,8 @@ class WorldArgs(NamedTuple):
     net_cols: np.ndarray
     cell_id: np.ndarray
     """``(m n,)`` int32 all -1; every entry set is -1 again on return."""
+    cells_as_ids: bool
+    """Every cell's id is its own index (``maps`` has a column per cell); else compact ids."""
     visits: np.ndarray
     """Zeroed ``(m n,)``, filled here as ``seen`` and ``network`` are: ground-truth deposits
     per cell, the step of each cell's last visit plus one (0 never, 1 the start cell), the

@@ -255,6 +255,41 @@ def test_far_view_by_scan_gives_the_results_of_the_trees(monkeypatch, law):
     np.testing.assert_array_equal(scan.network, trees.network)
 
 
+@pytest.mark.parametrize(("law", "t_back", "reading_name", "fail_p"), [
+    ("local", 15, "normative", 0.3), ("global", "dynamic", "normative", 0.3),
+    ("global", 15, "printed-algorithm2", 0.0), ("frontier", "swarm", "normative", 0.0),
+    ("sector", "stale", "t_back-cycle", 0.0), ("steer", 15, "deposit-left", 0.0),
+])
+def test_ids_given_on_first_deposit_match_reference_semantics(monkeypatch, law, t_back,
+                                                              reading_name, fail_p):
+    """Small worlds give every cell its own index as id; past DENSE_MAP_CELLS ids are given
+    as cells are first deposited on, and the world is the same."""
+    monkeypatch.setattr(batch, "DENSE_MAP_CELLS", 0)
+    setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=160,
+                      t_back0=10, delta_t=10, reading=reading_name)
+    world = setting.world()
+    seed = world_seed(7, setting.key(), 0)
+    assert not kernel_args(setting, world, seed).cells_as_ids
+    assert_matches_reference(setting, world, seed, fail_p)
+
+
+@pytest.mark.parametrize("law", ["local", "global"])
+def test_ids_given_on_first_deposit_give_the_results_of_cell_indices(monkeypatch, law):
+    """Bigger than the reference can run: 16 robots, 60 x 50 cells, failed exchanges."""
+    setting = Setting(law=law, robots=16, t_back="dynamic", width=60, height=50, nodes=4,
+                      steps=150, t_back0=20, delta_t=20)
+    world = setting.world()
+    seed = world_seed(3, setting.key(), 0)
+    assert kernel_args(setting, world, seed).cells_as_ids
+    dense = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    monkeypatch.setattr(batch, "DENSE_MAP_CELLS", 0)
+    compact = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    assert dense.reports > 16
+    assert compact.row() == dense.row()
+    np.testing.assert_array_equal(compact.visits, dense.visits)
+    np.testing.assert_array_equal(compact.network, dense.network)
+
+
 @pytest.mark.parametrize(("width", "height"), [(1, 1), (12, 10), (7, 31), (200, 200)])
 def test_a_settings_world_knows_its_interior_as_the_grid_counts_it(width, height):
     world = Setting(law="local", robots=1, t_back=10, width=width, height=height,
