@@ -86,7 +86,8 @@ def _run_world(w):
     log_val = np.ones(n_robots * trace_cap if printed else 1, dtype=maps.dtype)
     log_len = 0
     synced = np.zeros(n_robots, dtype=np.int64)  # how much of the log each robot's map holds
-    net_ids = np.zeros(id_cap, dtype=maps.dtype)  # the network map over the ids, for downloads
+    # The network map over the ids, for downloads: where ids are cells, the map itself.
+    net_ids = network if w.cells_as_ids else np.zeros(id_cap, dtype=maps.dtype)
     # Per cell id the log position of its last upload (-1: none): eq. 32's c_others at a
     # report are the cells whose last upload is past the robot's sync.
     cid_last = np.full(id_cap, -1, dtype=np.int32)
@@ -194,7 +195,7 @@ def _run_world(w):
                                    delta_t, t)
                 if ok:
                     log_len = _exchange(r, maps, totals, trace, trace_len, log, log_val,
-                                        cid_last, log_len, synced, net_ids, n_ids,
+                                        cid_last, log_len, synced, net_ids, w.cells_as_ids, n_ids,
                                         id_cell, network, needs_global, printed, copy_after,
                                         far_scan, log_row, log_col, trace_row, trace_col,
                                         in_tree, tree, rows, cols,
@@ -207,7 +208,7 @@ def _run_world(w):
             di, dj = (i, j) if deposit_left else (ni, nj)
             c = di * n + dj
             if keeps_map:
-                cid = cell_id[c]
+                cid = c if w.cells_as_ids else cell_id[c]
                 if cid < 0:
                     cid = n_ids
                     cell_id[c] = cid
@@ -301,14 +302,15 @@ def _count_prefixes(row, col, lo, hi, i, j):
 
 @kernel
 def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len, synced,
-              net_ids, n_ids, id_cell, network, needs_global, printed, copy_after, far_scan,
-              log_row, log_col, trace_row, trace_col, in_tree, tree, rows, cols, net_tree,
-              net_rows, net_cols, net_sums, n, own_mark, stamp):
+              net_ids, cells_as_ids, n_ids, id_cell, network, needs_global, printed, copy_after,
+              far_scan, log_row, log_col, trace_row, trace_col, in_tree, tree, rows, cols,
+              net_tree, net_rows, net_cols, net_sums, n, own_mark, stamp):
     """Robot ``r``'s acknowledged exchange in the simulator's log: append its upload (the
     trace's deposits; as printed, its whole value at each cell of its trace, once), apply it
     to the network map, its history in the log, its running sums and Fenwick trees (for a
     far view), download the uploads since its last sync and mark its map synced: its map is
-    now the network's (``net_ids``, the network map over the ``n_ids`` cell ids), copied, or
+    now the network's (``net_ids``, the network map over the ``n_ids`` cell ids; ``network``
+    itself where ``cells_as_ids``), copied, or
     updated with the download where that is cheaper; so are its trees (unless ``far_scan``).
     Returns the new log length."""
     since = synced[r]
@@ -330,8 +332,10 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
     for x in range(start, log_len):
         cid = log[x]
         v = log_val[x] if printed else 1
-        net_ids[cid] += v
-        c = id_cell[cid]
+        c = cid
+        if not cells_as_ids:  # else net_ids is network and c the id
+            net_ids[cid] += v
+            c = id_cell[cid]
         old = network[c]
         network[c] = old + v
         net_sums[0] += v
@@ -370,7 +374,7 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
         else:
             own_tree, own_rows, own_cols = tree[r], rows[r], cols[r]  # one view each
             for x in range(since, start):
-                c = id_cell[log[x]]
+                c = log[x] if cells_as_ids else id_cell[log[x]]
                 fen_add(own_tree, own_rows, own_cols, c // n, c % n, 1)
             _deposits_into_trees(own_tree, own_rows, own_cols, trace_row[r], trace_col[r],
                                  in_tree[r], trace_len[r])
