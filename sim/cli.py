@@ -218,6 +218,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace, study: Study, client: Client | None) -> int:
     """Run ``study`` (on ``client``'s cluster if given) into ``--out`` or ``--resume``."""
     from sim import report
+    from sim.figures import pyplot
     from sim.progress import progress
     from sim.sweep import ResultLog, run_sweep
     from sim.tasks import plan
@@ -239,8 +240,10 @@ def _sweep(args: argparse.Namespace, study: Study, client: Client | None) -> int
             log.write(res)
             bar.update()
 
+        # matplotlib's import (0.4-0.5 s of CPU) while the workers run the worlds, not after
         results = run_sweep(study.settings, study.reps, seed=study.seed, workers=args.workers,
-                            on_result=on_result, cluster=client, done=done)
+                            on_result=on_result, cluster=client, done=done,
+                            meanwhile=pyplot)
     wall_s = time.perf_counter() - started
     engine = f"dask {args.cluster}" if args.cluster else f"{args.workers or os.cpu_count()} process(es)"
     meta = {"study": study.name, "settings": len(study.settings), "repetitions": study.reps,

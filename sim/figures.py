@@ -25,6 +25,23 @@ def pyplot() -> Any:
     return plt
 
 
+def set_margins(fig: Any, left: float, right: float, bottom: float, top: float,
+                wgap: float = 0.0, hgap: float = 0.0) -> None:
+    """Place ``fig``'s grid of axes with margins and gaps between axes in inches.
+
+    Why not ``tight_layout``: it measures every text's extent to find the same margins, and
+    that was a fifth of drawing the sweep's figures (0.6 of 2.7 s of CPU, five rounds in
+    one process). A figure whose texts are of fixed size and format (the paper's figures:
+    fixed fonts, titles and ticks) has fixed margins, set here once."""
+    width, height = fig.get_size_inches()
+    grid = fig.axes[0].get_gridspec()
+    rows, cols = grid.nrows, grid.ncols
+    ax_w = (width - left - right - (cols - 1) * wgap) / cols
+    ax_h = (height - bottom - top - (rows - 1) * hgap) / rows
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
+                        top=1 - top / height, wspace=wgap / ax_w, hspace=hgap / ax_h)
+
+
 def save_png(fig: Any, path: Path, dpi: int = 110, **savefig: Any) -> Path:
     """Write ``fig`` to ``path`` as PNG and close it."""
     fig.savefig(path, dpi=dpi, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL}, **savefig)

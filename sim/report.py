@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from sim.batch import RunResult, Setting
-from sim.figures import Figure, draw_all, pyplot, save_png
+from sim.figures import Figure, draw_all, pyplot, save_png, set_margins
 
 if TYPE_CHECKING:
     from sim.study import Study
@@ -121,7 +121,7 @@ def plot_figure6(table: Table, path: Path) -> Path:
         ax.axis("off")
     axes[0, 0].legend(loc="lower right", fontsize=8)
     fig.suptitle("Coverage against swarm size (cf. Figure 6)")
-    fig.tight_layout()
+    set_margins(fig, left=0.6, right=0.1, bottom=0.5, top=0.8, wgap=0.2, hgap=0.75)
     return save_png(fig, path)
 
 
@@ -153,7 +153,7 @@ def plot_t_back(table: Table, results: list[RunResult], law: str, path: Path, fi
         ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("coverage")
     fig.suptitle(f"Effect of t_back on f_{law} (cf. Figure {figure}); red: dynamic t_back")
-    fig.tight_layout()
+    set_margins(fig, left=0.65, right=0.1, bottom=0.75, top=0.65, wgap=0.55)
     return save_png(fig, path)
 
 
@@ -384,7 +384,7 @@ def plot_metric(study: Study, results: list[RunResult], metric: str, path: Path)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6, loc="center left", bbox_to_anchor=(1.01, 0.5), ncol=1 + len(series) // 24)
     ax.set_title(f"{study.name}: {metric} (mean, standard error)")
-    fig.tight_layout()
+    # Its legend and labels vary with the study: the saved area is fitted to them instead.
     return save_png(fig, path, bbox_inches="tight")
 
 

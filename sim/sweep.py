@@ -13,6 +13,7 @@ import dataclasses
 import json
 import math
 import os
+import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -56,27 +57,34 @@ def _pool_task(args: tuple[Task, World | None]) -> RunResult:
 
 
 def iter_results(tasks: Sequence[Task], workers: int | None = None, cluster: str | Client | None = None,
-                 world: World | None = None) -> Iterator[RunResult]:
+                 world: World | None = None, meanwhile: Callable[[], object] | None = None
+                 ) -> Iterator[RunResult]:
     """Run ``tasks`` and yield each result as its world finishes (in no particular order).
 
     ``cluster``: a Dask client, a scheduler address (``tcp://HOST:PORT``) or ``"local"`` for
     a LocalCluster of ``workers`` processes; otherwise one core (``workers=1``) or a process
-    pool of ``workers`` (default: every core)."""
+    pool of ``workers`` (default: every core). ``meanwhile``: this process's own work for
+    later (the figures' imports, say), called once: in a thread while a process pool's workers
+    run the worlds (they are forked before it starts), else after the last world."""
     if isinstance(cluster, str):
         from sim.cluster import dask_client
 
         with dask_client(cluster, workers) as client:
-            yield from iter_results(tasks, cluster=client, world=world)
+            yield from iter_results(tasks, cluster=client, world=world, meanwhile=meanwhile)
         return
     if cluster is not None:
         from sim.cluster import run_on_cluster
 
         yield from run_on_cluster(cluster, tasks, world)
+        if meanwhile:
+            meanwhile()
         return
     workers = workers or os.cpu_count() or 1
     if workers == 1 or len(tasks) <= 1:
         for t in tasks:
             yield run_task(t, world)
+        if meanwhile:
+            meanwhile()
         return
     by_cost = sorted(tasks, key=lambda t: -cost(t.setting))
     # Worlds go out in chunks, about 32 per worker: a world of the paper's sweep takes 18 ms
@@ -84,7 +92,34 @@ def iter_results(tasks: Sequence[Task], workers: int | None = None, cluster: str
     # The chunks follow the cost order, so the last ones to finish are the cheapest.
     chunk = max(1, len(by_cost) // (32 * workers))
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        yield from pool.map(_pool_task, [(t, world) for t in by_cost], chunksize=chunk)
+        results = pool.map(_pool_task, [(t, world) for t in by_cost], chunksize=chunk)
+        # Every worker is forked by now (map has submitted every chunk), so a thread is safe;
+        # the results are taken meanwhile, and a result log keeps up.
+        helper = _Meanwhile(meanwhile) if meanwhile else None
+        yield from results
+        if helper:
+            helper.join()
+
+
+class _Meanwhile(threading.Thread):
+    """``fn`` in a thread of its own; :meth:`join` raises what it raised."""
+
+    def __init__(self, fn: Callable[[], object]) -> None:
+        super().__init__(name="sweep-meanwhile", daemon=True)
+        self.fn = fn
+        self.error: BaseException | None = None
+        self.start()
+
+    def run(self) -> None:
+        try:
+            self.fn()
+        except BaseException as e:  # noqa: BLE001 - handed to join's caller
+            self.error = e
+
+    def join(self, timeout: float | None = None) -> None:
+        super().join(timeout)
+        if self.error is not None:
+            raise self.error
 
 
 def in_plan_order(tasks: Sequence[Task], results: Iterable[RunResult]) -> list[RunResult]:
@@ -102,16 +137,19 @@ def run_sweep(
     world: World | None = None,
     cluster: str | Client | None = None,
     done: Iterable[RunResult] = (),
+    meanwhile: Callable[[], object] | None = None,
 ) -> list[RunResult]:
     """Every setting ``reps`` times; results in (setting, rep) order, whatever the workers.
 
     ``world`` replaces the settings' rectangles (a mission's AOI, say); ``done`` are results
-    already at hand (from a :class:`ResultLog`), whose worlds are not run again."""
+    already at hand (from a :class:`ResultLog`), whose worlds are not run again;
+    ``meanwhile`` as for :func:`iter_results`."""
     tasks = plan(settings, reps, seed)
     have = {(r.setting.key(), r.rep): r for r in done}
     todo = [t for t in tasks if t.id not in have]
     results = list(have.values())
-    for res in iter_results(todo, workers=workers, cluster=cluster, world=world):
+    for res in iter_results(todo, workers=workers, cluster=cluster, world=world,
+                            meanwhile=meanwhile):
         results.append(res)
         if on_result:
             on_result(res)

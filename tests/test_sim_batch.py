@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -323,9 +324,21 @@ def _rows(results) -> str:
 def test_results_do_not_depend_on_workers_or_neighbours():
     settings = paper_settings(robots=[3, 5], t_backs=[20, math.inf], width=30, height=30,
                               nodes=4, steps=200)
-    one = run_sweep(settings, reps=2, seed=5, workers=1)
-    two = run_sweep(settings, reps=2, seed=5, workers=2)
+    got: list = []
+    calls: dict[int, list] = {1: [], 2: []}  # (results in hand, in the main thread?) a call
+
+    def meanwhile(workers: int) -> None:
+        calls[workers].append((len(got), threading.current_thread() is threading.main_thread()))
+
+    one = run_sweep(settings, reps=2, seed=5, workers=1, on_result=got.append,
+                    meanwhile=lambda: meanwhile(1))
+    got.clear()
+    two = run_sweep(settings, reps=2, seed=5, workers=2, on_result=got.append,
+                    meanwhile=lambda: meanwhile(2))
     assert _rows(one) == _rows(two)
+    # once each: after the last world on one core, in a thread of its own with workers
+    assert calls[1] == [(len(one), True)]
+    assert [main for _, main in calls[2]] == [False]
     alone = simulate(settings[3], reps=2, seed=5)
     assert _rows([r for r in one if r.setting == settings[3]]) == _rows(alone)
 
