@@ -262,8 +262,8 @@ DENSE_MAP_CELLS = 4_000_000
 its own index (``cells_as_ids`` of :func:`sim.kernel.run_world`), so a robot's 3 x 3 view
 reads three short runs of its map instead of nine scattered ids. Past it, ids are given as
 cells are first deposited on, and a map is only as long as the cells the robots can reach.
-Measured on the paper's sweep (one process, three worlds of every setting, 2 pairs in turn):
-the worlds' CPU 0.80 and 0.87 of that with ids given on first deposit."""
+The paper's sweep, one process, three worlds of every setting, 9 pairs in turn: 0.88 of the
+time with ids given on first deposit (docs/PERFORMANCE.md, "The default sweep")."""
 
 
 def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float = 0.0,

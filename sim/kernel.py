@@ -310,9 +310,8 @@ def _exchange(r, maps, totals, trace, trace_len, log, log_val, cid_last, log_len
     to the network map, its history in the log, its running sums and Fenwick trees (for a
     far view), download the uploads since its last sync and mark its map synced: its map is
     now the network's (``net_ids``, the network map over the ``n_ids`` cell ids; ``network``
-    itself where ``cells_as_ids``), copied, or
-    updated with the download where that is cheaper; so are its trees (unless ``far_scan``).
-    Returns the new log length."""
+    itself where ``cells_as_ids``), copied, or updated with the download where that is
+    cheaper; so are its trees (unless ``far_scan``). Returns the new log length."""
     since = synced[r]
     start = log_len
     if printed:  # P_net' = P_net + P_r .* M_trace: P_r at each traced cell, once

@@ -113,7 +113,7 @@ class _Meanwhile(threading.Thread):
     def run(self) -> None:
         try:
             self.fn()
-        except BaseException as e:  # noqa: BLE001 - handed to join's caller
+        except BaseException as e:  # handed to join's caller
             self.error = e
 
     def join(self, timeout: float | None = None) -> None:
