@@ -32,7 +32,7 @@ from pheromone.tback import RENDEZVOUS, evolve_one, p_back
 from pheromone.views import FRONTIER_RADIUS, sector_table
 from protocol.config import load_mission
 from sim import batch
-from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
+from sim.batch import RunResult, Setting, World, kernel_args, run_one, simulate, world_seed
 from sim.sweep import paper_settings, run_sweep
 
 
@@ -240,20 +240,30 @@ def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, 
     assert_matches_reference(setting, world, seed, fail_p)
 
 
-@pytest.mark.parametrize("law", ["global", "global-finite"])
-def test_far_view_by_scan_gives_the_results_of_the_trees(monkeypatch, law):
-    """Bigger than the reference can run: 16 robots, 60 x 50 cells, failed exchanges."""
+def same_world_with_threshold_zero(monkeypatch, law: str, steps: int, threshold: str,
+                                   switch: str) -> RunResult:
+    """A world bigger than the reference can run (16 robots, 60 x 50 cells, failed
+    exchanges) gives the same results, maps included, with ``sim.batch``'s ``threshold`` at
+    0 as with its default, under which the kernel's ``switch`` is off (``far_scan``) or on
+    (``cells_as_ids``); returns the default's result."""
     setting = Setting(law=law, robots=16, t_back="dynamic", width=60, height=50, nodes=4,
-                      steps=500, t_back0=20, delta_t=20)
+                      steps=steps, t_back0=20, delta_t=20)
     world = setting.world()
     seed = world_seed(3, setting.key(), 0)
-    assert not kernel_args(setting, world, seed).far_scan
-    trees = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
-    monkeypatch.setattr(batch, "FAR_SCAN_TREE_CELLS", 0)
-    scan = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
-    assert scan.row() == trees.row()
-    np.testing.assert_array_equal(scan.visits, trees.visits)
-    np.testing.assert_array_equal(scan.network, trees.network)
+    switched = getattr(kernel_args(setting, world, seed), switch)
+    default = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    monkeypatch.setattr(batch, threshold, 0)
+    assert getattr(kernel_args(setting, world, seed), switch) != switched
+    other = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    assert other.row() == default.row()
+    np.testing.assert_array_equal(other.visits, default.visits)
+    np.testing.assert_array_equal(other.network, default.network)
+    return default
+
+
+@pytest.mark.parametrize("law", ["global", "global-finite"])
+def test_far_view_by_scan_gives_the_results_of_the_trees(monkeypatch, law):
+    same_world_with_threshold_zero(monkeypatch, law, 500, "FAR_SCAN_TREE_CELLS", "far_scan")
 
 
 @pytest.mark.parametrize(("law", "t_back", "reading_name", "fail_p"), [
@@ -276,19 +286,9 @@ def test_ids_given_on_first_deposit_match_reference_semantics(monkeypatch, law, 
 
 @pytest.mark.parametrize("law", ["local", "global"])
 def test_ids_given_on_first_deposit_give_the_results_of_cell_indices(monkeypatch, law):
-    """Bigger than the reference can run: 16 robots, 60 x 50 cells, failed exchanges."""
-    setting = Setting(law=law, robots=16, t_back="dynamic", width=60, height=50, nodes=4,
-                      steps=150, t_back0=20, delta_t=20)
-    world = setting.world()
-    seed = world_seed(3, setting.key(), 0)
-    assert kernel_args(setting, world, seed).cells_as_ids
-    dense = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
-    monkeypatch.setattr(batch, "DENSE_MAP_CELLS", 0)
-    compact = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
-    assert dense.reports > 16
-    assert compact.row() == dense.row()
-    np.testing.assert_array_equal(compact.visits, dense.visits)
-    np.testing.assert_array_equal(compact.network, dense.network)
+    res = same_world_with_threshold_zero(monkeypatch, law, 150, "DENSE_MAP_CELLS",
+                                         "cells_as_ids")
+    assert res.reports > 16
 
 
 @pytest.mark.parametrize(("width", "height"), [(1, 1), (12, 10), (7, 31), (200, 200)])
