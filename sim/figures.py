@@ -29,10 +29,11 @@ def set_margins(fig: Any, left: float, right: float, bottom: float, top: float,
                 wgap: float = 0.0, hgap: float = 0.0) -> None:
     """Place ``fig``'s grid of axes with margins and gaps between axes in inches.
 
-    Why not ``tight_layout``: it measures every text's extent to find the same margins, and
-    that was a fifth of drawing the sweep's figures (0.6 of 2.7 s of CPU, five rounds in
-    one process). A figure whose texts are of fixed size and format (the paper's figures:
-    fixed fonts, titles and ticks) has fixed margins, set here once."""
+    Why not ``tight_layout``: it measures every text's extent to find the same margins
+    again. The sweep's five figures took 2.68 s of CPU with it and 1.63 s with no layout
+    step at all (medians of five rounds in one process). A figure whose texts are of fixed
+    size and format (the paper's figures: fixed fonts, titles and ticks) has fixed margins,
+    set here once."""
     width, height = fig.get_size_inches()
     grid = fig.axes[0].get_gridspec()
     rows, cols = grid.nrows, grid.ncols
