@@ -13,7 +13,9 @@ The SDK (a 54 MB native library, about 12 MB resident with protobuf) never loads
 field process for this: unless the process has imported it already (the station, for its
 server), each schema is derived once, by a short-lived child process
 (``python -m protocol.foxglove_schemas NAME``), when the first ``foxglove.*`` message of that
-kind is recorded (a map as ``foxglove.Grid``, a fix as ``foxglove.LocationFix``).
+kind is recorded (a map as ``foxglove.Grid``, a fix as ``foxglove.LocationFix``). A parent of
+many such processes (the warmed parent of a simulated mission, ``sim.prefork``) derives them
+all at once beforehand (:func:`preload`), so that the processes it forks start with them.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import functools
 import json
 import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -54,25 +57,50 @@ _CHILD_TIMEOUT_S = 120.0
 _ROOT = Path(__file__).resolve().parents[1]
 
 
-@functools.cache
+_DERIVED: dict[str, dict[str, Any]] = {}
+"""The schemas this process holds, by full name (``foxglove.Grid``): derived here, by a
+child, or inherited from the parent that forked this process."""
+
+
+def _full(name: str) -> str:
+    return f"foxglove.{name.removeprefix('foxglove.')}"
+
+
 def json_schema(name: str) -> dict[str, Any]:
     """The JSON Schema of the well-known message ``name`` (``"foxglove.Grid"`` or ``"Grid"``),
     derived from the descriptor foxglove-sdk ships for it (in a child process unless the SDK
-    is loaded here already: see the module docstring)."""
+    is loaded here already: see the module docstring), once per process."""
+    full = _full(name)
+    if full not in _DERIVED:
+        preload([full])
+    return _DERIVED[full]
+
+
+def preload(names: Iterable[str]) -> None:
+    """Derive the schemas of ``names`` this process does not hold yet, all in one child (or
+    here, if the SDK is loaded already); :class:`SchemaNotShipped` for a name the SDK lacks.
+
+    Why: the child costs about 0.1 s of CPU, mostly its start and the SDK's import. Each of
+    a paper-scale mission's 66 processes started one when it recorded its first map, all of
+    them in the first seconds when the fleet comes back to its nodes at once."""
+    todo = sorted({_full(n) for n in names} - _DERIVED.keys())
+    if not todo:
+        return
     if "foxglove" in sys.modules:
-        return derive(name)
+        _DERIVED.update((n, derive(n)) for n in todo)
+        return
     import subprocess  # only now: a field process starts without it (runtime.lean)
 
     env = os.environ | {"PYTHONPATH": os.pathsep.join(
         p for p in (str(_ROOT), os.environ.get("PYTHONPATH", "")) if p)}
-    child = subprocess.run([sys.executable, "-m", "protocol.foxglove_schemas", name],
-                           capture_output=True, text=True, env=env, timeout=_CHILD_TIMEOUT_S,
-                           check=False)
+    child = subprocess.run([sys.executable, "-m", "protocol.foxglove_schemas", *todo],
+                           stdin=subprocess.DEVNULL, capture_output=True, text=True, env=env,
+                           timeout=_CHILD_TIMEOUT_S, check=False)
     if child.returncode != 0:
         lines = child.stderr.strip().splitlines()
-        raise SchemaNotShipped(lines[-1] if lines else f"deriving {name} failed "
+        raise SchemaNotShipped(lines[-1] if lines else f"deriving {', '.join(todo)} failed "
                                f"(exit {child.returncode})")
-    return json.loads(child.stdout)
+    _DERIVED.update(json.loads(child.stdout))
 
 
 def derive(name: str) -> dict[str, Any]:
@@ -159,13 +187,14 @@ def _sdk_version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m protocol.foxglove_schemas NAME``: the schema as JSON on stdout."""
+    """``python -m protocol.foxglove_schemas NAME...``: a JSON object on stdout, each full
+    name (``foxglove.Grid``) to its schema."""
     args = sys.argv[1:] if argv is None else argv
-    if len(args) != 1:
-        print("usage: python -m protocol.foxglove_schemas NAME", file=sys.stderr)
+    if not args:
+        print("usage: python -m protocol.foxglove_schemas NAME...", file=sys.stderr)
         return 2
     try:
-        print(json.dumps(derive(args[0])))
+        print(json.dumps({_full(n): derive(n) for n in args}))
     except SchemaNotShipped as exc:
         print(exc, file=sys.stderr)
         return 2

@@ -127,9 +127,20 @@ def _fork(req: dict, runner: int) -> tuple[int, bool]:
     return pid, False
 
 
+def _warm() -> None:
+    """Work every child would repeat: the Foxglove records' JSON Schemas, derived by a child
+    process of its own in each (about 0.1 s of CPU, 66 times in a paper-scale mission, all
+    as the fleet first comes back to its nodes), derived here once instead."""
+    from protocol.foxglove_records import preload_schemas
+
+    preload_schemas()
+
+
 def main(argv: list[str]) -> int:
     runner = int(argv[0])
     buffer = bytearray()
+    with contextlib.suppress(Exception):  # else each child derives them, as when exec'd
+        _warm()
     while (line := _read_line(0, buffer)) is not None:
         req = json.loads(line)
         with contextlib.suppress(Exception):  # the child fails the same way, into its log
