@@ -79,3 +79,34 @@ def test_exec_when_prefork_is_off(tmp_path):
         assert child.popen.wait(timeout=20) == 0
     finally:
         procs.stop(grace_s=5.0)
+
+
+WARMED_CHILD = """
+import os, subprocess, sys
+runs = []
+real_run = subprocess.run
+subprocess.run = lambda *a, **k: runs.append(a[0]) or real_run(*a, **k)
+from sim import prefork
+prefork._warm()
+assert len(runs) == 1, runs  # every schema in one child
+assert "foxglove" not in sys.modules  # derived there, not in the warmed parent
+pid = os.fork()
+if pid == 0:
+    from protocol.foxglove_records import FoxgloveRecord
+    kinds = FoxgloveRecord.__subclasses__()
+    held = all(k.mcap_json_schema()["title"] == k.mcap_schema_name for k in kinds)
+    os._exit(0 if held and len(kinds) >= 5 and len(runs) == 1 else 3)
+sys.exit(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+"""
+
+
+def test_a_child_of_the_warmed_parent_holds_every_foxglove_schema_without_a_child_of_its_own():
+    """Each of a mission's processes derived the schema of its first map (foxglove.Grid) in
+    a child process of its own, about 0.1 s of CPU each, all in the first way back; the
+    warmed parent derives them all once, in one child, before it forks."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-c", WARMED_CHILD], cwd=root, capture_output=True,
+                          text=True, timeout=120, env=os.environ | {"PYTHONPATH": str(root)})
+    assert proc.returncode == 0, proc.stderr

@@ -308,6 +308,23 @@ def test_foxglove_schemas_come_from_the_sdk_and_validate(tmp_path: Path) -> None
             assert "heading" in fix_schema["properties"]  # a field only the SDK's schema has
 
 
+def test_schemas_are_derived_several_in_one_child_and_an_unknown_one_is_named() -> None:
+    root = Path(__file__).resolve().parents[1]
+
+    def derive(*names: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "protocol.foxglove_schemas", *names],
+                              cwd=root, capture_output=True, text=True, timeout=120)
+
+    both = derive("Grid", "foxglove.Log")
+    assert both.returncode == 0, both.stderr
+    doc = json.loads(both.stdout)
+    assert set(doc) == {"foxglove.Grid", "foxglove.Log"}
+    assert doc["foxglove.Grid"]["title"] == "foxglove.Grid"
+    bad = derive("Grid", "NoSuchMessage")
+    assert bad.returncode == 2 and not bad.stdout
+    assert "ships no foxglove.NoSuchMessage" in bad.stderr
+
+
 class _ListSink:
     """A live sink that keeps what it was given."""
 
