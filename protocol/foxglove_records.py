@@ -244,10 +244,3 @@ class FoxgloveSceneUpdate(FoxgloveRecord):
 
 
 # -- Live telemetry (keys.robot_telemetry / keys.node_telemetry, best effort) ---------------
-
-
-def preload_schemas() -> None:
-    """Derive every Foxglove record kind's JSON Schema now, in one child
-    (:func:`protocol.foxglove_schemas.preload`): for a parent that forks many recording
-    processes."""
-    foxglove_schemas.preload(kind.mcap_schema_name for kind in FoxgloveRecord.__subclasses__())

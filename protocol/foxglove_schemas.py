@@ -89,18 +89,44 @@ def preload(names: Iterable[str]) -> None:
     if "foxglove" in sys.modules:
         _DERIVED.update((n, derive(n)) for n in todo)
         return
+    _DERIVED.update(_derive_in_child(todo))
+
+
+RECORDS = "--records"
+"""The argument that asks the child for every Foxglove record kind's schema."""
+
+
+def preload_records() -> None:
+    """:func:`preload` of every Foxglove record kind (``protocol.foxglove_records``), for a
+    parent that forks many recording processes. It imports nothing beyond the standard
+    library here (the record kinds, pydantic and the SDK load in the child), so that a warmed
+    parent's children stay as lean as their own imports make them (``runtime.lean``)."""
+    if "foxglove" in sys.modules:
+        preload(_record_schema_names())
+    else:
+        _DERIVED.update(_derive_in_child([RECORDS]))
+
+
+def _record_schema_names() -> list[str]:
+    from protocol.foxglove_records import FoxgloveRecord
+
+    return [kind.mcap_schema_name for kind in FoxgloveRecord.__subclasses__()]
+
+
+def _derive_in_child(args: list[str]) -> dict[str, dict[str, Any]]:
+    """``python -m protocol.foxglove_schemas ARGS``'s answer, by full name."""
     import subprocess  # only now: a field process starts without it (runtime.lean)
 
     env = os.environ | {"PYTHONPATH": os.pathsep.join(
         p for p in (str(_ROOT), os.environ.get("PYTHONPATH", "")) if p)}
-    child = subprocess.run([sys.executable, "-m", "protocol.foxglove_schemas", *todo],
+    child = subprocess.run([sys.executable, "-m", "protocol.foxglove_schemas", *args],
                            stdin=subprocess.DEVNULL, capture_output=True, text=True, env=env,
                            timeout=_CHILD_TIMEOUT_S, check=False)
     if child.returncode != 0:
         lines = child.stderr.strip().splitlines()
-        raise SchemaNotShipped(lines[-1] if lines else f"deriving {', '.join(todo)} failed "
+        raise SchemaNotShipped(lines[-1] if lines else f"deriving {', '.join(args)} failed "
                                f"(exit {child.returncode})")
-    _DERIVED.update(json.loads(child.stdout))
+    return json.loads(child.stdout)
 
 
 def derive(name: str) -> dict[str, Any]:
@@ -187,14 +213,16 @@ def _sdk_version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m protocol.foxglove_schemas NAME...``: a JSON object on stdout, each full
-    name (``foxglove.Grid``) to its schema."""
+    """``python -m protocol.foxglove_schemas NAME...`` (or ``--records``: every Foxglove
+    record kind's): a JSON object on stdout, each full name (``foxglove.Grid``) to its
+    schema."""
     args = sys.argv[1:] if argv is None else argv
     if not args:
-        print("usage: python -m protocol.foxglove_schemas NAME...", file=sys.stderr)
+        print(f"usage: python -m protocol.foxglove_schemas NAME... | {RECORDS}", file=sys.stderr)
         return 2
+    names = _record_schema_names() if args == [RECORDS] else args
     try:
-        print(json.dumps({_full(n): derive(n) for n in args}))
+        print(json.dumps({_full(n): derive(n) for n in names}))
     except SchemaNotShipped as exc:
         print(exc, file=sys.stderr)
         return 2

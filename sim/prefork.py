@@ -131,9 +131,9 @@ def _warm() -> None:
     """Work every child would repeat: the Foxglove records' JSON Schemas, derived by a child
     process of its own in each (about 0.1 s of CPU, 66 times in a paper-scale mission, all
     as the fleet first comes back to its nodes), derived here once instead."""
-    from protocol.foxglove_records import preload_schemas
+    from protocol.foxglove_schemas import preload_records
 
-    preload_schemas()
+    preload_records()
 
 
 def main(argv: list[str]) -> int:

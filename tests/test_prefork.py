@@ -89,7 +89,8 @@ subprocess.run = lambda *a, **k: runs.append(a[0]) or real_run(*a, **k)
 from sim import prefork
 prefork._warm()
 assert len(runs) == 1, runs  # every schema in one child
-assert "foxglove" not in sys.modules  # derived there, not in the warmed parent
+assert "foxglove" not in sys.modules  # derived there, not in the warmed parent,
+assert "pydantic" not in sys.modules and "_hashlib" not in sys.modules  # which stays lean
 pid = os.fork()
 if pid == 0:
     from protocol.foxglove_records import FoxgloveRecord
