@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +24,9 @@ __all__ = ["SUBPROTOCOL", "FoxgloveClient", "Received", "StationProcess", "conne
 
 @dataclass
 class StationProcess:
-    """``python -m station`` on a free port; waits for its ``serving ws://...`` line."""
+    """``python -m station`` on a free port; waits for its ``serving ws://...`` line. Its
+    standard error is read as it comes (a pipe nobody reads fills at 64 kB and then blocks
+    the station's next log line), and kept for :meth:`stderr`."""
 
     mission_file: Path
     connect: list[str]
@@ -39,6 +42,9 @@ class StationProcess:
             argv += ["--connect", ep]
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, start_new_session=True, preexec_fn=dies_with_us())
+        self._err: list[str] = []
+        self._err_reader = threading.Thread(target=self._read_stderr, daemon=True)
+        self._err_reader.start()
         try:
             assert self.proc.stdout is not None
             line = self.proc.stdout.readline()  # the readiness line (or EOF if it failed)
@@ -49,11 +55,16 @@ class StationProcess:
             self.stop()
             raise
 
-    def stderr(self) -> str:
-        if self.proc.poll() is None:
-            return ""
+    def _read_stderr(self) -> None:
         assert self.proc.stderr is not None
-        return self.proc.stderr.read()
+        for line in self.proc.stderr:
+            self._err.append(line)
+
+    def stderr(self) -> str:
+        """What the station wrote on its standard error (all of it once it has exited)."""
+        if self.proc.poll() is not None:
+            self._err_reader.join(5.0)
+        return "".join(self._err)
 
     def stop(self, timeout_s: float = 15.0) -> int:
         if self.proc.poll() is None:
@@ -63,8 +74,10 @@ class StationProcess:
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(timeout_s)
+        self._err_reader.join(5.0)
         for stream in (self.proc.stdout, self.proc.stderr):
-            if stream is not None:
+            if stream is not None and not (stream is self.proc.stderr
+                                           and self._err_reader.is_alive()):
                 stream.close()
         return self.proc.returncode
 

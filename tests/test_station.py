@@ -84,7 +84,7 @@ def test_station_serves_a_live_mission_over_foxglove_websocket(tmp_path: Path) -
             if name in parts:
                 parts[name].close()
         code = parts["station"].stop() if "station" in parts else None
-    assert code == 0, parts["station"].stderr()
+    assert code == 0, (code, parts["station"].stderr()[-4000:])
     assert summary["converged"] and summary["targets_found"]
 
     assert client.server_info["op"] == "serverInfo" and "t-station" in client.server_info["name"]
