@@ -15,7 +15,8 @@ server), each schema is derived once, by a short-lived child process
 (``python -m protocol.foxglove_schemas NAME``), when the first ``foxglove.*`` message of that
 kind is recorded (a map as ``foxglove.Grid``, a fix as ``foxglove.LocationFix``). A parent of
 many such processes (the warmed parent of a simulated mission, ``sim.prefork``) derives them
-all at once beforehand (:func:`preload`), so that the processes it forks start with them.
+all at once beforehand (:func:`preload_records`), so that the processes it forks start with
+them.
 """
 
 from __future__ import annotations

@@ -13,9 +13,8 @@ import dataclasses
 import json
 import math
 import os
-import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TextIO
 
@@ -91,35 +90,15 @@ def iter_results(tasks: Sequence[Task], workers: int | None = None, cluster: str
     # on average, and a round trip to a worker per world cost the parent 0.5 s of CPU there.
     # The chunks follow the cost order, so the last ones to finish are the cheapest.
     chunk = max(1, len(by_cost) // (32 * workers))
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with (ProcessPoolExecutor(max_workers=workers) as pool,
+          ThreadPoolExecutor(max_workers=1, thread_name_prefix="sweep-meanwhile") as helper):
         results = pool.map(_pool_task, [(t, world) for t in by_cost], chunksize=chunk)
         # Every worker is forked by now (map has submitted every chunk), so a thread is safe;
         # the results are taken meanwhile, and a result log keeps up.
-        helper = _Meanwhile(meanwhile) if meanwhile else None
+        later = helper.submit(meanwhile) if meanwhile else None
         yield from results
-        if helper:
-            helper.join()
-
-
-class _Meanwhile(threading.Thread):
-    """``fn`` in a thread of its own; :meth:`join` raises what it raised."""
-
-    def __init__(self, fn: Callable[[], object]) -> None:
-        super().__init__(name="sweep-meanwhile", daemon=True)
-        self.fn = fn
-        self.error: BaseException | None = None
-        self.start()
-
-    def run(self) -> None:
-        try:
-            self.fn()
-        except BaseException as e:  # handed to join's caller
-            self.error = e
-
-    def join(self, timeout: float | None = None) -> None:
-        super().join(timeout)
-        if self.error is not None:
-            raise self.error
+        if later:
+            later.result()  # raises what it raised
 
 
 def in_plan_order(tasks: Sequence[Task], results: Iterable[RunResult]) -> list[RunResult]:

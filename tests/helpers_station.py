@@ -75,10 +75,10 @@ class StationProcess:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(timeout_s)
         self._err_reader.join(5.0)
-        for stream in (self.proc.stdout, self.proc.stderr):
-            if stream is not None and not (stream is self.proc.stderr
-                                           and self._err_reader.is_alive()):
-                stream.close()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        if self.proc.stderr is not None and not self._err_reader.is_alive():
+            self.proc.stderr.close()  # else its reader still has it (a grandchild holds it)
         return self.proc.returncode
 
 
