@@ -127,24 +127,43 @@ def _run_world(w):
     p_global = np.full(9, np.inf)
     net_sums = np.zeros(2)
 
-    covered = np.empty(min(m * n, n_robots * steps + 1), dtype=np.int64)
-    n_covered = 1
-    covered[0] = start_i * n + start_j
-    seen[start_i * n + start_j] = 1
-    seen_sum = 1
-    last_sums = 0  # the last-visit sums after each step, summed (idleness over the mission)
-    sq_sum = 0
-    most = 0
-
-    for t in range(steps):
-        for r in range(n_robots):
-            u = rng.random()
+    # Robot r's variate at step t is u_all[t * n_robots + r], and the cell it enters there
+    # entered[t * n_robots + r]: as drawn and as entered when the robots act in turn.
+    u_all = rng.random(steps * n_robots)
+    entered = visit_log if visit_log.size else np.empty(steps * n_robots, dtype=np.int32)
+    # Each robot runs ahead alone up to its next report: until then its moves depend only on
+    # its own map, its variates and the world (the network map reaches a robot at its
+    # reports alone). The reports are made in the order the robots act, by step and then by
+    # robot, so the world is exactly that of the robots stepped in turn; but a robot's map and
+    # trees now stay in the caches over its whole run between two reports, where stepping
+    # every robot in turn swept all the robots' maps through them at every step.
+    next_t = np.zeros(n_robots, dtype=np.int64)  # the step robot r acts at next
+    waiting = np.zeros(n_robots, dtype=np.bool_)  # its report at next_t[r] not yet made
+    started = 0
+    while True:
+        if started < n_robots:
+            r = started
+            started += 1
+        else:  # the first report waiting: the least step, then the least robot
+            r = -1
+            first = steps
+            for q in range(n_robots):
+                if waiting[q] and next_t[q] < first:
+                    first = next_t[q]
+                    r = q
+            if r < 0:
+                break
+        reporting = waiting[r]
+        waiting[r] = False
+        t = next_t[r]
+        while t < steps:
+            u = u_all[t * n_robots + r]
             i, j = pos_i[r], pos_j[r]
             state = ints[r, STATE]
             # Table 1's transitions are the FSM's; they can fire only when t_back is due
             # (or counted as a cycle) or the target node is reached.
-            if ((state == SEARCH and (cycle or ints[r, COUNT] >= floats[r, T_BACK]))
-                    or state == VISIT):
+            if not reporting and ((state == SEARCH and (cycle or ints[r, COUNT] >= floats[r, T_BACK]))
+                                  or state == VISIT):
                 state = transition(ints, floats, r, i, j, nodes, cycle, accessible, open_water,
                                    dist, label)
             ni, nj = i, j
@@ -168,7 +187,11 @@ def _run_world(w):
             elif state == VISIT:
                 ni, nj = visit_step(i, j, ints[r, TARGET], nodes, accessible, open_water, dist,
                                     label)
+            elif not reporting:  # wait here until every report before this one is made
+                waiting[r] = True
+                break
             else:
+                reporting = False
                 # Upload what the robot added since its last sync, download what others
                 # uploaded meanwhile (Algorithm 2 with delta semantics, or as printed); then
                 # P_r = P_net.
@@ -205,9 +228,9 @@ def _run_world(w):
 
             # Deposit (eq. 19-20) at the cell entered by this step's move (or left by it).
             pos_i[r], pos_j[r] = ni, nj
-            di, dj = (i, j) if deposit_left else (ni, nj)
-            c = di * n + dj
             if keeps_map:
+                di, dj = (i, j) if deposit_left else (ni, nj)
+                c = di * n + dj
                 cid = c if w.cells_as_ids else cell_id[c]
                 if cid < 0:
                     cid = n_ids
@@ -215,26 +238,42 @@ def _run_world(w):
                     id_cell[cid] = c
                     n_ids += 1
                 maps[r, cid] += 1
-                if keeps_map:
-                    trace[r, trace_len[r]] = cid
-                    if needs_global:
-                        trace_row[r, trace_len[r]], trace_col[r, trace_len[r]] = di, dj
-                    trace_len[r] += 1
+                trace[r, trace_len[r]] = cid
+                if needs_global:
+                    trace_row[r, trace_len[r]], trace_col[r, trace_len[r]] = di, dj
+                trace_len[r] += 1
             if needs_global:
                 totals[r] += 1
+            entered[t * n_robots + r] = ni * n + nj
+            t += 1
+        next_t[r] = t
+
+    # The counts of the deposits (eq. 19-20's cells, for the MSE) and of coverage and
+    # idleness (the cell entered is visited at step t + 1), step by step as the robots act.
+    covered = np.empty(min(m * n, n_robots * steps + 1), dtype=np.int64)
+    n_covered = 1
+    start = start_i * n + start_j
+    covered[0] = start
+    seen[start] = 1
+    seen_sum = 1
+    last_sums = 0  # the last-visit sums after each step, summed (idleness over the mission)
+    sq_sum = 0
+    most = 0
+    for t in range(steps):
+        for r in range(n_robots):
+            e = entered[t * n_robots + r]
+            c = e
+            if deposit_left:
+                c = entered[(t - 1) * n_robots + r] if t > 0 else start
             v = visits[c]
             visits[c] = v + 1
             sq_sum += 2 * v + 1
             most = max(most, v + 1)
-            # Coverage and idleness: the cell entered is visited at step t + 1.
-            e = ni * n + nj
             if seen[e] == 0:
                 covered[n_covered] = e
                 n_covered += 1
             seen_sum += t + 2 - seen[e]
             seen[e] = t + 2
-            if visit_log.size:
-                visit_log[t * n_robots + r] = e
         last_sums += seen_sum - n_covered
 
     least_seen = seen[covered[0]]
