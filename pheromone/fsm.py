@@ -24,9 +24,9 @@ One step of one robot, docs/SPEC.md "Simulation semantics" 5-7:
    its trace and deposits for the next one, Brain.report_failed).
 3. The deposit (eq. 19-20), in the caller's map store.
 
-The robot's map is read as ``values[r, cell_id[c]]`` at flat cell ``c`` (0 where
-``cell_id[c]`` is -1): the simulator's compact store, or the agent's dense map with
-``cell_id`` the identity.
+The robot's map is read as ``values[row, cell_id[c]]`` at flat cell ``c`` (0 where
+``cell_id[c]`` is -1): the agent's dense map, or the simulator's network map turned into the
+robot's, with ``cell_id`` the identity.
 """
 
 from __future__ import annotations
@@ -183,7 +183,7 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, ope
     if state == VISIT:
         ni, nj = visit_step(i, j, ints[r, TARGET], nodes, accessible, open_water, dist, label)
         return state, ni, nj, -1, False
-    far, needs_sums = near_views(view, ints, floats, r, i, j, accessible, cell_id, values,
+    far, needs_sums = near_views(view, ints, floats, r, i, j, accessible, cell_id, values, r,
                                  nodes, open_water, dist, label, sector, own, p_local, p_global)
     if needs_sums:
         if stale[r]:
@@ -196,7 +196,7 @@ def plan_step(ints, floats, r, i, j, u, law, view, cycle, accessible, nodes, ope
 
 
 @kernel_no_alloc
-def near_views(view, ints, floats, r, i, j, accessible, cell_id, values, nodes, open_water,
+def near_views(view, ints, floats, r, i, j, accessible, cell_id, values, row, nodes, open_water,
                dist, label, sector, own, p_local, p_global):
     """A SEARCH step's views, up to Algorithm 3: ``P_local`` (eq. 36) into ``p_local``, and
     the law's far view into ``p_global`` where it reads one without the map's sums (frontier,
@@ -205,19 +205,20 @@ def near_views(view, ints, floats, r, i, j, accessible, cell_id, values, nodes, 
     ``sector`` always), and whether that view is still to be made from Algorithm 3's sums
     (``pheromone.views.global_sums`` into ``p_global``, then :func:`means_view`). The sums
     come from the caller's own store of the map: the Brain's trees, the batch kernel's
-    incremental or network trees."""
-    has_zero = local_block(accessible, cell_id, values, r, i, j, p_local)
+    network trees. The robot ``r``'s map is row ``row`` of ``values`` (the Brain's row r, the
+    batch kernel's network map turned into the running robot's)."""
+    has_zero = local_block(accessible, cell_id, values, row, i, j, p_local)
     if not (view in (VIEW_STEER, VIEW_SECTOR) or (view != 0 and not has_zero)):
         return False, False
     found = False
     if view == VIEW_FRONTIER:
-        found = frontier_view(accessible, cell_id, values, r, i, j, p_local, p_global)
+        found = frontier_view(accessible, cell_id, values, row, i, j, p_local, p_global)
     elif view == VIEW_STEER:
         left = floats[r, T_BACK] - ints[r, COUNT] - 1
-        found = steer_view(accessible, cell_id, values, r, i, j, left, nodes, open_water,
+        found = steer_view(accessible, cell_id, values, row, i, j, left, nodes, open_water,
                            dist, label, has_zero, p_local, p_global)
     elif view == VIEW_SECTOR:
-        found = sector_view(accessible, cell_id, values, r, i, j, sector, own, has_zero,
+        found = sector_view(accessible, cell_id, values, row, i, j, sector, own, has_zero,
                             p_local, p_global)
     return True, not found
 

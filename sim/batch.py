@@ -228,17 +228,15 @@ def simulate(setting: Setting, reps: int = 1, seed: int = 0, keep_maps: bool = F
 
 class _Buffers(threading.local):
     """Per thread, the grid-sized buffers of the last world, reused by the next one of the
-    same size: the kernel sets ``cell_id`` back to -1 and :func:`run_one` the covered cells
-    of the others back to 0, so no world pays for the grid's pages again."""
+    same size: :func:`run_one` sets the covered cells back to 0, so no world pays for the
+    grid's pages again."""
 
     def __init__(self) -> None:
         self.free: dict[tuple, np.ndarray] = {}
 
-    def take(self, name: str, size: int, dtype: type, fill: int) -> np.ndarray:
+    def take(self, name: str, size: int, dtype: type) -> np.ndarray:
         buf = self.free.pop((name, size, dtype), None)
-        if buf is None:
-            buf = np.zeros(size, dtype=dtype) if fill == 0 else np.full(size, fill, dtype=dtype)
-        return buf
+        return np.zeros(size, dtype=dtype) if buf is None else buf
 
     def give(self, name: str, buf: np.ndarray) -> None:
         for key in [k for k in self.free if k[0] == name]:  # one per name: sizes rarely alternate
@@ -249,21 +247,23 @@ class _Buffers(threading.local):
 _buffers = _Buffers()
 
 
-FAR_SCAN_TREE_CELLS = 8_000_000
-"""Past this many cells in the robots' Fenwick trees together (32 MB of int32: more than the
-caches hold), a far view scans instead (``far_scan`` of :func:`sim.kernel.run_world`): each
-download then costs nothing and a deposit one store, where every tree update would miss the
-caches (at 2000 x 2000 a download updates about 121 scattered nodes per cell in each robot's
-16 MB trees)."""
+@functools.lru_cache(maxsize=4)
+def cell_index(cells: int) -> np.ndarray:
+    """``0 .. cells - 1`` as int32, read-only, one array per grid size: the kernel's
+    ``cell_index``."""
+    index = np.arange(cells, dtype=np.int32)
+    index.flags.writeable = False
+    return index
 
 
-DENSE_MAP_CELLS = 4_000_000
-"""Up to this many cells in the robots' maps together (16 MB of int32), every cell's id is
-its own index (``cells_as_ids`` of :func:`sim.kernel.run_world`), so a robot's 3 x 3 view
-reads three short runs of its map instead of nine scattered ids. Past it, ids are given as
-cells are first deposited on, and a map is only as long as the cells the robots can reach.
-The paper's sweep, one process, three worlds of every setting, 9 pairs in turn: 0.88 of the
-time with ids given on first deposit (docs/PERFORMANCE.md, "The default sweep")."""
+FAR_SCAN_TREE_CELLS = 100_000
+"""Past this many cells in the network's Fenwick trees (400 kB of int32, about 316 cells a
+side), a far view scans (``far_scan`` of :func:`sim.kernel.run_world`): a deposit then
+costs one store, where trees that follow the running robot's map take each deposit twice
+(in, and out when the robot stops) at some 2 log m log n / 4 scattered nodes. Measured
+(f_global, dynamic t_back, one process, medians of 3, in us of CPU per robot-step, trees
+against scan): 200 cells a side about even (the paper sweep's worlds, 3 pairs), 300
+0.34/0.27, 632 0.33/0.26, 2000 0.43/0.35."""
 
 
 def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float = 0.0,
@@ -271,7 +271,7 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
                 ) -> WorldArgs:
     """The arguments of :func:`sim.kernel.run_world` for one world. Every grid-sized buffer
     is numpy's zeros (calloc: pages no robot touches are never written), or the given
-    ``(cell_id, visits, seen, network)`` (all -1, 0, 0, 0). ``report_fail_p``: the chance an
+    ``(visits, seen, network)`` (all 0). ``report_fail_p``: the chance an
     exchange fails; ``visit_log``: ``steps * robots`` int32 to receive the cell each robot
     entered at each step."""
     rd = reading(setting.reading)
@@ -282,22 +282,16 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
     m, n = world.grid.shape
     net_trees = (m + 1, n + 1) if law.needs_global else (1, 1)
     far_scan = (law.needs_global and not rd.printed and setting.t_back != math.inf
-                and setting.robots * (m + 1) * (n + 1) > FAR_SCAN_TREE_CELLS)
-    trees = (1, 1) if far_scan else net_trees
+                and (m + 1) * (n + 1) > FAR_SCAN_TREE_CELLS)
     dtype = np.float64 if rd.printed else np.int32
-    keeps_map = law.visits_nodes or law.needs_global
-    cells_as_ids = keeps_map and setting.robots * m * n <= DENSE_MAP_CELLS
-    id_cap = 1
-    if keeps_map:
-        id_cap = m * n if cells_as_ids else min(m * n, setting.robots * setting.steps + 1)
     acc = (world.accessible_prefix
            if law.view in (VIEW_MEANS_FINITE, VIEW_FRONTIER, VIEW_STEER, VIEW_SECTOR)
            else np.zeros((1, 1), dtype=np.int64))
     sectors = world_sectors(world, setting.robots) if law.view == VIEW_SECTOR else NO_SECTORS
     open_water, dist, label = world.water.kernel_args()
-    cell_id, visits, seen, network = grid_buffers or (
-        np.full(m * n, -1, dtype=np.int32), np.zeros(m * n, dtype=np.int32),
-        np.zeros(m * n, dtype=np.int32), np.zeros(m * n, dtype=dtype))
+    visits, seen, network = grid_buffers or (
+        np.zeros(m * n, dtype=np.int32), np.zeros(m * n, dtype=np.int32),
+        np.zeros(m * n, dtype=dtype))
     return WorldArgs(
         accessible=world.grid.accessible, nodes=world.node_cells, open_water=open_water,
         dist=dist, label=label, start_i=world.start[0], start_j=world.start[1],
@@ -306,16 +300,11 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
         t_back_fixed=np.inf if dynamic or swarm or stale else float(setting.t_back),
         dynamic=dynamic, t_back0=float(setting.t_back0), delta_t=float(setting.delta_t),
         rng=np.random.default_rng(seed),
-        tree=np.zeros((setting.robots, *trees), dtype=dtype),
-        rows=np.zeros((setting.robots, trees[0]), dtype=dtype),
-        cols=np.zeros((setting.robots, trees[1]), dtype=dtype),
         acc=acc, sector=sectors, cycle=rd.cycle, deposit_left=rd.deposit_left,
         printed=rd.printed, report_fail_p=float(report_fail_p),
-        maps=np.zeros((setting.robots, id_cap), dtype=dtype),
         net_tree=np.zeros(net_trees, dtype=dtype), net_rows=np.zeros(net_trees[0], dtype=dtype),
         net_cols=np.zeros(net_trees[1], dtype=dtype),
-        cell_id=cell_id, cells_as_ids=cells_as_ids, visits=visits, seen=seen, network=network,
-        swarm=swarm,
+        cell_index=cell_index(m * n), visits=visits, seen=seen, network=network, swarm=swarm,
         far_scan=far_scan,
         visit_log=np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
         stale=stale, stale_share=float(setting.stale_share),
@@ -329,14 +318,14 @@ def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool
     here is O(cells)."""
     m, n = world.grid.shape
     printed = reading(setting.reading).printed
-    names = ("cell_id", "visits", "seen", "network")
-    kinds = ((np.int32, -1), (np.int32, 0), (np.int32, 0), (np.float64 if printed else np.int32, 0))
-    bufs = tuple(_buffers.take(name, m * n, dt, fill) for name, (dt, fill) in zip(names, kinds, strict=True))
+    names = ("visits", "seen", "network")
+    kinds = (np.int32, np.int32, np.float64 if printed else np.int32)
+    bufs = tuple(_buffers.take(name, m * n, dt) for name, dt in zip(names, kinds, strict=True))
     reports, t_back, counts, net_sums, covered = run_world(
         kernel_args(setting, world, seed, report_fail_p, bufs))
-    _, visits, seen, network = bufs
+    visits, seen, network = bufs
     maps = (visits.reshape(m, n) * deposit_k, network.reshape(m, n) * deposit_k) if keep_maps else None
-    for buf in bufs[1:]:
+    for buf in bufs:
         buf[covered] = 0  # every cell the world wrote
     for name, buf in zip(names, bufs, strict=True):  # not on an exception: left as they were
         _buffers.give(name, buf)

@@ -16,10 +16,9 @@ class WorldArgs(NamedTuple):
     Every buffer as large as the grid comes from the caller: numpy's zeros come from calloc,
     so pages no robot touches are never written, and the metrics are kept as cells are
     first visited (coverage, idleness over the covered cells with the rest in closed form,
-    running sums for the MSE): a world's cost follows the cells visited, not the grid.
-    Robots' maps are stored over cell ids: where ``maps`` holds a column for every cell, a
-    cell's id is its own index; otherwise (*compact ids*) a cell gets the next id when it is
-    first deposited on, by any robot, and a cell without an id is 0 in every map.
+    running sums for the MSE): a world's cost follows the cells visited, not the grid. The
+    robots keep no maps of their own: the kernel turns the network map into the map of the
+    robot that runs (:func:`sim.kernel.run_world`).
     """
 
     accessible: np.ndarray
@@ -46,11 +45,6 @@ class WorldArgs(NamedTuple):
     t_back0: float
     delta_t: float
     rng: np.random.Generator
-    tree: np.ndarray
-    """Zeroed Fenwick trees ``(N, m+1, n+1)``, ``rows`` ``(N, m+1)``, ``cols`` ``(N, n+1)``
-    for a far view (any shape otherwise)."""
-    rows: np.ndarray
-    cols: np.ndarray
     acc: np.ndarray
     """The AOI's prefix counts (``pheromone.views.accessible_prefix``) for the views that
     need them."""
@@ -66,31 +60,29 @@ class WorldArgs(NamedTuple):
     report_fail_p: float
     """Chance that an exchange fails (the report step's variate below it): the robot
     searches again and keeps its trace for the next report (0: never)."""
-    maps: np.ndarray
-    """Zeroed ``(N, id_cap)`` robots' maps over cell ids, int32 counts, or float64 for
-    ``printed`` (whose uploads are not counts)."""
     net_tree: np.ndarray
-    """The network map's Fenwick trees, ``(m+1, n+1)``, ``(m+1,)``, ``(n+1,)``."""
+    """The network map's zeroed Fenwick trees, ``(m+1, n+1)``, ``(m+1,)``, ``(n+1,)``, for a
+    far view (any shape otherwise), of the map's dtype."""
     net_rows: np.ndarray
     net_cols: np.ndarray
-    cell_id: np.ndarray
-    """``(m n,)`` int32 all -1; every entry set is -1 again on return."""
-    cells_as_ids: bool
-    """Every cell's id is its own index (``maps`` has a column per cell); else compact ids."""
+    cell_index: np.ndarray
+    """``(m n,)`` int32, each cell's own index: the views read a map through cell ids
+    (``pheromone.fsm``), and here a cell is its own id."""
     visits: np.ndarray
     """Zeroed ``(m n,)``, filled here as ``seen`` and ``network`` are: ground-truth deposits
     per cell, the step of each cell's last visit plus one (0 never, 1 the start cell), the
-    network map (deposit counts, as ``maps``)."""
+    network map (int32 deposit counts, or float64 for ``printed``, whose uploads are not
+    counts)."""
     seen: np.ndarray
     network: np.ndarray
     swarm: bool
     """t_back evolves on the swarm's history (``pheromone.tback.evolve_swarm``), from
     ``t_back0``; the history window is the number of robots."""
     far_scan: bool
-    """The robots keep no Fenwick trees (``tree``, ``rows``, ``cols`` may be any shape): a
-    far view reads the network's trees and corrects them by a scan of what the robot has
-    not downloaded and what it deposited since (:func:`_scan_sums`); for grids where N
-    trees outgrow the caches. Not with ``printed`` (its sums are floats)."""
+    """The network's trees hold the uploads alone (not the running robot's map): a far view
+    corrects them by a count of the robot's deposits since its sync and of the uploads since
+    (``sim.kernel._scan_sums``); for grids whose trees outgrow the caches, where each update
+    of them would miss. Not with ``printed`` (its sums are floats)."""
     visit_log: np.ndarray
     """Empty, or ``steps * N`` int32 filled with the flat cell each robot entered at each
     step (index ``t * N + r``), for long-run metrics (idleness, detection)."""

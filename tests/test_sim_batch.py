@@ -32,7 +32,7 @@ from pheromone.tback import RENDEZVOUS, evolve_one, p_back
 from pheromone.views import FRONTIER_RADIUS, sector_table
 from protocol.config import load_mission
 from sim import batch
-from sim.batch import RunResult, Setting, World, kernel_args, run_one, simulate, world_seed
+from sim.batch import Setting, World, kernel_args, run_one, simulate, world_seed
 from sim.sweep import paper_settings, run_sweep
 
 
@@ -240,55 +240,41 @@ def test_far_view_by_scan_matches_reference_semantics(monkeypatch, law, t_back, 
     assert_matches_reference(setting, world, seed, fail_p)
 
 
-def same_world_with_threshold_zero(monkeypatch, law: str, steps: int, threshold: str,
-                                   switch: str) -> RunResult:
-    """A world bigger than the reference can run (16 robots, 60 x 50 cells, failed
-    exchanges) gives the same results, maps included, with ``sim.batch``'s ``threshold`` at
-    0 as with its default, under which the kernel's ``switch`` is off (``far_scan``) or on
-    (``cells_as_ids``); returns the default's result."""
-    setting = Setting(law=law, robots=16, t_back="dynamic", width=60, height=50, nodes=4,
-                      steps=steps, t_back0=20, delta_t=20)
-    world = setting.world()
-    seed = world_seed(3, setting.key(), 0)
-    switched = getattr(kernel_args(setting, world, seed), switch)
-    default = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
-    monkeypatch.setattr(batch, threshold, 0)
-    assert getattr(kernel_args(setting, world, seed), switch) != switched
-    other = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
-    assert other.row() == default.row()
-    np.testing.assert_array_equal(other.visits, default.visits)
-    np.testing.assert_array_equal(other.network, default.network)
-    return default
-
-
 @pytest.mark.parametrize("law", ["global", "global-finite"])
 def test_far_view_by_scan_gives_the_results_of_the_trees(monkeypatch, law):
-    same_world_with_threshold_zero(monkeypatch, law, 500, "FAR_SCAN_TREE_CELLS", "far_scan")
+    """A world bigger than the reference can run (16 robots, 60 x 50 cells, failed
+    exchanges) gives the same results, maps included, whether a far view reads trees that
+    follow the running robot's map or scans."""
+    setting = Setting(law=law, robots=16, t_back="dynamic", width=60, height=50, nodes=4,
+                      steps=500, t_back0=20, delta_t=20)
+    world = setting.world()
+    seed = world_seed(3, setting.key(), 0)
+    assert not kernel_args(setting, world, seed).far_scan
+    trees = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    monkeypatch.setattr(batch, "FAR_SCAN_TREE_CELLS", 0)
+    assert kernel_args(setting, world, seed).far_scan
+    scan = run_one(setting, world, 0, seed, keep_maps=True, report_fail_p=0.2)
+    assert scan.row() == trees.row()
+    np.testing.assert_array_equal(scan.visits, trees.visits)
+    np.testing.assert_array_equal(scan.network, trees.network)
+    assert trees.reports > 16
 
 
-@pytest.mark.parametrize(("law", "t_back", "reading_name", "fail_p"), [
-    ("local", 15, "normative", 0.3), ("global", "dynamic", "normative", 0.3),
-    ("global", 15, "printed-algorithm2", 0.0), ("frontier", "swarm", "normative", 0.0),
-    ("sector", "stale", "t_back-cycle", 0.0), ("steer", 15, "deposit-left", 0.0),
+@pytest.mark.parametrize("name", ["printed-algorithm2", "deposit-left", "t_back-cycle"])
+@pytest.mark.parametrize(("law", "t_back"), [
+    ("local", 15), ("global", 15), ("global", "dynamic"), ("global-finite", "stale"),
+    ("frontier", "swarm"), ("steer", 15), ("sector", "dynamic"),
 ])
-def test_ids_given_on_first_deposit_match_reference_semantics(monkeypatch, law, t_back,
-                                                              reading_name, fail_p):
-    """Small worlds give every cell its own index as id; past DENSE_MAP_CELLS ids are given
-    as cells are first deposited on, and the world is the same."""
-    monkeypatch.setattr(batch, "DENSE_MAP_CELLS", 0)
+def test_robots_whose_reports_failed_match_reference_semantics(name, law, t_back):
+    """A robot whose report failed keeps its map of its last sync and its trace, while the
+    network map moves on: the kernel turns the network map back into that map over the
+    robot's run (sim.kernel._as_seen_by), under every reading and kind of far view."""
     setting = Setting(law=law, robots=4, t_back=t_back, width=12, height=10, nodes=4, steps=160,
-                      t_back0=10, delta_t=10, reading=reading_name)
+                      t_back0=10, delta_t=10, reading=name)
     world = setting.world()
     seed = world_seed(7, setting.key(), 0)
-    assert not kernel_args(setting, world, seed).cells_as_ids
-    assert_matches_reference(setting, world, seed, fail_p)
-
-
-@pytest.mark.parametrize("law", ["local", "global"])
-def test_ids_given_on_first_deposit_give_the_results_of_cell_indices(monkeypatch, law):
-    res = same_world_with_threshold_zero(monkeypatch, law, 150, "DENSE_MAP_CELLS",
-                                         "cells_as_ids")
-    assert res.reports > 16
+    res = assert_matches_reference(setting, world, seed, 0.4)
+    assert res.reports > 0
 
 
 @pytest.mark.parametrize(("width", "height"), [(1, 1), (12, 10), (7, 31), (200, 200)])
