@@ -35,6 +35,9 @@ def run_task(task: Task, world: World | None = None) -> RunResult:
 
 
 def cost(setting: Setting) -> float:
-    """Rough relative cost of a world, to start the slowest first."""
-    per_step = 3.0 if setting.law == "global" else 1.0
-    return setting.robots * setting.steps * per_step * (1 + setting.robots / 25)
+    """Rough relative cost of a world, to start the slowest first: linear in robot-steps (no
+    robot keeps a map of its own in the kernel), an f_global step about twice another's
+    (the paper sweep's worlds at 200 x 200: 50 robots take five times 10 robots' time, and
+    f_global twice f_local's)."""
+    per_step = 2.0 if setting.law == "global" else 1.0
+    return setting.robots * setting.steps * per_step
