@@ -247,13 +247,13 @@ class _Buffers(threading.local):
 _buffers = _Buffers()
 
 
-@functools.lru_cache(maxsize=4)
-def cell_index(cells: int) -> np.ndarray:
-    """``0 .. cells - 1`` as int32, read-only, one array per grid size: the kernel's
-    ``cell_index``."""
-    index = np.arange(cells, dtype=np.int32)
-    index.flags.writeable = False
-    return index
+@functools.lru_cache(maxsize=8)
+def map_ids(cells: int, keeps_map: bool) -> np.ndarray:
+    """The kernel's ``map_ids``, read-only, one array per grid size: ``0 .. cells - 1`` as
+    int32, or all -1 for a law that keeps no map."""
+    ids = np.arange(cells, dtype=np.int32) if keeps_map else np.full(cells, -1, dtype=np.int32)
+    ids.flags.writeable = False
+    return ids
 
 
 FAR_SCAN_TREE_CELLS = 100_000
@@ -271,7 +271,7 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
                 ) -> WorldArgs:
     """The arguments of :func:`sim.kernel.run_world` for one world. Every grid-sized buffer
     is numpy's zeros (calloc: pages no robot touches are never written), or the given
-    ``(visits, seen, network)`` (all 0). ``report_fail_p``: the chance an
+    ``(visits, seen, network, last_upload, marks)`` (all 0). ``report_fail_p``: the chance an
     exchange fails; ``visit_log``: ``steps * robots`` int32 to receive the cell each robot
     entered at each step."""
     rd = reading(setting.reading)
@@ -289,9 +289,10 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
            else np.zeros((1, 1), dtype=np.int64))
     sectors = world_sectors(world, setting.robots) if law.view == VIEW_SECTOR else NO_SECTORS
     open_water, dist, label = world.water.kernel_args()
-    visits, seen, network = grid_buffers or (
+    visits, seen, network, last_upload, marks = grid_buffers or (
         np.zeros(m * n, dtype=np.int32), np.zeros(m * n, dtype=np.int32),
-        np.zeros(m * n, dtype=dtype))
+        np.zeros(m * n, dtype=dtype), np.zeros(m * n, dtype=np.int32),
+        np.zeros(m * n, dtype=np.int32))
     return WorldArgs(
         accessible=world.grid.accessible, nodes=world.node_cells, open_water=open_water,
         dist=dist, label=label, start_i=world.start[0], start_j=world.start[1],
@@ -304,8 +305,8 @@ def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float 
         printed=rd.printed, report_fail_p=float(report_fail_p),
         net_tree=np.zeros(net_trees, dtype=dtype), net_rows=np.zeros(net_trees[0], dtype=dtype),
         net_cols=np.zeros(net_trees[1], dtype=dtype),
-        cell_index=cell_index(m * n), visits=visits, seen=seen, network=network, swarm=swarm,
-        far_scan=far_scan,
+        map_ids=map_ids(m * n, law.visits_nodes or law.needs_global), visits=visits, seen=seen,
+        network=network, last_upload=last_upload, marks=marks, swarm=swarm, far_scan=far_scan,
         visit_log=np.zeros(0, dtype=np.int32) if visit_log is None else visit_log,
         stale=stale, stale_share=float(setting.stale_share),
     )
@@ -318,12 +319,12 @@ def run_one(setting: Setting, world: World, rep: int, seed: int, keep_maps: bool
     here is O(cells)."""
     m, n = world.grid.shape
     printed = reading(setting.reading).printed
-    names = ("visits", "seen", "network")
-    kinds = (np.int32, np.int32, np.float64 if printed else np.int32)
+    names = ("visits", "seen", "network", "last_upload", "marks")
+    kinds = (np.int32, np.int32, np.float64 if printed else np.int32, np.int32, np.int32)
     bufs = tuple(_buffers.take(name, m * n, dt) for name, dt in zip(names, kinds, strict=True))
     reports, t_back, counts, net_sums, covered = run_world(
         kernel_args(setting, world, seed, report_fail_p, bufs))
-    visits, seen, network = bufs
+    visits, seen, network = bufs[:3]
     maps = (visits.reshape(m, n) * deposit_k, network.reshape(m, n) * deposit_k) if keep_maps else None
     for buf in bufs:
         buf[covered] = 0  # every cell the world wrote

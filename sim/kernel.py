@@ -57,9 +57,9 @@ def _run_world(w):
     network_sums, covered)``: reports per robot, final t_back per robot, ``counts`` (int64:
     covered cells, sum of their last-visit steps, the least of those, deposits, sum of
     squared deposits per cell, most deposits on one cell, and the sum over the steps of the
-    last-visit sum after each), ``network_sums`` (its sum and sum
-    of squares) and the covered cells (flat; every cell written in ``visits``, ``seen``,
-    ``network``)."""
+    last-visit sum after each), ``network_sums`` (its sum and sum of squares) and the covered
+    cells (flat; every cell written in ``visits``, ``seen``, ``network``, ``last_upload``,
+    ``marks``)."""
     accessible, nodes, n_robots, steps = w.accessible, w.nodes, w.n_robots, w.steps
     open_water, dist, label, start_i, start_j = w.open_water, w.dist, w.label, w.start_i, w.start_j
     law, view, visits_nodes, rng = w.law, w.far_view, w.visits_nodes, w.rng
@@ -68,8 +68,7 @@ def _run_world(w):
     far_scan = w.far_scan
     cycle, deposit_left, printed, report_fail_p = w.cycle, w.deposit_left, w.printed, w.report_fail_p
     net_tree, net_rows, net_cols = w.net_tree, w.net_rows, w.net_cols
-    cell_index, visits, seen, network, visit_log = (w.cell_index, w.visits, w.seen, w.network,
-                                                    w.visit_log)
+    map_ids, visits, seen, network, visit_log = w.map_ids, w.visits, w.seen, w.network, w.visit_log
     m, n = accessible.shape
     needs_global = view != 0
     keeps_map = visits_nodes or needs_global
@@ -87,10 +86,8 @@ def _run_world(w):
     log_len = 0
     synced = np.zeros(n_robots, dtype=np.int64)  # how much of the log each robot's map holds
     # Per cell the log position of its last upload plus one (0: none): eq. 32's c_others at a
-    # report are the cells whose last upload is past the robot's sync. Zeros, as own_mark:
-    # calloc's, so that only the pages of cells deposited on are ever written.
-    cid_last = np.zeros(m * n, dtype=np.int32)
-    own_mark = np.zeros(m * n, dtype=np.int32)
+    # report are the cells whose last upload is past the robot's sync.
+    cid_last, own_mark = w.last_upload, w.marks
     stamp = 0
     # With far_scan, the trees stay the network's: a far view corrects them by a count of
     # the robot's deposits since its sync and of the uploads since (their rows and columns).
@@ -156,8 +153,8 @@ def _run_world(w):
                                    dist, label)
             ni, nj = i, j
             if state == SEARCH:
-                # A law that keeps no map has no deposits: its P_local is all 0.
-                far, needs_sums = near_views(view, ints, floats, r, i, j, accessible, cell_index,
+                # A law that keeps no map has no ids (map_ids): its P_local is all 0, read from no map.
+                far, needs_sums = near_views(view, ints, floats, r, i, j, accessible, map_ids,
                                              robot_map, 0, nodes, open_water, dist, label,
                                              sector, r, p_local, p_global)
                 if needs_sums and far_scan:

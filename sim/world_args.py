@@ -65,9 +65,10 @@ class WorldArgs(NamedTuple):
     far view (any shape otherwise), of the map's dtype."""
     net_rows: np.ndarray
     net_cols: np.ndarray
-    cell_index: np.ndarray
-    """``(m n,)`` int32, each cell's own index: the views read a map through cell ids
-    (``pheromone.fsm``), and here a cell is its own id."""
+    map_ids: np.ndarray
+    """``(m n,)`` int32, the id of each cell in the map the views read (``pheromone.fsm``):
+    its own index, or -1 everywhere for a law that keeps no map (its ``P_local`` then reads
+    none)."""
     visits: np.ndarray
     """Zeroed ``(m n,)``, filled here as ``seen`` and ``network`` are: ground-truth deposits
     per cell, the step of each cell's last visit plus one (0 never, 1 the start cell), the
@@ -75,6 +76,11 @@ class WorldArgs(NamedTuple):
     counts)."""
     seen: np.ndarray
     network: np.ndarray
+    last_upload: np.ndarray
+    """Zeroed ``(m n,)`` int32, as ``marks``, written only at cells deposited on: each cell's
+    last upload's position in the kernel's log plus one (0: none), and the kernel's scratch
+    marks (stamps) per cell."""
+    marks: np.ndarray
     swarm: bool
     """t_back evolves on the swarm's history (``pheromone.tback.evolve_swarm``), from
     ``t_back0``; the history window is the number of robots."""
