@@ -29,6 +29,7 @@ import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before anything imports numpy
 
+import atexit  # noqa: E402
 import contextlib  # noqa: E402
 import ctypes  # noqa: E402
 import gc  # noqa: E402
@@ -38,7 +39,9 @@ import json  # noqa: E402
 import runpy  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
+import threading  # noqa: E402
 import time  # noqa: E402
+from typing import NoReturn  # noqa: E402
 
 _LIBC = ctypes.CDLL(None, use_errno=True)
 PR_SET_PDEATHSIG = 1
@@ -136,6 +139,27 @@ def _warm() -> None:
     preload_records()
 
 
+def _exit_without_teardown(code: object) -> NoReturn:
+    """End a child as the interpreter's exit would, less the teardown of every object.
+
+    What the exit does for a program comes first: its threads are joined, its ``atexit``
+    functions run (logging's flush among them), its output is flushed. Then the process
+    ends, where the interpreter would free every module, function and dict one by one: in a
+    forked child, most of them the parent's pages, each written (copied) before it is freed.
+    66 children doing that at a mission's end took about a second of two cores' time."""
+    threading_shutdown = getattr(threading, "_shutdown", None)  # what the interpreter calls
+    if threading_shutdown is not None:
+        threading_shutdown()
+    atexit._run_exitfuncs()
+    if code is not None and not isinstance(code, int):
+        print(code, file=sys.stderr)  # as sys.exit("message") does
+        code = 1
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(code or 0)
+
+
 def main(argv: list[str]) -> int:
     runner = int(argv[0])
     buffer = bytearray()
@@ -163,8 +187,12 @@ def main(argv: list[str]) -> int:
                 os._exit(1)
             # run afresh as __main__, as -m does (the preloaded copy only warmed the imports)
             sys.modules.pop(_main_of(req["module"]), None)
-            runpy.run_module(req["module"], run_name="__main__", alter_sys=True)
-            return 0
+            code: object = 0
+            try:
+                runpy.run_module(req["module"], run_name="__main__", alter_sys=True)
+            except SystemExit as exc:
+                code = exc.code
+            _exit_without_teardown(code)
         os.write(1, json.dumps({"pid": pid}).encode() + b"\n")
     return 0
 

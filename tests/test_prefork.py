@@ -111,3 +111,34 @@ def test_a_child_of_the_warmed_parent_holds_every_foxglove_schema_without_a_chil
     proc = subprocess.run([sys.executable, "-c", WARMED_CHILD], cwd=root, capture_output=True,
                           text=True, timeout=120, env=os.environ | {"PYTHONPATH": str(root)})
     assert proc.returncode == 0, proc.stderr
+
+
+_EXIT_WITHOUT_TEARDOWN = """
+import atexit, sys, threading, time
+from pathlib import Path
+from sim.prefork import _exit_without_teardown
+out = Path(sys.argv[1])
+atexit.register(lambda: (out / "atexit").write_text("ran"))
+def late():
+    time.sleep(0.2)
+    (out / "thread").write_text("joined")
+threading.Thread(target=late).start()
+print("buffered", end="")  # no newline: still in stdout's buffer
+_exit_without_teardown(sys.argv[2] if sys.argv[2] != "int" else 3)
+"""
+
+
+@pytest.mark.parametrize(("code", "status", "stderr"), [("bye", 1, "bye\n"), ("int", 3, "")])
+def test_a_child_ends_as_the_interpreter_would_without_its_teardown(tmp_path, code, status,
+                                                                     stderr):
+    """A forked child ends without freeing every object (sim.prefork._exit_without_teardown),
+    but as a program's exit: threads joined, atexit functions run, output flushed, the
+    exit status of sys.exit's argument."""
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-c", _EXIT_WITHOUT_TEARDOWN, str(tmp_path), code],
+                          capture_output=True, text=True, timeout=60,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert (done.returncode, done.stdout, done.stderr) == (status, "buffered", stderr)
+    assert (tmp_path / "atexit").read_text() == "ran"
+    assert (tmp_path / "thread").read_text() == "joined"
