@@ -263,7 +263,7 @@ costs one store, where trees that follow the running robot's map take each depos
 (in, and out when the robot stops) at some 2 log m log n / 4 scattered nodes. Measured
 (f_global, dynamic t_back, one process, medians of 3, in us of CPU per robot-step, trees
 against scan): 200 cells a side about even (the paper sweep's worlds, 3 pairs), 300
-0.34/0.27, 632 0.33/0.26, 2000 0.43/0.35."""
+0.34/0.27, 632 0.33/0.26, 2000 0.43/0.35 (docs/PERFORMANCE.md, "The default sweep")."""
 
 
 def kernel_args(setting: Setting, world: World, seed: int, report_fail_p: float = 0.0,
